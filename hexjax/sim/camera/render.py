@@ -1,0 +1,158 @@
+"""Render RGB, depth and geom ids from a model camera, inside jit and vmap, from MJX state.
+
+One primary ray per pixel through the pixel centre (no anti-aliasing), the nearest geom wins, and
+its colour is shaded by a directional light plus ambient (Lambert), with a checker on planes so
+that ego-motion shows on a plain floor. Depth is MuJoCo's convention: distance along the optical
+axis (what a depth camera and ``mujoco.Renderer(depth=True)`` report), not along the ray.
+
+Image rows run top to bottom and columns left to right, as in ``mujoco.Renderer``. A MuJoCo camera
+looks along its frame's -z with +y up and +x to the right; ``fovy`` is vertical and the
+horizontal extent follows from the aspect ratio.
+
+Shape letters: ``H`` height, ``W`` width, ``R = H * W`` rays.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from jaxtyping import Array, Float, Int, UInt8
+from mujoco import mjx
+
+from hexjax.errors import ConfigError
+from hexjax.sim.camera.config import CameraConfig
+from hexjax.sim.camera.raycast import cast_rays, geom_rgba, select_geoms
+
+T = mujoco.mjtGeom
+
+
+@struct.dataclass
+class Frame:
+    """One camera image. Under ``vmap`` every field gains the batch axis in front."""
+
+    rgb: Float[Array, "H W 3"]  # linear colour in [0, 1]
+    depth: Float[Array, "H W"]  # metres along the optical axis; ``far`` where nothing is hit
+    geom_id: Int[Array, "H W"]  # geom seen at each pixel; -1 for background
+
+
+def to_uint8(rgb: Float[Array, "*B H W 3"]) -> UInt8[Array, "*B H W 3"]:
+    """Colour in [0, 1] to uint8, rounding to nearest, for datasets and image encoders."""
+    return jnp.round(jnp.clip(rgb, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+
+
+def _check_camera(m: mjx.Model, cam_id: int) -> None:
+    ncam = m.cam_bodyid.shape[0]
+    if not isinstance(cam_id, int | np.integer) or not 0 <= cam_id < ncam:
+        raise ConfigError(
+            f"cam_id must be a Python int in [0, {ncam}) (resolve it from a name with "
+            f"hexjax.sim.camera.camera_id), got {cam_id!r}"
+        )
+
+
+def pixel_rays(
+    m: mjx.Model, d: mjx.Data, cam_id: int, cfg: CameraConfig
+) -> tuple[Float[Array, "3"], Float[Array, "H W 3"]]:
+    """World origin of camera ``cam_id`` and the unit direction of the ray through each pixel."""
+    _check_camera(m, cam_id)
+    fovy = m.cam_fovy[cam_id] if cfg.fovy is None else cfg.fovy
+    tan_half = jnp.tan(jnp.deg2rad(fovy) / 2.0)
+    cols = (jnp.arange(cfg.width, dtype=jnp.float32) + 0.5) / cfg.width * 2.0 - 1.0  # (W,)
+    rows = 1.0 - (jnp.arange(cfg.height, dtype=jnp.float32) + 0.5) / cfg.height * 2.0  # (H,)
+    shape = (cfg.height, cfg.width)
+    x = jnp.broadcast_to(cols[None, :] * tan_half * (cfg.width / cfg.height), shape)  # (H, W)
+    y = jnp.broadcast_to(rows[:, None] * tan_half, shape)  # (H, W)
+    local = jnp.stack([x, y, -jnp.ones_like(x)], axis=-1)  # (H, W, 3) in the camera frame
+    local = local / jnp.linalg.norm(local, axis=-1, keepdims=True)
+    xmat = d.cam_xmat[cam_id]  # (3, 3): columns are the camera axes in the world
+    dirs = (local[..., None, :] * xmat).sum(axis=-1)  # (H, W, 3)
+    return d.cam_xpos[cam_id], dirs
+
+
+def _unit(v: jax.Array) -> jax.Array:
+    return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _surface(
+    m: mjx.Model, d: mjx.Data, gid: jax.Array, point: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """World normal ``(R, 3)`` and geom-frame position ``(R, 3)`` of each hit point.
+
+    Evaluated only for the geom each ray hit, so every type's formula costs one ``(R, 3)`` pass.
+    """
+    g = jnp.clip(gid, 0)
+    xmat = d.geom_xmat[g]  # (R, 3, 3)
+    p = ((point - d.geom_xpos[g])[..., :, None] * xmat).sum(axis=-2)  # (R, 3) in the geom frame
+    size = m.geom_size[g]  # (R, 3)
+    aabb = m.geom_aabb[g]  # (R, 6)
+    gtype = jnp.asarray(m.geom_type)[g]  # (R,)
+    z_axis = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), p.shape)
+
+    def box_normal(q, half):
+        axis = jnp.argmax(jnp.abs(q) / jnp.maximum(half, 1e-9), axis=-1)  # (R,)
+        return jax.nn.one_hot(axis, 3) * jnp.sign(jnp.take_along_axis(q, axis[:, None], -1))
+
+    radial = jnp.linalg.norm(p[:, :2], axis=-1)
+    on_cap = jnp.abs(jnp.abs(p[:, 2]) - size[:, 1]) < jnp.abs(radial - size[:, 0])
+    cylinder = jnp.where(
+        on_cap[:, None], z_axis * jnp.sign(p[:, 2:3]), p * jnp.array([1.0, 1.0, 0.0])
+    )
+    capsule = p - z_axis * jnp.clip(p[:, 2:3], -size[:, 1:2], size[:, 1:2])
+    by_type = {
+        T.mjGEOM_PLANE: z_axis,
+        T.mjGEOM_SPHERE: p,
+        T.mjGEOM_CAPSULE: capsule,
+        T.mjGEOM_ELLIPSOID: p / jnp.maximum(size, 1e-9) ** 2,
+        T.mjGEOM_CYLINDER: cylinder,
+        T.mjGEOM_BOX: box_normal(p, size),
+        T.mjGEOM_MESH: box_normal(p - aabb[:, :3], aabb[:, 3:]),
+    }
+    normal = z_axis
+    for geom_type, n in by_type.items():
+        normal = jnp.where((gtype == int(geom_type))[:, None], n, normal)
+    normal = _unit((xmat * _unit(normal)[:, None, :]).sum(axis=-1))  # (R, 3) in the world
+    return normal, p
+
+
+def render(m: mjx.Model, d: mjx.Data, cam_id: int, cfg: CameraConfig) -> Frame:
+    """Image of camera ``cam_id`` (a Python int; see ``camera_id``) for one ``mjx.Data``.
+
+    Needs the kinematics of ``d`` (``geom_xpos``, ``geom_xmat``, ``cam_xpos``, ``cam_xmat``),
+    which ``mjx.step`` and ``mjx.forward`` leave current. ``vmap`` over ``d`` for a batch.
+    """
+    _check_camera(m, cam_id)
+    body = int(m.cam_bodyid[cam_id])
+    exclude = body if cfg.exclude_camera_body and body != 0 else None
+    ids = select_geoms(m, cfg.geom_groups, exclude)
+    origin, dirs = pixel_rays(m, d, cam_id, cfg)  # (3,), (H, W, 3)
+    dirs = dirs.reshape(-1, 3)  # (R, 3)
+    dist, gid = cast_rays(m, d, ids, origin[None], dirs, cfg.near, cfg.far)  # (R,), (R,)
+    hit = gid >= 0
+    forward = -d.cam_xmat[cam_id][:, 2]  # (3,)
+    depth = jnp.where(hit, dist * (dirs @ forward), cfg.far)  # (R,)
+
+    point = origin + dist[:, None] * dirs  # (R, 3)
+    normal, local = _surface(m, d, gid, point)  # (R, 3), (R, 3)
+    normal = jnp.where(((normal * dirs).sum(-1) > 0)[:, None], -normal, normal)
+    to_light = -_unit(jnp.asarray(cfg.light_dir, jnp.float32))  # (3,)
+    direct = jnp.maximum(normal @ to_light, 0.0)  # (R,)
+    if cfg.shadows:
+        lift = point + 1e-3 * normal  # leave the surface so the ray does not hit it again
+        toward = jnp.broadcast_to(to_light, lift.shape)  # (R, 3)
+        _, blocker = cast_rays(m, d, ids, lift, toward, 0.0, cfg.far)
+        direct = direct * jnp.where(blocker >= 0, 1.0 - cfg.shadow_strength, 1.0)
+    light = cfg.ambient + (1.0 - cfg.ambient) * direct  # (R,)
+
+    base = geom_rgba(m)[jnp.clip(gid, 0), :3]  # (R, 3)
+    if cfg.checker_size > 0:
+        cell = jnp.floor(local[:, :2] / cfg.checker_size).sum(-1)  # (R,)
+        plane = jnp.asarray(m.geom_type)[jnp.clip(gid, 0)] == int(T.mjGEOM_PLANE)  # (R,)
+        dark = (jnp.mod(cell, 2.0) == 1.0) & plane
+        base = base * jnp.where(dark, 1.0 - cfg.checker_contrast, 1.0)[:, None]
+    background = jnp.asarray(cfg.background, jnp.float32)
+    rgb = jnp.where(hit[:, None], jnp.clip(base * light[:, None], 0.0, 1.0), background)  # (R, 3)
+
+    shape = (cfg.height, cfg.width)
+    return Frame(rgb=rgb.reshape(*shape, 3), depth=depth.reshape(shape), geom_id=gid.reshape(shape))
