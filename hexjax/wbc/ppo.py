@@ -1,0 +1,154 @@
+"""PPO configuration for the whole-body controllers, and the one boundary into brax.
+
+:class:`PPOConfig` is the only place PPO hyperparameters live. :func:`ppo_train_kwargs` is the
+only place they are turned into ``brax.training.agents.ppo.train`` keyword arguments, and
+:func:`make_network_factory` the only place they become brax networks (the AMP trainer builds the
+same networks from it). :func:`train_ppo` runs brax's trainer after the jax 0.11 shim.
+
+Defaults follow MuJoCo Playground's G1 joystick recipe (8192 envs, unroll 20, 32 minibatches of
+256 envs, 4 epochs, lr 3e-4, discount 0.97, networks 512-256-128); tests shrink them with
+``dataclasses.replace``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from brax import envs
+from brax.training import networks
+from brax.training.agents.ppo import networks as ppo_networks
+
+from hexjax.compat import ensure_device_put_replicated
+from hexjax.errors import ConfigError, UnknownNameError
+
+ProgressFn = Callable[[int, Mapping[str, Any]], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters, as brax names them unless noted."""
+
+    num_timesteps: int = 200_000_000
+    num_envs: int = 8192
+    episode_length: int = 1000
+    action_repeat: int = 1
+    # One training step collects batch_size * num_minibatches unrolls of unroll_length steps.
+    unroll_length: int = 20
+    batch_size: int = 256
+    num_minibatches: int = 32
+    num_updates_per_batch: int = 4  # epochs over each batch
+    learning_rate: float = 3e-4
+    max_grad_norm: float | None = 1.0
+    entropy_cost: float = 5e-3
+    discounting: float = 0.97
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    reward_scaling: float = 1.0
+    normalize_observations: bool = True
+    # Networks (hexjax names; brax takes them through the network factory).
+    policy_hidden_layer_sizes: tuple[int, ...] = (512, 256, 128)
+    value_hidden_layer_sizes: tuple[int, ...] = (512, 256, 128)
+    activation: str = "swish"  # a name in brax.training.networks.ACTIVATION
+    # Keys of dict observations; ignored for array observations. Separate keys give an
+    # asymmetric actor-critic (the critic may see privileged simulator state).
+    policy_obs_key: str = "state"
+    value_obs_key: str = "state"
+    init_noise_std: float = 1.0
+    # Evaluation.
+    num_evals: int = 10
+    num_eval_envs: int = 128
+    deterministic_eval: bool = False
+    seed: int = 0
+
+    def __post_init__(self):
+        positive = (
+            "num_timesteps",
+            "num_envs",
+            "episode_length",
+            "action_repeat",
+            "unroll_length",
+            "batch_size",
+            "num_minibatches",
+            "num_updates_per_batch",
+        )
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"PPOConfig.{name} must be > 0, got {getattr(self, name)}")
+        if (self.batch_size * self.num_minibatches) % self.num_envs:
+            raise ConfigError(
+                "PPOConfig: batch_size * num_minibatches "
+                f"({self.batch_size} * {self.num_minibatches}) must be a multiple of num_envs "
+                f"({self.num_envs}); change batch_size, num_minibatches or num_envs"
+            )
+        if self.learning_rate <= 0:
+            raise ConfigError(f"PPOConfig.learning_rate must be > 0, got {self.learning_rate}")
+        if not 0.0 < self.discounting <= 1.0:
+            raise ConfigError(f"PPOConfig.discounting must be in (0, 1], got {self.discounting}")
+        if self.activation not in networks.ACTIVATION:
+            raise UnknownNameError("activation", self.activation, networks.ACTIVATION)
+
+    @property
+    def env_steps_per_training_step(self) -> int:
+        """Environment steps one PPO update consumes (the same count brax uses)."""
+        return self.batch_size * self.num_minibatches * self.unroll_length * self.action_repeat
+
+
+def make_network_factory(cfg: PPOConfig) -> Callable[..., ppo_networks.PPONetworks]:
+    """brax's ``network_factory(obs_size, action_size, preprocess_observations_fn)`` for cfg."""
+    return functools.partial(
+        ppo_networks.make_ppo_networks,
+        policy_hidden_layer_sizes=tuple(cfg.policy_hidden_layer_sizes),
+        value_hidden_layer_sizes=tuple(cfg.value_hidden_layer_sizes),
+        activation=networks.ACTIVATION[cfg.activation],
+        policy_obs_key=cfg.policy_obs_key,
+        value_obs_key=cfg.value_obs_key,
+        init_noise_std=cfg.init_noise_std,
+    )
+
+
+def ppo_train_kwargs(cfg: PPOConfig) -> dict[str, Any]:
+    """The keyword arguments of ``brax.training.agents.ppo.train`` that ``cfg`` stands for."""
+    return {
+        "num_timesteps": cfg.num_timesteps,
+        "num_envs": cfg.num_envs,
+        "episode_length": cfg.episode_length,
+        "action_repeat": cfg.action_repeat,
+        "unroll_length": cfg.unroll_length,
+        "batch_size": cfg.batch_size,
+        "num_minibatches": cfg.num_minibatches,
+        "num_updates_per_batch": cfg.num_updates_per_batch,
+        "learning_rate": cfg.learning_rate,
+        "max_grad_norm": cfg.max_grad_norm,
+        "entropy_cost": cfg.entropy_cost,
+        "discounting": cfg.discounting,
+        "gae_lambda": cfg.gae_lambda,
+        "clipping_epsilon": cfg.clipping_epsilon,
+        "reward_scaling": cfg.reward_scaling,
+        "normalize_observations": cfg.normalize_observations,
+        "network_factory": make_network_factory(cfg),
+        "num_evals": cfg.num_evals,
+        "num_eval_envs": cfg.num_eval_envs,
+        "deterministic_eval": cfg.deterministic_eval,
+        "seed": cfg.seed,
+    }
+
+
+def train_ppo(
+    env: envs.Env, cfg: PPOConfig, progress_fn: ProgressFn | None = None
+) -> tuple[Callable[..., Any], Any, Mapping[str, Any]]:
+    """Train ``env`` with brax PPO. Returns brax's ``(make_policy, params, final_metrics)``.
+
+    ``env`` is a single (unbatched) brax ``Env``; brax adds the vmap, episode and auto-reset
+    wrappers. ``progress_fn(step, metrics)`` is called after each evaluation.
+    """
+    from brax.training.agents.ppo import train as brax_ppo  # heavy; import on use
+
+    ensure_device_put_replicated()
+    return brax_ppo.train(
+        environment=env,
+        progress_fn=progress_fn or (lambda step, metrics: None),
+        **ppo_train_kwargs(cfg),
+    )
