@@ -15,8 +15,13 @@ from hexjax.embodiment.parts import (
     NUM_PARTS,
     PART_INDEX,
 )
+from hexjax.embodiment.registry import load, names
+from hexjax.embodiment.robot import Embodiment
 
 __all__ = [
+    "Embodiment",
+    "load",
+    "names",
     "CANONICAL_PARTS",
     "JOINT_PARTS",
     "MAX_PART_ACTION_DIM",
