@@ -1,0 +1,74 @@
+"""The PPO config boundary, and a tiny brax PPO run that must solve a toy reaching task."""
+
+import dataclasses
+import inspect
+
+import jax
+import jax.numpy as jnp
+import pytest
+from brax.training.agents.ppo import train as brax_ppo
+from toy_envs import PointMassReach
+
+from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.wbc.ppo import PPOConfig, make_network_factory, ppo_train_kwargs, train_ppo
+
+TINY = PPOConfig(
+    num_timesteps=20_000,
+    num_envs=32,
+    episode_length=30,
+    unroll_length=10,
+    batch_size=32,
+    num_minibatches=4,
+    num_updates_per_batch=4,
+    learning_rate=3e-3,
+    entropy_cost=1e-3,
+    discounting=0.9,
+    policy_hidden_layer_sizes=(32, 32),
+    value_hidden_layer_sizes=(32, 32),
+    num_evals=2,  # one eval of the untrained policy, one at the end
+    num_eval_envs=64,
+    deterministic_eval=True,
+)
+
+
+def test_kwargs_are_brax_ppo_train_parameters():
+    kwargs = ppo_train_kwargs(TINY)
+    brax_params = inspect.signature(brax_ppo.train).parameters
+    assert set(kwargs) <= set(brax_params), set(kwargs) - set(brax_params)
+    assert kwargs["num_timesteps"] == 20_000 and kwargs["batch_size"] == 32
+    assert kwargs["max_grad_norm"] == 1.0 and kwargs["normalize_observations"] is True
+
+
+def test_network_factory_uses_configured_sizes():
+    nets = make_network_factory(TINY)(4, 2)
+    policy = nets.policy_network.init(jax.random.PRNGKey(0))
+    kernels = [v["kernel"].shape for v in policy["params"].values()]
+    assert kernels == [(4, 32), (32, 32), (32, 4)]  # tanh-normal: mean and scale per action
+    value_params = nets.value_network.init(jax.random.PRNGKey(1))
+    value = nets.value_network.apply(None, value_params, jnp.zeros((3, 4)))
+    assert value.shape == (3,)
+
+
+def test_config_errors_name_the_fix():
+    with pytest.raises(ConfigError, match="multiple of num_envs"):
+        PPOConfig(num_envs=3, batch_size=4, num_minibatches=1)
+    with pytest.raises(ConfigError, match="unroll_length"):
+        PPOConfig(unroll_length=0)
+    with pytest.raises(UnknownNameError, match="swish"):
+        PPOConfig(activation="swishh")
+    assert dataclasses.replace(TINY, seed=3).seed == 3
+
+
+def test_tiny_ppo_reaches_the_target():
+    rewards = {}
+
+    def progress(step, metrics):
+        rewards[step] = float(metrics["eval/episode_reward"])
+
+    train_ppo(PointMassReach(), TINY, progress)
+    first, last = rewards[0], rewards[max(rewards)]
+    # 30 steps of 1 - distance: the untrained policy earns < 5, a policy that reaches every target
+    # within about 15 steps earns > 20.
+    assert max(rewards) >= TINY.num_timesteps
+    assert last > 18.0, rewards
+    assert last > first + 10.0, rewards
