@@ -56,19 +56,28 @@ def select_geoms(
     return np.flatnonzero(keep)
 
 
+Vec = tuple[jax.Array, jax.Array, jax.Array]  # x, y, z components, each (R, G)
+
+
 def _to_local(
     d: mjx.Data, ids: np.ndarray, origin: Float[Array, "R 3"], dirs: Float[Array, "R 3"]
-) -> tuple[jax.Array, jax.Array]:
+) -> tuple[Vec, Vec]:
     """Ray origins and directions in the frames of geoms ``ids``: ``R^T (o - x)``, ``R^T v``.
 
-    Written as broadcast products rather than ``einsum``: a contraction over 3 becomes a matrix
-    multiply that XLA will not fuse, and would materialise ``(R, G, 3)`` per image in a batch.
+    Components are kept as separate ``(R, G)`` arrays (structure of arrays) rather than one
+    ``(R, G, 3)`` array: a trailing axis of 3 vectorises badly on CPU and GPU, and a contraction
+    over it (``einsum``) becomes a matrix multiply that XLA does not fuse with the formulas after.
     """
-    xmat = d.geom_xmat[ids]  # (G, 3, 3)
-    rel = origin[:, None, :] - d.geom_xpos[ids][None]  # (R, G, 3)
-    pnt = (rel[..., :, None] * xmat[None]).sum(axis=-2)  # (R, G, 3)
-    vec = (dirs[:, None, :, None] * xmat[None]).sum(axis=-2)  # (R, G, 3)
+    xmat = d.geom_xmat[ids][None]  # (1, G, 3, 3)
+    rel = [origin[:, None, i] - d.geom_xpos[ids][None, :, i] for i in range(3)]  # 3 x (R, G)
+    ray = [dirs[:, None, i] for i in range(3)]  # 3 x (R, 1)
+    pnt = tuple(sum(rel[i] * xmat[..., i, j] for i in range(3)) for j in range(3))
+    vec = tuple(sum(ray[i] * xmat[..., i, j] for i in range(3)) for j in range(3))
     return pnt, vec
+
+
+def _dot(a: Vec, b: Vec) -> jax.Array:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def _safe(x: jax.Array) -> jax.Array:
@@ -98,65 +107,74 @@ def _slab(p, v, half) -> tuple[jax.Array, jax.Array]:
     return jnp.minimum(t1, t2), jnp.maximum(t1, t2)
 
 
-def _sphere_span(p, v, radius) -> tuple[jax.Array, jax.Array]:
-    a = (v * v).sum(-1)
-    b = (v * p).sum(-1)
-    c = (p * p).sum(-1) - radius * radius
-    return _quadric_span(a, b, c)
+def _sphere_span(p: Vec, v: Vec, radius) -> tuple[jax.Array, jax.Array]:
+    return _quadric_span(_dot(v, v), _dot(v, p), _dot(p, p) - radius * radius)
 
 
-def _cylinder_span(p, v, radius, half_len) -> tuple[jax.Array, jax.Array]:
+def _cylinder_span(p: Vec, v: Vec, radius, half_len) -> tuple[jax.Array, jax.Array]:
     """Finite z-aligned cylinder: the radial quadric span intersected with the z slab."""
-    a = (v[..., :2] ** 2).sum(-1)
-    b = (v[..., :2] * p[..., :2]).sum(-1)
-    c = (p[..., :2] ** 2).sum(-1) - radius * radius
+    a = v[0] * v[0] + v[1] * v[1]
+    b = v[0] * p[0] + v[1] * p[1]
+    c = p[0] * p[0] + p[1] * p[1] - radius * radius
     r0, r1 = _quadric_span(a, b, c)
     # A ray parallel to the axis is inside the infinite cylinder everywhere or nowhere.
     parallel = a < _TINY
     r0 = jnp.where(parallel, jnp.where(c <= 0, -jnp.inf, jnp.inf), r0)
     r1 = jnp.where(parallel, jnp.where(c <= 0, jnp.inf, -jnp.inf), r1)
-    z0, z1 = _slab(p[..., 2], v[..., 2], half_len)
+    z0, z1 = _slab(p[2], v[2], half_len)
     return jnp.maximum(r0, z0), jnp.minimum(r1, z1)
 
 
-def _box_span(p, v, half) -> tuple[jax.Array, jax.Array]:
-    spans = [_slab(p[..., i], v[..., i], half[..., i]) for i in range(3)]
-    t_in = jnp.maximum(jnp.maximum(spans[0][0], spans[1][0]), spans[2][0])
-    t_out = jnp.minimum(jnp.minimum(spans[0][1], spans[1][1]), spans[2][1])
-    return t_in, t_out
+def _box_span(p: Vec, v: Vec, half: Vec) -> tuple[jax.Array, jax.Array]:
+    (x0, x1), (y0, y1), (z0, z1) = (_slab(p[i], v[i], half[i]) for i in range(3))
+    return jnp.maximum(jnp.maximum(x0, y0), z0), jnp.minimum(jnp.minimum(x1, y1), z1)
 
 
-def _hit_distance(geom_type, size, aabb, p, v, near: float) -> jax.Array:
-    """Entry distance ``(R, G)`` for geoms of one type; ``size`` and ``aabb`` are ``(1, G, k)``."""
+def _hit_distance(geom_type, size: Vec, aabb: jax.Array, p: Vec, v: Vec, near) -> jax.Array:
+    """Entry distance ``(R, G)`` for geoms of one type; ``size`` components and ``aabb`` are
+    ``(1, G)`` and ``(1, G, 6)``."""
     if geom_type == T.mjGEOM_PLANE:
-        t = -p[..., 2] / _safe(v[..., 2])
-        hit = p[..., :2] + t[..., None] * v[..., :2]  # (R, G, 2)
-        inside = jnp.all((size[..., :2] <= 0) | (jnp.abs(hit) <= size[..., :2]), axis=-1)
-        valid = (v[..., 2] < 0) & (t >= near) & inside
-        return jnp.where(valid, t, jnp.inf)
+        t = -p[2] / _safe(v[2])
+        inside = [(size[i] <= 0) | (jnp.abs(p[i] + t * v[i]) <= size[i]) for i in range(2)]
+        return jnp.where((v[2] < 0) & (t >= near) & inside[0] & inside[1], t, jnp.inf)
     if geom_type == T.mjGEOM_SPHERE:
-        return _entry(*_sphere_span(p, v, size[..., 0]), near)
+        return _entry(*_sphere_span(p, v, size[0]), near)
     if geom_type == T.mjGEOM_ELLIPSOID:
-        scale = 1.0 / size  # the ellipsoid is the unit sphere in scaled coordinates
-        return _entry(*_sphere_span(p * scale, v * scale, 1.0), near)
+        # The ellipsoid is the unit sphere in coordinates scaled by 1 / size.
+        ps = tuple(p[i] / size[i] for i in range(3))
+        vs = tuple(v[i] / size[i] for i in range(3))
+        return _entry(*_sphere_span(ps, vs, 1.0), near)
     if geom_type == T.mjGEOM_CYLINDER:
-        return _entry(*_cylinder_span(p, v, size[..., 0], size[..., 1]), near)
+        return _entry(*_cylinder_span(p, v, size[0], size[1]), near)
     if geom_type == T.mjGEOM_CAPSULE:
         # A union of convex parts: the first entry into the union is the first part entered.
-        radius, half_len = size[..., 0], size[..., 1]
-        cap = jnp.stack([jnp.zeros_like(half_len)] * 2 + [half_len], axis=-1)  # (1, G, 3)
-        return jnp.minimum(
-            _entry(*_cylinder_span(p, v, radius, half_len), near),
-            jnp.minimum(
-                _entry(*_sphere_span(p - cap, v, radius), near),
-                _entry(*_sphere_span(p + cap, v, radius), near),
-            ),
+        radius, half_len = size[0], size[1]
+        top, bottom = (p[0], p[1], p[2] - half_len), (p[0], p[1], p[2] + half_len)
+        side = _entry(*_cylinder_span(p, v, radius, half_len), near)
+        caps = jnp.minimum(
+            _entry(*_sphere_span(top, v, radius), near),
+            _entry(*_sphere_span(bottom, v, radius), near),
         )
+        return jnp.minimum(side, caps)
     if geom_type == T.mjGEOM_BOX:
         return _entry(*_box_span(p, v, size), near)
     if geom_type == T.mjGEOM_MESH:
-        return _entry(*_box_span(p - aabb[..., :3], v, aabb[..., 3:]), near)
+        centred = tuple(p[i] - aabb[..., i] for i in range(3))
+        half = tuple(aabb[..., 3 + i] for i in range(3))
+        return _entry(*_box_span(centred, v, half), near)
     raise ValueError(f"geom type {geom_type} is not rendered")
+
+
+def _min_argmin(x: Float[Array, "R G"]) -> tuple[Float[Array, " R"], Int[Array, " R"]]:
+    """Minimum over geoms and its index in one reduction, so XLA computes ``x`` once."""
+    index = jax.lax.broadcasted_iota(jnp.int32, x.shape, 1)
+
+    def smaller(a, b):
+        (av, ai), (bv, bi) = a, b
+        take_b = (bv < av) | ((bv == av) & (bi < ai))  # ties: lowest index, order-independent
+        return jnp.where(take_b, bv, av), jnp.where(take_b, bi, ai)
+
+    return jax.lax.reduce((x, index), (jnp.float32(jnp.inf), jnp.int32(0)), smaller, (1,))
 
 
 def cast_rays(
@@ -170,29 +188,29 @@ def cast_rays(
 ) -> tuple[Float[Array, " R"], Int[Array, " R"]]:
     """Nearest entry distance along each ray and the geom hit, over geoms ``ids``.
 
-    Distances are in units of ``|dirs|``; misses (and hits beyond ``far``) give ``far`` and -1.
-    Geoms whose colour has alpha 0 are invisible, as in MuJoCo's renderer.
+    ``origin`` may be ``(1, 3)``, shared by all rays (a camera). Distances are in units of
+    ``|dirs|``; misses (and hits beyond ``far``) give ``far`` and -1. Geoms whose colour has
+    alpha 0 are invisible, as in MuJoCo's renderer.
     """
-    if ids.size == 0:
-        n = dirs.shape[0]
-        return jnp.full((n,), far, jnp.float32), jnp.full((n,), -1, jnp.int32)
+    n = dirs.shape[0]
+    best = jnp.full((n,), jnp.inf, jnp.float32)  # (R,)
+    best_id = jnp.full((n,), -1, jnp.int32)  # (R,)
     alpha = geom_rgba(m)[:, 3]  # (ngeom,)
-    dists, order = [], []
     for geom_type in RENDERED_TYPES:
         group = ids[m.geom_type[ids] == geom_type]
         if group.size == 0:
             continue
-        pnt, vec = _to_local(d, group, origin, dirs)  # (R, G, 3)
-        size, aabb = m.geom_size[group][None], m.geom_aabb[group][None]  # (1, G, 3|6)
+        pnt, vec = _to_local(d, group, origin, dirs)  # 3 x (R, G)
+        size = tuple(m.geom_size[group][None, :, i] for i in range(3))  # 3 x (1, G)
+        aabb = m.geom_aabb[group][None]  # (1, G, 6)
         dist = _hit_distance(geom_type, size, aabb, pnt, vec, near)  # (R, G)
-        dists.append(jnp.where(alpha[group][None] > 0, dist, jnp.inf))
-        order.append(group)
-    dist_all = jnp.concatenate(dists, axis=1)  # (R, G)
-    order = jnp.asarray(np.concatenate(order), jnp.int32)  # (G,)
-    best = jnp.argmin(dist_all, axis=1)  # (R,)
-    dist = jnp.take_along_axis(dist_all, best[:, None], axis=1)[:, 0]  # (R,)
-    hit = dist <= far
-    return jnp.where(hit, dist, far), jnp.where(hit, order[best], -1)
+        dist = jnp.where(alpha[group][None] > 0, dist, jnp.inf)
+        dist, k = _min_argmin(dist)  # (R,), (R,)
+        closer = dist < best
+        best = jnp.where(closer, dist, best)
+        best_id = jnp.where(closer, jnp.asarray(group, jnp.int32)[k], best_id)
+    hit = best <= far
+    return jnp.where(hit, best, far), jnp.where(hit, best_id, -1)
 
 
 def geom_rgba(m: mjx.Model) -> Float[Array, "ngeom 4"]:
