@@ -46,7 +46,11 @@ ProgressFn = Callable[[int, Mapping[str, float]], None]
 
 @dataclasses.dataclass(frozen=True)
 class AMPConfig:
-    """AMP training: the PPO settings plus the discriminator's."""
+    """AMP training: the PPO settings plus the discriminator's.
+
+    The discriminator's Adam shares ``ppo.max_grad_norm`` with the policy's. With
+    ``task_weight = 0`` the policy is trained on style alone (a pure motion prior).
+    """
 
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     disc_hidden_layer_sizes: tuple[int, ...] = (1024, 512)  # AMP paper
@@ -228,8 +232,11 @@ def train_amp(
     )
     num_unrolls = pc.batch_size * pc.num_minibatches // pc.num_envs
 
-    def iteration(ts: AMPTrainingState, env_state: envs.State, key: PRNGKeyArray):
+    def iteration(
+        ts: AMPTrainingState, env_state: envs.State, expert: Float[Array, "N P"], key: PRNGKeyArray
+    ):
         key_unroll, key_sgd, key_disc_steps = jax.random.split(key, 3)
+        del key
         policy = make_policy((ts.obs_normalizer, ts.ppo_params.policy))
 
         def unroll(carry, _):
@@ -291,12 +298,12 @@ def train_amp(
         def disc_step(carry, key):
             opt_state, params, stats = carry
             key_expert, key_policy = jax.random.split(key)
-            index = jax.random.randint(key_expert, (cfg.disc_batch_size,), 0, expert_pairs.shape[0])
-            expert = expert_pairs[index]  # (D, P)
-            stats = amp.update_feature_stats(stats, expert)
+            index = jax.random.randint(key_expert, (cfg.disc_batch_size,), 0, expert.shape[0])
+            expert_batch = expert[index]  # (D, P)
+            stats = amp.update_feature_stats(stats, expert_batch)
             replayed = amp.replay_sample(replay, key_policy, cfg.disc_batch_size)  # (D, P)
             (_, metrics), params, opt_state = disc_update(
-                params, stats, expert, replayed, optimizer_state=opt_state
+                params, stats, expert_batch, replayed, optimizer_state=opt_state
             )
             return (opt_state, params, stats), metrics
 
@@ -324,7 +331,8 @@ def train_amp(
         }
         return ts, env_state, metrics
 
-    iteration = jax.jit(iteration)
+    # The expert array is an argument, not a closed-over constant baked into the compiled graph.
+    iteration = jax.jit(iteration, donate_argnums=(0, 1))
     evaluator = None
     if pc.num_evals > 0:
         evaluator = acting.Evaluator(
@@ -340,7 +348,8 @@ def train_amp(
     num_iterations = max(1, math.ceil(pc.num_timesteps / steps_per_iteration))
     history = []
     for it in range(num_iterations):
-        state, env_state, metrics = iteration(state, env_state, jax.random.fold_in(key_train, it))
+        key_it = jax.random.fold_in(key_train, it)
+        state, env_state, metrics = iteration(state, env_state, expert_pairs, key_it)
         record = {k: float(v) for k, v in jax.device_get(metrics).items()}
         step = (it + 1) * steps_per_iteration
         record["step"] = float(step)
