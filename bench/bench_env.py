@@ -1,0 +1,104 @@
+"""Env steps/s of hexjax's base env against bare ``jit(vmap(mjx.step))`` on the same model.
+
+One "env step" is one control step: ``n_substeps`` physics steps (ctrl_dt / sim_dt), so both
+columns count the same physics. Each measurement runs ``steps`` control steps inside one jitted
+``lax.scan`` (dispatch amortised), after a warm-up call that compiles it.
+
+    python bench/bench_env.py --robots g1 compact --batches 1 1024 4096 --json out.json
+    python bench/bench_env.py --batches 1 8 --steps 20          # a quick CPU check
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import tyro
+from mujoco import mjx
+from rich.console import Console
+from rich.table import Table
+
+from hexjax import embodiment
+from hexjax.sim.env import HumanoidEnv
+
+
+@dataclass(frozen=True)
+class Args:
+    robots: tuple[str, ...] = ("g1", "compact")
+    batches: tuple[int, ...] = (1, 1024, 4096)
+    steps: int = 100  # control steps per timed call
+    repeats: int = 3  # timed calls; the best is reported
+    json: str | None = None  # write the rows here
+
+
+def _time(fn, *args, repeats: int) -> float:
+    jax.block_until_ready(fn(*args))  # compile + warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def bench_robot(name: str, batch: int, steps: int, repeats: int) -> dict:
+    emb = embodiment.load(name)
+    env = HumanoidEnv(emb)
+    sys = env.sys
+    n_sub = emb.n_substeps
+    ctrl = jnp.asarray(emb.default_ctrl)
+
+    def bare_step(d, _):
+        d = d.replace(ctrl=ctrl)
+        return jax.lax.fori_loop(0, n_sub, lambda _, x: mjx.step(sys, x), d), None
+
+    @jax.jit
+    def bare(d):
+        return jax.lax.scan(jax.vmap(lambda x, u: bare_step(x, u)), d, None, length=steps)[0]
+
+    @jax.jit
+    def with_env(s):
+        act = jnp.zeros((batch, env.action_size))
+        return jax.lax.scan(lambda x, _: (jax.vmap(env.step)(x, act), None), s, None, length=steps)[
+            0
+        ]
+
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    t_bare = _time(bare, states.pipeline_state, repeats=repeats)
+    t_env = _time(with_env, states, repeats=repeats)
+    return {
+        "robot": name,
+        "batch": batch,
+        "bare_steps_per_s": batch * steps / t_bare,
+        "env_steps_per_s": batch * steps / t_env,
+        "ratio": t_bare / t_env,
+        "device": jax.devices()[0].device_kind,
+    }
+
+
+def main(args: Args) -> list[dict]:
+    rows = [bench_robot(r, b, args.steps, args.repeats) for r in args.robots for b in args.batches]
+    table = Table(title=f"env steps/s (1 step = ctrl_dt of physics) on {rows[0]['device']}")
+    for col in ("robot", "batch", "bare mjx", "hexjax env", "env / bare"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(
+            r["robot"],
+            str(r["batch"]),
+            f"{r['bare_steps_per_s']:,.0f}",
+            f"{r['env_steps_per_s']:,.0f}",
+            f"{r['ratio']:.2f}",
+        )
+    Console().print(table)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return rows
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

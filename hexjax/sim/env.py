@@ -1,0 +1,238 @@
+"""The MJX environment base: brax's ``Env`` interface over an ``Embodiment``.
+
+``HumanoidEnv`` owns what every hexjax environment shares: PD position control at ``ctrl_dt``
+over physics substeps at ``sim_dt``, actions in [-1, 1] scaled around the standing pose, pushes,
+action latency, termination on a fall and on non-finite physics (the last finite physics state is
+kept, so NaN never propagates into a batch), and observations built from the canonical part state.
+Subclasses (skills, tasks) override ``_reward_terms``, ``_extra_obs`` and ``_terminated``.
+
+The environment's own carry is one typed struct, ``EnvInfo``, stored under ``state.info["env"]``;
+the rest of ``state.info`` belongs to brax's wrappers (episode counters, auto-reset copies).
+Domain randomisation of the model itself (friction, masses, gains) is a brax ``randomization_fn``
+(see ``hexjax.sim.randomize``) that the wrappers apply to ``env.sys``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+from flax import struct
+from jaxtyping import Array, Float
+from mujoco import mjx
+
+from hexjax.embodiment import state as part_state
+from hexjax.embodiment.robot import Embodiment
+from hexjax.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class PushConfig:
+    enabled: bool = True
+    interval_s: tuple[float, float] = (5.0, 10.0)  # time between pushes, uniform
+    max_speed: float = 0.5  # m/s added to the base's horizontal velocity
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    action_scale: float = 0.5  # rad of joint target per unit action, around the stand pose
+    reset_noise: float = 0.02  # uniform joint-position noise at reset (rad)
+    fall_height_fraction: float = 0.6  # fall: torso below this fraction of its standing height
+    fall_tilt_cos: float = 0.5  # fall: torso z-axis' world-z component below this (60 deg)
+    max_latency_steps: int = 0  # actions delayed by 0..N control steps, drawn per episode
+    push: PushConfig = PushConfig(enabled=False)
+
+    def __post_init__(self):
+        if self.action_scale <= 0:
+            raise ConfigError(f"action_scale must be > 0, got {self.action_scale}")
+        if not 0 < self.fall_height_fraction < 1:
+            raise ConfigError(
+                f"fall_height_fraction must be in (0, 1), got {self.fall_height_fraction}"
+            )
+        if self.max_latency_steps < 0:
+            raise ConfigError(f"max_latency_steps must be >= 0, got {self.max_latency_steps}")
+
+
+@struct.dataclass
+class EnvInfo:
+    """Per-env carry of ``HumanoidEnv``."""
+
+    rng: jax.Array
+    step: jax.Array  # control steps since reset
+    last_action: jax.Array  # (A,) the action applied at the previous step
+    action_queue: jax.Array  # (L + 1, A) pending actions for latency, oldest first
+    latency: jax.Array  # () int, this episode's delay in control steps
+    next_push: jax.Array  # () int, control step of the next push
+    nonfinite: jax.Array  # () bool, physics went non-finite this step
+
+
+class HumanoidEnv(Env):
+    """Base MJX environment of one embodiment: brax ``Env`` with ``reset`` and ``step``."""
+
+    def __init__(self, embodiment: Embodiment, config: EnvConfig = EnvConfig()):
+        self.embodiment = embodiment
+        self.config = config
+        self.sys = mjx.put_model(embodiment.mj_model)  # `sys`: the name brax's DR wrapper sets
+        self.layout = part_state.layout(embodiment)
+        m = embodiment.mj_model
+        self._n_substeps = embodiment.n_substeps
+        self._default_qpos = jnp.asarray(embodiment.default_qpos, jnp.float32)
+        self._default_ctrl = jnp.asarray(embodiment.default_ctrl, jnp.float32)
+        self._ctrl_lo = jnp.asarray(m.actuator_ctrlrange[:, 0], jnp.float32)
+        self._ctrl_hi = jnp.asarray(m.actuator_ctrlrange[:, 1], jnp.float32)
+        # Joint-position noise only on actuated hinge/slide joints (never the free joint).
+        self._noise_adr = jnp.asarray(embodiment.qpos_adr(embodiment.joint_names))
+        self._torso = embodiment.site_id("torso")
+        data = mjx.make_data(self.sys)
+        data = mjx.forward(self.sys, data.replace(qpos=self._default_qpos))
+        self._stand_height = float(np.asarray(data.site_xpos[self._torso, 2]))
+        self._obs_index = np.flatnonzero(part_state.read_data(self.layout, data).mask.reshape(-1))
+
+    # --- brax Env interface --------------------------------------------------------------------
+    @property
+    def action_size(self) -> int:
+        return self.embodiment.mj_model.nu
+
+    @property
+    def observation_size(self) -> int:
+        return int(self._obs_index.size + self.action_size + self._extra_obs_size())
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        return self.embodiment.ctrl_dt
+
+    def reset(self, rng: jax.Array) -> State:
+        key_noise, key_latency, key_push, key_next = jax.random.split(rng, 4)
+        del rng
+        qpos = self._default_qpos.at[self._noise_adr].add(
+            jax.random.uniform(key_noise, self._noise_adr.shape, minval=-1.0, maxval=1.0)
+            * self.config.reset_noise
+        )
+        data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=self._default_ctrl)
+        data = mjx.forward(self.sys, data)
+        zeros = jnp.zeros(self.action_size)
+        info = EnvInfo(
+            rng=key_next,
+            step=jnp.zeros((), jnp.int32),
+            last_action=zeros,
+            action_queue=jnp.zeros((self.config.max_latency_steps + 1, self.action_size)),
+            latency=jax.random.randint(key_latency, (), 0, self.config.max_latency_steps + 1),
+            next_push=self._draw_push_step(key_push, jnp.zeros((), jnp.int32)),
+            nonfinite=jnp.zeros((), bool),
+        )
+        metrics = {f"reward/{k}": jnp.zeros(()) for k in self._reward_names()}
+        return State(
+            pipeline_state=data,
+            obs=self._observation(data, info),
+            reward=jnp.zeros(()),
+            done=jnp.zeros(()),
+            metrics=metrics,
+            info={"env": info},
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        info: EnvInfo = state.info["env"]
+        key_push, key_next = jax.random.split(info.rng)
+        action = jnp.clip(action, -1.0, 1.0)
+        # Latency: the queue holds the last L + 1 actions; apply the one `latency` steps old.
+        queue = jnp.concatenate([info.action_queue[1:], action[None]], axis=0)
+        applied = queue[-1 - info.latency]
+        data = self._maybe_push(state.pipeline_state, info, key_push)
+        data = self._physics(data, self._ctrl(applied))
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        # Keep the last finite physics state: NaN must never reach the batch or the optimiser.
+        data = jax.tree.map(
+            lambda new, old: jnp.where(finite, new, old), data, state.pipeline_state
+        )
+        info = info.replace(
+            rng=key_next,
+            step=info.step + 1,
+            last_action=applied,
+            action_queue=queue,
+            next_push=jnp.where(
+                info.step + 1 >= info.next_push,
+                self._draw_push_step(key_push, info.step + 1),
+                info.next_push,
+            ),
+            nonfinite=~finite,
+        )
+        terms = self._reward_terms(state.pipeline_state, data, applied, info)
+        reward = sum(terms.values(), jnp.zeros(()))
+        done = (self._fallen(data) | ~finite | self._terminated(data, info)).astype(jnp.float32)
+        metrics = {f"reward/{k}": v for k, v in terms.items()}
+        return state.replace(
+            pipeline_state=data,
+            obs=self._observation(data, info),
+            reward=jnp.where(finite, reward, 0.0),
+            done=done,
+            metrics=metrics,
+            info={**state.info, "env": info},
+        )
+
+    # --- pieces --------------------------------------------------------------------------------
+    def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
+        """Actions in [-1, 1] -> PD targets around the standing pose, inside the ctrl range."""
+        target = self._default_ctrl + self.config.action_scale * action
+        return jnp.clip(target, self._ctrl_lo, self._ctrl_hi)
+
+    def _physics(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        data = data.replace(ctrl=ctrl)
+        return jax.lax.fori_loop(0, self._n_substeps, lambda _, d: mjx.step(self.sys, d), data)
+
+    def _draw_push_step(self, key: jax.Array, now: jax.Array) -> jax.Array:
+        lo, hi = self.config.push.interval_s
+        wait = jax.random.uniform(key, (), minval=lo, maxval=hi) / self.dt
+        return now + jnp.maximum(wait.astype(jnp.int32), 1)
+
+    def _maybe_push(self, data: mjx.Data, info: EnvInfo, key: jax.Array) -> mjx.Data:
+        if not (self.config.push.enabled and self.embodiment.floating_base):
+            return data
+        angle = jax.random.uniform(key, (), minval=-jnp.pi, maxval=jnp.pi)
+        kick = self.config.push.max_speed * jnp.array([jnp.cos(angle), jnp.sin(angle)])
+        kick = jnp.where(info.step + 1 >= info.next_push, kick, 0.0)
+        return data.replace(qvel=data.qvel.at[:2].add(kick))
+
+    def torso_height(self, data: mjx.Data) -> jax.Array:
+        return data.site_xpos[self._torso, 2]
+
+    def torso_up_z(self, data: mjx.Data) -> jax.Array:
+        """World-z component of the torso's z axis (1 upright, 0 lying)."""
+        return data.site_xmat[self._torso].reshape(3, 3)[2, 2]
+
+    def _fallen(self, data: mjx.Data) -> jax.Array:
+        low = self.torso_height(data) < self.config.fall_height_fraction * self._stand_height
+        tilted = self.torso_up_z(data) < self.config.fall_tilt_cos
+        return low | tilted
+
+    def part_state(self, data: mjx.Data) -> part_state.PartState:
+        return part_state.read_data(self.layout, data)
+
+    def _observation(self, data: mjx.Data, info: EnvInfo) -> jax.Array:
+        parts = self.part_state(data).values.reshape(-1)[self._obs_index]
+        return jnp.concatenate([parts, info.last_action, self._extra_obs(data, info)])
+
+    # --- hooks for subclasses ------------------------------------------------------------------
+    def _reward_names(self) -> tuple[str, ...]:
+        return ("alive", "upright")
+
+    def _reward_terms(
+        self, prev: mjx.Data, data: mjx.Data, action: jax.Array, info: EnvInfo
+    ) -> dict[str, jax.Array]:
+        """Per-term rewards (already scaled); the base env rewards staying up."""
+        return {"alive": jnp.ones(()), "upright": self.torso_up_z(data)}
+
+    def _extra_obs_size(self) -> int:
+        return 0
+
+    def _extra_obs(self, data: mjx.Data, info: EnvInfo) -> jax.Array:
+        return jnp.zeros((0,))
+
+    def _terminated(self, data: mjx.Data, info: EnvInfo) -> jax.Array:
+        return jnp.zeros((), bool)
