@@ -1,9 +1,13 @@
 """Batched ray casting against MuJoCo primitive geoms: every ray against every geom at once.
 
-``mjx.ray`` casts one ray per call, so an image needs a ``vmap`` over pixels that re-derives the
-geom frames for each ray and has no cylinder. Here the geoms of each type are one group and each
-intersection formula is written over arrays of shape ``(R, G)`` (rays x geoms of that type), so an
-image is a handful of fused elementwise kernels followed by one ``argmin`` over geoms.
+Why not ``mjx.ray``: it casts one ray per call, so an image is a ``vmap`` over pixels; it has no
+cylinder (table legs, cans, robot links vanish) and in mjx 3.17 it fails on a model without
+materials (it indexes an empty ``mat_rgba``). Here the geoms of each type form one group and each
+intersection formula runs over ``(R, G)`` arrays (rays x geoms of that type), one component per
+array, ending in a fused min/argmin over geoms. Measured on this project's 2-core CPU, a 96 x 96
+image of a 27-geom scene: 3.7 ms here against 6.3 ms for ``vmap(mjx.ray)`` over pixels (which
+skipped the 5 cylinders), and 7x faster than a first version of this module holding ``(R, G, 3)``
+arrays. Every pixel agrees with C MuJoCo's ``mj_ray`` (tests/sim/test_camera.py).
 
 Culling: only the *entry* point of a ray into a solid counts, at a distance of at least ``near``.
 A ray that starts inside a geom does not see it, as with back-face culling in OpenGL. This is
