@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
@@ -32,7 +35,7 @@ SCENE = """
     <geom name="floor" type="plane" size="5 5 .1" rgba=".8 .8 .8 1" contype="1" conaffinity="1"/>
     <body name="head" pos="0 0 .5">
       <camera name="eye" xyaxes="0 -1 0 0 0 1" fovy="60"/>
-      <geom name="visor" type="box" pos=".1 0 0" size=".01 .05 .05" rgba="0 0 0 1"/>
+      <geom name="visor" type="box" pos=".1 0 0" size=".01 .01 .01" rgba="0 0 0 1"/>
     </body>
     <body name="box" pos="2 0 .5">
       <freejoint/>
@@ -250,17 +253,48 @@ def test_unitree_mesh_robot_renders_as_boxes():
     assert ids[16, 16] >= 0 and mj.geom_bodyid[ids[16, 16]] != 0  # the torso is in the centre
 
 
-def test_matches_opengl_depth_when_a_context_exists(scene, eye):
-    """Optional: ``mujoco.Renderer`` needs an OpenGL context, which CPU CI machines lack."""
-    try:
-        renderer = mujoco.Renderer(scene.mj, 32, 32)
-    except Exception as err:  # no display, no EGL/OSMesa: nothing to compare against
-        pytest.skip(f"no OpenGL context for mujoco.Renderer: {err}")
-    md = mujoco.MjData(scene.mj)
-    md.qpos[:3] = (2.0, 0.0, 0.5)
-    mujoco.mj_forward(scene.mj, md)
+# Runs in a subprocess: MuJoCo picks its OpenGL backend (MUJOCO_GL) once, at import.
+GL_SCRIPT = """
+import sys, numpy as np, mujoco
+mj = mujoco.MjModel.from_xml_string(sys.stdin.read())
+md = mujoco.MjData(mj)
+md.qpos[:3] = (2.0, 0.0, 0.5)
+mujoco.mj_forward(mj, md)
+renderer, out = mujoco.Renderer(mj, 32, 32), {}
+for cam in ("eye", "above"):
     renderer.enable_depth_rendering()
-    renderer.update_scene(md, camera="eye")
-    gl_depth = renderer.render()
-    box = np.asarray(eye.geom_id) == scene.gid("box")
-    np.testing.assert_allclose(gl_depth[box], np.asarray(eye.depth)[box], rtol=1e-2)
+    renderer.update_scene(md, camera=cam)
+    out[cam + "_depth"] = renderer.render().copy()
+    renderer.disable_depth_rendering()
+    renderer.enable_segmentation_rendering()
+    renderer.update_scene(md, camera=cam)
+    out[cam + "_seg"] = renderer.render()[..., 0].copy()
+    renderer.disable_segmentation_rendering()
+np.savez(sys.argv[1], **out)
+"""
+
+
+def test_matches_opengl_rendering_when_a_context_exists(scene, tmp_path):
+    """Second oracle: ``mujoco.Renderer`` (OpenGL) segmentation and depth at the same camera."""
+    out = tmp_path / "gl.npz"
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.run(
+        [sys.executable, "-c", GL_SCRIPT, str(out)],
+        input=SCENE,
+        text=True,
+        env=env,
+        capture_output=True,
+        timeout=120,
+    )
+    if proc.returncode != 0:  # no GPU/EGL/OSMesa here: nothing to compare against
+        pytest.skip(f"no OpenGL context for mujoco.Renderer: {proc.stderr.strip()[-300:]}")
+    gl = np.load(out)
+    cfg = dataclasses.replace(CFG, exclude_camera_body=False)  # OpenGL draws every body
+    for cam in ("eye", "above"):
+        frame = render_jit(scene.m, scene.d, camera_id(scene.mj, cam), cfg)
+        ids, depth = np.asarray(frame.geom_id), np.asarray(frame.depth)
+        same = ids == gl[cam + "_seg"]
+        assert same.mean() >= 0.99, cam  # rasterised silhouettes may differ by an edge pixel
+        hit = same & (ids >= 0)
+        # OpenGL depth comes from a quantised depth buffer, hence the looser tolerance.
+        np.testing.assert_allclose(depth[hit], gl[cam + "_depth"][hit], rtol=1e-2)
