@@ -12,8 +12,8 @@ See ``raycast`` for which geom types render exactly and how meshes appear (their
 """
 
 from hexjax.sim.camera.config import CameraConfig, camera_id, camera_names
+from hexjax.sim.camera.image import Frame, pixel_rays, render, to_uint8
 from hexjax.sim.camera.raycast import cast_rays, geom_rgba, select_geoms
-from hexjax.sim.camera.render import Frame, pixel_rays, render, to_uint8
 
 __all__ = [
     "CameraConfig",

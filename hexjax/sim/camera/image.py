@@ -75,45 +75,52 @@ def _unit(v: jax.Array) -> jax.Array:
     return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
-def _surface(
-    m: mjx.Model, d: mjx.Data, gid: jax.Array, point: jax.Array
-) -> tuple[jax.Array, jax.Array]:
-    """World normal ``(R, 3)`` and geom-frame position ``(R, 3)`` of each hit point.
+def _box_normal(q, half) -> list[jax.Array]:
+    """Outward normal of the box face nearest to ``q``: the axis where ``|q| / half`` is largest."""
+    r = [jnp.abs(q[i]) / jnp.maximum(half[i], 1e-9) for i in range(3)]
+    on_x = (r[0] >= r[1]) & (r[0] >= r[2])
+    on_y = ~on_x & (r[1] >= r[2])
+    on_z = ~on_x & ~on_y
+    return [jnp.where(on, jnp.sign(q[i]), 0.0) for i, on in enumerate((on_x, on_y, on_z))]
 
-    Evaluated only for the geom each ray hit, so every type's formula costs one ``(R, 3)`` pass.
+
+def _surface(
+    m: mjx.Model, d: mjx.Data, gid: Int[Array, " R"], point: Float[Array, "R 3"]
+) -> tuple[Float[Array, "R 3"], Float[Array, "R 3"]]:
+    """World normal and geom-frame position of each hit point.
+
+    Evaluated only for the geom each ray hit: one pass over rays per type, each vector component
+    its own ``(R,)`` array (see ``raycast._to_local`` for why).
     """
     g = jnp.clip(gid, 0)
     xmat = d.geom_xmat[g]  # (R, 3, 3)
-    p = ((point - d.geom_xpos[g])[..., :, None] * xmat).sum(axis=-2)  # (R, 3) in the geom frame
-    size = m.geom_size[g]  # (R, 3)
+    rel = point - d.geom_xpos[g]  # (R, 3)
+    p = [sum(rel[:, i] * xmat[:, i, j] for i in range(3)) for j in range(3)]  # 3 x (R,) local
+    size = [m.geom_size[g, k] for k in range(3)]  # 3 x (R,)
     aabb = m.geom_aabb[g]  # (R, 6)
-    gtype = jnp.asarray(m.geom_type)[g]  # (R,)
-    z_axis = jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), p.shape)
+    zero, one = jnp.zeros_like(p[0]), jnp.ones_like(p[0])
 
-    def box_normal(q, half):
-        axis = jnp.argmax(jnp.abs(q) / jnp.maximum(half, 1e-9), axis=-1)  # (R,)
-        return jax.nn.one_hot(axis, 3) * jnp.sign(jnp.take_along_axis(q, axis[:, None], -1))
-
-    radial = jnp.linalg.norm(p[:, :2], axis=-1)
-    on_cap = jnp.abs(jnp.abs(p[:, 2]) - size[:, 1]) < jnp.abs(radial - size[:, 0])
-    cylinder = jnp.where(
-        on_cap[:, None], z_axis * jnp.sign(p[:, 2:3]), p * jnp.array([1.0, 1.0, 0.0])
-    )
-    capsule = p - z_axis * jnp.clip(p[:, 2:3], -size[:, 1:2], size[:, 1:2])
+    radial = jnp.sqrt(p[0] ** 2 + p[1] ** 2)
+    on_cap = jnp.abs(jnp.abs(p[2]) - size[1]) < jnp.abs(radial - size[0])
     by_type = {
-        T.mjGEOM_PLANE: z_axis,
+        T.mjGEOM_PLANE: [zero, zero, one],
         T.mjGEOM_SPHERE: p,
-        T.mjGEOM_CAPSULE: capsule,
-        T.mjGEOM_ELLIPSOID: p / jnp.maximum(size, 1e-9) ** 2,
-        T.mjGEOM_CYLINDER: cylinder,
-        T.mjGEOM_BOX: box_normal(p, size),
-        T.mjGEOM_MESH: box_normal(p - aabb[:, :3], aabb[:, 3:]),
+        T.mjGEOM_CAPSULE: [p[0], p[1], p[2] - jnp.clip(p[2], -size[1], size[1])],
+        T.mjGEOM_ELLIPSOID: [p[i] / jnp.maximum(size[i], 1e-9) ** 2 for i in range(3)],
+        T.mjGEOM_CYLINDER: [
+            jnp.where(on_cap, 0.0, p[0]),
+            jnp.where(on_cap, 0.0, p[1]),
+            jnp.where(on_cap, jnp.sign(p[2]), 0.0),
+        ],
+        T.mjGEOM_BOX: _box_normal(p, size),
+        T.mjGEOM_MESH: _box_normal([p[i] - aabb[:, i] for i in range(3)], aabb[:, 3:].T),
     }
-    normal = z_axis
+    gtype = jnp.asarray(m.geom_type)[g]  # (R,)
+    local = [zero, zero, one]
     for geom_type, n in by_type.items():
-        normal = jnp.where((gtype == int(geom_type))[:, None], n, normal)
-    normal = _unit((xmat * _unit(normal)[:, None, :]).sum(axis=-1))  # (R, 3) in the world
-    return normal, p
+        local = [jnp.where(gtype == int(geom_type), n[i], local[i]) for i in range(3)]
+    world = jnp.stack([sum(xmat[:, i, j] * local[j] for j in range(3)) for i in range(3)], -1)
+    return _unit(world), jnp.stack(p, axis=-1)  # (R, 3), (R, 3)
 
 
 def render(m: mjx.Model, d: mjx.Data, cam_id: int, cfg: CameraConfig) -> Frame:
