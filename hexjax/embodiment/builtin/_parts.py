@@ -322,13 +322,16 @@ def add_gripper(
             contype=0,
             conaffinity=0,
         )
+        # The pad covers the inner face of the distal three quarters of the finger, tip included;
+        # a touch sensor sums the normal forces of contacts whose point lies inside it.
         pad = f"{side}_hand_pad_{i}"
+        start, end = 0.25 * grip.finger_length, grip.finger_length + grip.finger_radius
         inward = -y_sign * sign * 0.5 * grip.finger_radius
         body.add_site(
             name=pad,
             type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=(0.6 * grip.finger_length, inward, 0.0),
-            size=(0.35 * grip.finger_length, grip.finger_radius, 1.2 * grip.finger_radius),
+            pos=(0.5 * (start + end), inward, 0.0),
+            size=(0.5 * (end - start), grip.finger_radius, 1.2 * grip.finger_radius),
             rgba=SITE_RGBA,
             group=4,
         )
