@@ -85,7 +85,10 @@ def test_options_suit_mjx_and_put_model_succeeds(name):
     floor = m.geom("floor")
     assert floor.type[0] == mujoco.mjtGeom.mjGEOM_PLANE and floor.matid[0] >= 0
     assert m.nlight >= 1
-    mjx.put_model(m)
+    mx = mjx.put_model(m)
+    # Tracing a step (no compilation) catches models that MJX accepts but cannot simulate, such as
+    # touch sensors in a model without contact candidates.
+    jax.eval_shape(mjx.step, mx, mjx.make_data(mx))
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -226,7 +229,7 @@ def test_only_soles_touch_only_the_floor(name):
     pairs = {frozenset((int(a), int(b))) for a, b in zip(m.pair_geom1, m.pair_geom2, strict=True)}
     assert all(floor in pair for pair in pairs)
     soles = {m.geom(g).name for pair in pairs for g in pair if g != floor}
-    assert soles == (expected if name in LEGGED else set())
+    assert soles == (expected if name in LEGGED else {"base_bottom"})
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -249,6 +252,8 @@ def test_pd_servos_hold_the_stand_pose_for_two_seconds(name):
             f"{s}_foot_{i}" for s in ("left", "right") for i in range(4)
         }
         assert d.ncon == 8, "both feet flat: all eight sole spheres in contact"
+    else:
+        assert d.ncon == 0, "the chassis never reaches the floor"
 
 
 @pytest.mark.parametrize("name", LEGGED)

@@ -35,8 +35,10 @@ Facts shared by all three:
   search iterations, Euler damping disabled; suited to MJX.
 * Contacts: every geom has contype = conaffinity = 0. Legged robots collide only through explicit
   `<pair>`s between four sole spheres per foot (`<side>_foot_<i>`) and the `floor` plane. The
-  wheeled robot has no contacts at all: its planar base joints carry its weight, so wheels need no
-  floor contact (and wheel slip would fight the velocity servos). Tasks that manipulate objects add
+  wheeled robot's planar base joints carry its weight, so its wheels need no floor contact (and
+  wheel slip would fight the velocity servos); its only pair, chassis bottom (`base_bottom`, 4 cm
+  up) vs floor, never becomes active and exists because MJX 3.17 cannot build touch sensors for a
+  model without any contact candidate. Tasks that manipulate objects add
   their own pairs (e.g. with the finger geoms `<side>_hand_thumb` / `<side>_hand_index`); until
   then the touch sensors read zero.
 * Mass lives in the visual geoms (group 2), inertia is derived from their shapes; collision geoms

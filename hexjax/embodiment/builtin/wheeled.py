@@ -8,6 +8,10 @@ a body-frame command (forward, lateral, turn) is rotated by `base_yaw` into worl
 caller. The base carries its weight through these joints, so it needs no wheel or floor contact:
 wheels are drawn but do not collide, which keeps the model contact-free (cheap in MJX) and avoids
 wheel slip fighting the velocity servos. The wheel bottoms touch z = 0 in every pose.
+
+The one contact pair, the chassis bottom (`base_bottom`, 4 cm above the floor) against the floor,
+never becomes active since the base cannot move vertically. It is there because MJX (3.17) cannot
+build touch sensors for a model without any contact candidate.
 """
 
 from __future__ import annotations
@@ -149,12 +153,23 @@ def _add_base(spec: mujoco.MjSpec) -> mujoco.MjsBody:
         )
     for caster in _CASTERS:
         p.add_shape(base, caster, p.WHEEL_RGBA)
+    bottom = _CHASSIS.pos[2] - _CHASSIS.half[2]
+    base.add_geom(
+        name="base_bottom",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=(0.0, 0.0, bottom + 0.005),
+        size=(_CHASSIS.half[0], _CHASSIS.half[1], 0.005),
+        rgba=p.CONTACT_RGBA,
+        group=p.COLLISION_GROUP,
+        contype=0,
+        conaffinity=0,
+    )
     p.add_site(base, "base", (0.0, 0.0, 0.0))
     return base
 
 
 def build_spec() -> mujoco.MjSpec:
-    """The scene: floor, light and the robot in its `stand` keyframe (no contacts at all)."""
+    """The scene: floor, light and the robot in its `stand` keyframe."""
     spec = _scene.new_scene("hexjax_wheeled")
     base = _add_base(spec)
     column, _ = p.add_limb(spec, base, _WAIST, None, p.WAIST_RGBA)
@@ -166,5 +181,6 @@ def build_spec() -> mujoco.MjSpec:
         p.add_gripper(spec, wrist, side, _GRIPPER)
     head, _ = p.add_limb(spec, torso, _HEAD, None, p.HEAD_RGBA)
     p.add_head_camera(head, _CAMERA_POS)
+    _scene.add_floor_pairs(spec, ["base_bottom"])
     _scene.add_stand_key(spec, stand_targets(), floating_base=None, sole_geoms=())
     return spec
