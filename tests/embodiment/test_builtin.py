@@ -10,6 +10,7 @@ from mujoco import mjx
 
 from hexjax.embodiment import builtin
 from hexjax.embodiment.parts import JOINT_PARTS, MAX_PART_ACTION_DIM, MAX_PART_STATE_DIM
+from hexjax.errors import RobotModelError
 
 NAMES = ("compact", "tall", "wheeled")
 LEGGED = ("compact", "tall")
@@ -162,6 +163,25 @@ def test_sites_sensors_and_camera_exist(name):
     head_body = m.body(camera.bodyid[0]).name
     assert head_body == "head_link"
     assert m.site_bodyid[m.site("head_camera").id] == camera.bodyid[0]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_body_regions_have_distinct_colours(name):
+    m = _model(name)
+    regions = ["torso_link", "left_elbow_link", "head_link"]
+    regions += ["left_knee_link"] if name in LEGGED else ["base_link"]
+    regions += ["left_hand_thumb_link"] if name != "tall" else []
+    colours = {tuple(m.geom_rgba[m.body_geomadr[m.body(b).id]]) for b in regions}
+    assert len(colours) == len(regions)
+    assert np.all(m.geom_rgba[:, 3] > 0), "every geom is visible to a camera"
+
+
+def test_a_stand_target_outside_its_joint_range_is_refused():
+    from hexjax.embodiment.builtin import _scene
+
+    spec = builtin.BUILTINS["tall"].build_spec()
+    with pytest.raises(RobotModelError, match="left_knee_joint.*outside its range"):
+        _scene.add_stand_key(spec, {"left_knee_joint": 3.0}, "floating_base", ["left_foot_0"])
 
 
 @pytest.mark.parametrize("name", NAMES)

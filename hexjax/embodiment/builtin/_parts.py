@@ -3,8 +3,8 @@
 A limb is written once, as a table of `Link`s for the left side; `add_limb` mirrors it to the
 right (y offsets negated, roll/yaw ranges mirrored), so the two sides cannot drift apart.
 Every body's mass sits in its visual geoms and MuJoCo derives the inertia from their shapes
-(collision geoms live in group 3, which the scene excludes from the inertia computation). Only
-the sole spheres collide, and only through explicit floor pairs (see `_scene.py`).
+(collision geoms live in group 3, which the scene excludes from the inertia computation). Nothing
+collides by default (contype = conaffinity = 0); the robots list their floor pairs explicitly.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ Z: Vec3 = (0.0, 0.0, 1.0)
 
 VISUAL_GROUP = 2  # rendered, massive, never collides
 COLLISION_GROUP = 3  # collides through explicit pairs only, carries no mass
+SITE_GROUP = 4  # hidden by default in viewers
 
 # One colour per body region, so a camera image tells the regions apart.
 PELVIS_RGBA: Rgba = (0.30, 0.30, 0.34, 1.0)
@@ -237,7 +238,7 @@ def add_limb(
 
 
 def add_site(body: mujoco.MjsBody, name: str, pos: Vec3, size: float = 0.01) -> None:
-    body.add_site(name=name, pos=pos, size=(size, 0, 0), rgba=SITE_RGBA, group=4)
+    body.add_site(name=name, pos=pos, size=(size, 0, 0), rgba=SITE_RGBA, group=SITE_GROUP)
 
 
 def add_sole(body: mujoco.MjsBody, side: Side, sole: Sole) -> tuple[str, ...]:
@@ -282,7 +283,7 @@ def add_gripper(
     """Adds palm, thumb and index finger to `wrist`; returns (joint names, touch sensor names).
 
     Finger geoms are named `<side>_hand_thumb` / `<side>_hand_index` so that a task can pair them
-    with objects; without such pairs the touch sensors read zero (nothing but the soles collides).
+    with objects; without such pairs the touch sensors read zero (only the floor pairs exist).
     The `<side>_hand` site is the grasp point between the fingertips.
     """
     sign = sign_of(side)
@@ -333,7 +334,7 @@ def add_gripper(
             pos=(0.5 * (start + end), inward, 0.0),
             size=(0.5 * (end - start), grip.finger_radius, 1.2 * grip.finger_radius),
             rgba=SITE_RGBA,
-            group=4,
+            group=SITE_GROUP,
         )
         touch = f"{side}_hand_touch_{i}"
         spec.add_sensor(
@@ -366,5 +367,10 @@ def add_head_camera(body: mujoco.MjsBody, pos: Vec3, fovy: float = 80.0) -> None
     """Adds the forward-looking `head_camera` camera and site (same pose) at `pos` on `body`."""
     body.add_camera(name="head_camera", pos=pos, quat=FORWARD_CAMERA_QUAT, fovy=fovy)
     body.add_site(
-        name="head_camera", pos=pos, quat=FORWARD_CAMERA_QUAT, size=(0.01, 0, 0), rgba=SITE_RGBA
+        name="head_camera",
+        pos=pos,
+        quat=FORWARD_CAMERA_QUAT,
+        size=(0.01, 0, 0),
+        rgba=SITE_RGBA,
+        group=SITE_GROUP,
     )
