@@ -4,11 +4,12 @@
     python bench/bench_camera.py --batch 4 --iters 3     # quick CPU check
     python bench/bench_camera.py --robot g1 --json camera.json
 
-The default scene is defined here: a primitive humanoid (capsules, spheres, boxes) with a head
-camera, facing a table with objects on a checkered floor, about 30 geoms. ``--robot NAME`` renders
-a registered robot's own head camera instead (``hexjax.embodiment.registry``). Each episode gets
-its own random pose, so the batch does not render one image many times. Times cover ``render``
-plus the uint8 conversion, not physics.
+The default scene is the built-in ``compact`` humanoid (``hexjax.embodiment.builtin``) seen from
+its own head camera, facing a table with four objects and a wall on a checkered floor (55
+geoms). ``--robot primitive`` uses a capsule humanoid defined in this file instead (no robot
+package needed); a real robot (``--robot g1``, meshes as boxes) renders without props. Each
+episode gets its own random pose, so the batch does not render one image many times. Times cover
+``render`` plus the uint8 conversion, not physics.
 """
 
 from __future__ import annotations
@@ -38,13 +39,42 @@ class Args:
     height: int = 96
     shadows: bool = False
     """Also cast a shadow ray per pixel."""
-    robot: str = PRIMITIVE
-    """'primitive' (defined in this file) or a registered robot name such as 'compact' or 'g1'."""
+    robot: str = "compact"
+    """A registered robot ('compact', 'tall', 'g1', ...; built-ins get a table scene) or
+    'primitive', a capsule humanoid defined in this file that needs no robot package."""
     iters: int = 20
     """Timed calls per batch size, after one warm-up call that compiles."""
     seed: int = 0
     json: Path | None = None
     """Write the results table here as JSON."""
+
+
+def add_table_scene(spec: mujoco.MjSpec) -> None:
+    """A table with four objects in front of a robot at the origin facing +x, and a back wall.
+
+    Render-only: none of these geoms collide, so any robot model stays MJX-compatible.
+    """
+    world = spec.worldbody
+    geom = mujoco.mjtGeom
+    box, sph = geom.mjGEOM_BOX, geom.mjGEOM_SPHERE
+    off = {"contype": 0, "conaffinity": 0}
+    table = [0.75, 0.6, 0.4, 1]
+    world.add_geom(type=box, pos=[0.8, 0, 0.72], size=[0.35, 0.6, 0.03], rgba=table, **off)
+    for x, y in ((0.5, 0.5), (0.5, -0.5), (1.1, 0.5), (1.1, -0.5)):
+        world.add_geom(type=geom.mjGEOM_CYLINDER, pos=[x, y, 0.35], size=[0.03, 0.35, 0], **off)
+    props = [
+        (box, [0.7, 0.15, 0.8], [0.05, 0.05, 0.05], [1, 0, 0, 1]),
+        (sph, [0.8, -0.2, 0.79], [0.04, 0, 0], [0, 0.8, 0, 1]),
+        (geom.mjGEOM_CYLINDER, [0.9, 0.0, 0.81], [0.04, 0.06, 0], [0, 0, 1, 1]),
+        (geom.mjGEOM_ELLIPSOID, [0.65, -0.35, 0.78], [0.06, 0.03, 0.03], [1, 1, 0, 1]),
+    ]
+    for kind, pos, size, rgba in props:
+        body = world.add_body(pos=pos)
+        body.add_freejoint()
+        body.add_geom(type=kind, size=size, rgba=rgba, **off)
+    world.add_geom(
+        type=box, pos=[2.5, 0, 1.0], size=[0.05, 2.0, 1.0], rgba=[0.9, 0.9, 0.9, 1], **off
+    )
 
 
 def primitive_scene() -> tuple[mujoco.MjModel, str]:
@@ -84,41 +114,35 @@ def primitive_scene() -> tuple[mujoco.MjModel, str]:
         shin.add_joint(name=f"{side}_knee", axis=[0, 1, 0], range=[0, 2])
         shin.add_geom(type=cap, fromto=[0, 0, 0, 0, 0, -0.4], size=[0.05, 0, 0], rgba=pants)
         shin.add_geom(type=box, pos=[0.05, 0, -0.45], size=[0.1, 0.05, 0.03], rgba=pants)
-    table = [0.75, 0.6, 0.4, 1]
-    world.add_geom(type=box, pos=[0.8, 0, 0.72], size=[0.35, 0.6, 0.03], rgba=table)
-    for x, y in ((0.5, 0.5), (0.5, -0.5), (1.1, 0.5), (1.1, -0.5)):
-        world.add_geom(type=geom.mjGEOM_CYLINDER, pos=[x, y, 0.35], size=[0.03, 0.35, 0])
-    props = [
-        (box, [0.7, 0.15, 0.8], [0.05, 0.05, 0.05], [1, 0, 0, 1]),
-        (sph, [0.8, -0.2, 0.79], [0.04, 0, 0], [0, 0.8, 0, 1]),
-        (geom.mjGEOM_CYLINDER, [0.9, 0.0, 0.81], [0.04, 0.06, 0], [0, 0, 1, 1]),
-        (geom.mjGEOM_ELLIPSOID, [0.65, -0.35, 0.78], [0.06, 0.03, 0.03], [1, 1, 0, 1]),
-    ]
-    for kind, pos, size, rgba in props:
-        body = world.add_body(pos=pos)
-        body.add_freejoint()
-        body.add_geom(type=kind, size=size, rgba=rgba)
-    world.add_geom(type=box, pos=[2.5, 0, 1.0], size=[0.05, 2.0, 1.0], rgba=[0.9, 0.9, 0.9, 1])
+    add_table_scene(spec)
     return spec.compile(), "head"
 
 
 def load_scene(robot: str) -> tuple[mujoco.MjModel, str]:
+    """The compiled scene and the name of its head camera."""
     if robot == PRIMITIVE:
         return primitive_scene()
-    from hexjax.embodiment import registry  # only when asked: the bench runs without robots
+    # Imported only here: the primitive scene runs without the robot packages.
+    from hexjax.embodiment import registry
+    from hexjax.embodiment.builtin import BUILTINS
 
     body = registry.load(robot)
-    return body.mj_model, body.camera
+    if robot not in BUILTINS:  # a converted real robot: its model as compiled, no props
+        return body.mj_model, body.camera
+    spec = BUILTINS[robot].build_spec()
+    add_table_scene(spec)
+    return spec.compile(), body.camera
 
 
 def random_poses(mj: mujoco.MjModel, m: mjx.Model, batch: int, seed: int) -> mjx.Data:
-    """``batch`` forward-kinematics states with joints jittered around ``qpos0``."""
+    """``batch`` forward-kinematics states with joints jittered around the first keyframe."""
     key = jax.random.PRNGKey(seed)
-    noise = 0.3 * jax.random.normal(key, (batch, mj.nq))  # (B, nq)
+    noise = 0.2 * jax.random.normal(key, (batch, mj.nq))  # (B, nq)
     free = np.zeros(mj.nq, bool)  # keep free-joint positions and quaternions where they are
     for j in np.flatnonzero(mj.jnt_type == mujoco.mjtJoint.mjJNT_FREE):
         free[mj.jnt_qposadr[j] : mj.jnt_qposadr[j] + 7] = True
-    qpos = jnp.asarray(mj.qpos0) + jnp.where(free, 0.0, noise)  # (B, nq)
+    home = mj.key_qpos[0] if mj.nkey else mj.qpos0
+    qpos = jnp.asarray(home) + jnp.where(free, 0.0, noise)  # (B, nq)
     d0 = mjx.make_data(m)
     return jax.jit(jax.vmap(lambda q: mjx.forward(m, d0.replace(qpos=q))))(qpos)
 
