@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import tempfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,7 +87,9 @@ class EpisodeWriter:
                 "(png is lossless and the default; jpeg is smaller but not exact)"
             )
         if compression not in _COMPRESSION:
-            raise InvalidEpisodeError(f"compression {compression!r}: use one of {list(_COMPRESSION)}")
+            raise InvalidEpisodeError(
+                f"compression {compression!r}: use one of {list(_COMPRESSION)}"
+            )
         _refuse_overwrite(self.path, overwrite)
         self._labels = dict(
             embodiment=embodiment, task=task, instruction=instruction, fps=fps, meta=meta or {}
@@ -98,9 +101,17 @@ class EpisodeWriter:
         self._has_depth: bool | None = None
         self._channels: dict[str, int] = {}
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.partial")
-        self._file = open(self._tmp, "wb")  # closed by close() or abort()
-        self._mcap = Writer(self._file, compression=_COMPRESSION[compression], enable_data_crcs=True)
+        # Hidden (dot) name in the target folder: same file system for the final rename, and
+        # skipped by Dataset folder scans if a crash leaves it behind.
+        fd, tmp = tempfile.mkstemp(
+            dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".partial"
+        )
+        self._tmp = Path(tmp)
+        self._file = os.fdopen(fd, "wb")  # closed by close() or abort()
+        self._done = False
+        self._mcap = Writer(
+            self._file, compression=_COMPRESSION[compression], enable_data_crcs=True
+        )
         self._mcap.start(profile="", library="hexjax.data")
 
     def __enter__(self) -> EpisodeWriter:
@@ -154,6 +165,8 @@ class EpisodeWriter:
             self._write_step(episode, t)
 
     def _write_step(self, ep: Episode, t: int) -> None:
+        if self._file.closed:
+            raise DataError(f"{self.path}: the episode writer is already closed")
         step = self._length
         if self._image_size is None:
             self._image_size, self._has_depth = ep.image_size, ep.depth is not None
@@ -199,8 +212,10 @@ class EpisodeWriter:
 
     def close(self) -> Path:
         """Finish the file and move it to ``path``; returns ``path``."""
-        if self._file.closed:
+        if self._done:
             return self.path
+        if self._file.closed:
+            raise DataError(f"{self.path}: the episode was aborted; nothing to close")
         if self._length == 0:
             self.abort()
             raise InvalidEpisodeError(f"{self.path}: no steps were added; nothing written")
@@ -229,8 +244,13 @@ class EpisodeWriter:
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
-        _refuse_overwrite(self.path, self._overwrite)  # it may have appeared meanwhile
+        if self.path.exists() and not self._overwrite:  # it appeared while recording
+            raise DataError(
+                f"{self.path} appeared while recording; the episode is kept in {self._tmp}"
+            )
+        os.chmod(self._tmp, 0o644)  # mkstemp creates 0600; episodes are meant to be shared
         os.replace(self._tmp, self.path)
+        self._done = True
         return self.path
 
     def abort(self) -> None:
