@@ -180,7 +180,7 @@ class EpisodeWriter:
             raise InvalidEpisodeError(
                 f"step {step}: depth given on some steps only; record it on all steps or none"
             )
-        for name in ("state", "action") + (("depth",) if self._has_depth else ()):
+        for name in ("state", "action"):  # JSON numbers; depth is raw bytes and may hold inf
             if not np.isfinite(getattr(ep, name)[t]).all():
                 raise InvalidEpisodeError(
                     f"step {step}: `{name}` holds NaN or infinity; demonstrations must be finite "

@@ -48,6 +48,8 @@ def test_round_trip_is_bit_exact(tmp_path, make_episode, depth):
     special = np.array([-0.0, 1e-45, 3.4028235e38, -1.1754944e-38, 0.1], np.float32)
     ep.state[0, 0, :5] = special
     ep.action[1, 0, :5] = special
+    if depth:  # raw float32 bytes: even non-finite sensor values survive
+        ep.depth[0, 0, :3] = [np.inf, -np.inf, np.nan]
     back = read_episode(write_episode(tmp_path / "ep.mcap", ep))
     assert_bit_equal(ep, back)
     assert np.signbit(back.state[0, 0, 0])

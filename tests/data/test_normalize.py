@@ -110,3 +110,18 @@ def test_dataset_computes_saves_and_reuses_the_statistics(tmp_path, make_episode
     np.testing.assert_allclose(back[inside], raw.actions[inside], rtol=1e-5, atol=1e-4)
     with pytest.raises(DataError, match="expected \\('beta', 'alpha'\\)"):
         Dataset(tmp_path, config, embodiments=("beta", "alpha"))
+
+
+def test_stale_statistics_are_reported(tmp_path, make_episode):
+    write_episode(tmp_path / "a.mcap", make_episode(5))
+    config = DatasetConfig(batch_size=2, chunk_len=3, horizon=2)
+    Dataset(tmp_path, config)
+    write_episode(tmp_path / "b.mcap", make_episode(5))
+    with pytest.warns(UserWarning, match="norm_stats.json was computed over other episode files"):
+        Dataset(tmp_path, config)
+    write_episode(tmp_path / "c.mcap", make_episode(5, embodiment="beta"))
+    with (
+        pytest.raises(DataError, match="no entry for embodiments \\['beta'\\]"),
+        pytest.warns(UserWarning),
+    ):
+        Dataset(tmp_path, config)
