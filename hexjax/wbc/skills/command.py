@@ -1,0 +1,415 @@
+"""One command interface for every whole-body skill, and the env base that consumes it.
+
+A :class:`Command` is what the high-level policy (or a user) sends the whole-body controller:
+a mode (stand, walk, kneel), a base velocity ``(vx, vy, yaw_rate)`` in the heading frame, a torso
+height, and absolute joint targets for the upper body (both arms and the waist, in the order of
+:func:`upper_joint_names`). Every skill env takes the same struct, so the controller can hand one
+command to whichever skill is active.
+
+:class:`SkillEnv` is the base of the skill envs. It keeps the skill's carry (:class:`SkillCarry`:
+the command, the reference phase and clip, the upper-body target schedule) inside the base env's
+``EnvInfo`` and adds what every skill shares:
+
+* upper-body targets are resampled every few seconds during training (uniform inside the joint
+  limits, scaled towards the stand pose) and blended smoothly (smoothstep) between samples;
+* the upper-body entries of the policy's action are *residuals around the commanded targets*: the
+  env composes them into absolute targets (normalised to the actuator's control range) before the
+  base env's latency queue, so the arms follow the command from the first step of training and the
+  policy's job is to keep balance while they move;
+* brax's ``AutoResetWrapper`` restores physics but not ``info``; when an episode ends, the skill
+  carry is restored to the episode's first carry, so phase and command match the restored pose.
+
+Shape letters: ``A`` actions, ``U`` upper-body joints, ``M`` modes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import State
+from flax import struct
+from jaxtyping import Array, Float, Int
+from mujoco import mjx
+
+from hexjax.embodiment.robot import Embodiment
+from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv
+
+MODES: tuple[str, ...] = ("stand", "walk", "kneel")
+STAND, WALK, KNEEL = range(len(MODES))
+UPPER_PARTS: tuple[str, ...] = ("left_arm", "right_arm", "waist")
+
+
+def mode_index(name: str) -> int:
+    if name not in MODES:
+        raise UnknownNameError("mode", name, MODES)
+    return MODES.index(name)
+
+
+def upper_joint_names(emb: Embodiment) -> tuple[str, ...]:
+    """Joints the command drives directly: both arms, then the waist (canonical part order)."""
+    return tuple(j for part in UPPER_PARTS for j in emb.parts[part])
+
+
+@struct.dataclass
+class Command:
+    """What the whole-body controller is asked to do. Any leading batch shape is allowed."""
+
+    mode: Int[Array, ""]  # index into MODES
+    velocity: Float[Array, " 3"]  # (vx, vy, yaw_rate) in the heading frame, m/s and rad/s
+    height: Float[Array, ""]  # torso height target (m)
+    upper: Float[Array, " U"]  # absolute joint targets of upper_joint_names(emb) (rad)
+
+
+def make_command(
+    emb: Embodiment,
+    mode: str = "stand",
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    height: float | None = None,
+    upper: Mapping[str, np.ndarray] | np.ndarray | None = None,
+) -> Command:
+    """A command from names: ``upper`` is a joint vector, or ``{part: targets}`` per canonical part.
+
+    Parts left out of the mapping keep the stand pose; ``height`` defaults to the stand height.
+    """
+    stand_upper = emb.default_qpos[emb.qpos_adr(upper_joint_names(emb))]
+    if upper is None:
+        upper_vec = stand_upper
+    elif isinstance(upper, Mapping):
+        unknown = set(upper) - set(UPPER_PARTS)
+        if unknown:
+            raise UnknownNameError("upper-body part", sorted(unknown)[0], UPPER_PARTS)
+        pieces, start = [], 0
+        for part in UPPER_PARTS:
+            n = len(emb.parts[part])
+            value = np.asarray(upper.get(part, stand_upper[start : start + n]), np.float32)
+            if value.shape != (n,):
+                raise ConfigError(f"upper[{part!r}] needs shape ({n},), got {value.shape}")
+            pieces.append(value)
+            start += n
+        upper_vec = np.concatenate(pieces)
+    else:
+        upper_vec = np.asarray(upper, np.float32)
+        if upper_vec.shape != stand_upper.shape:
+            raise ConfigError(
+                f"upper needs one target per joint of {upper_joint_names(emb)}, "
+                f"shape {stand_upper.shape}, got {upper_vec.shape}"
+            )
+    if height is None:
+        data = mujoco.MjData(emb.mj_model)
+        data.qpos[:] = emb.default_qpos
+        mujoco.mj_kinematics(emb.mj_model, data)
+        height = float(data.site_xpos[emb.site_id("torso"), 2])
+    return Command(
+        mode=jnp.asarray(mode_index(mode), jnp.int32),
+        velocity=jnp.asarray(velocity, jnp.float32),
+        height=jnp.asarray(height, jnp.float32),
+        upper=jnp.asarray(upper_vec, jnp.float32),
+    )
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    """How skill envs sample commands during training."""
+
+    interval_s: tuple[float, float] = (4.0, 8.0)  # base command (velocity / posture) resampling
+    upper_interval_s: tuple[float, float] = (2.0, 4.0)  # upper-body target resampling
+    upper_fraction: float = 0.5  # targets = stand + f * (U(limits) - stand); 0 holds the stand pose
+    upper_hold_prob: float = 0.25  # chance that a new upper-body target is the stand pose
+    upper_residual_scale: float = 0.25  # rad of upper-body target offset per unit action
+    height_offset: tuple[float, float] = (0.0, 0.0)  # commanded torso height - reference (m)
+
+    def __post_init__(self):
+        for name in ("interval_s", "upper_interval_s"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ConfigError(f"CommandConfig.{name} must satisfy 0 < low <= high")
+        if not 0.0 <= self.upper_fraction <= 1.0:
+            raise ConfigError(f"CommandConfig.upper_fraction must be in [0, 1], got {self}")
+        if self.upper_residual_scale < 0:
+            raise ConfigError("CommandConfig.upper_residual_scale must be >= 0")
+
+
+@struct.dataclass
+class SkillCarry:
+    """The per-episode state of a skill, besides the base env's ``EnvInfo``."""
+
+    command: Command
+    t: jax.Array  # () int, control steps since the episode started
+    phase: jax.Array  # () reference phase in [0, 1)
+    clip: jax.Array  # () int, reference clip index
+    command_next: jax.Array  # () int, step of the next base-command resample
+    upper_from: jax.Array  # (U,) upper-body target the blend starts from
+    upper_to: jax.Array  # (U,) upper-body target the blend ends at
+    upper_start: jax.Array  # () int, step the blend started
+    upper_next: jax.Array  # () int, step the blend ends (and a new target is drawn)
+    prev_action: jax.Array  # (A,) the action applied one step before the last one
+
+
+@struct.dataclass
+class SkillInfo(EnvInfo):
+    """``EnvInfo`` plus the skill carry and its copy from the episode's first step."""
+
+    skill: SkillCarry
+    first: SkillCarry
+
+
+def quat_to_mat(quat: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
+    """Rotation matrix of a unit quaternion (w, x, y, z), MuJoCo's convention."""
+    w, x, y, z = (quat[..., i] for i in range(4))
+    rows = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def heading_mat(quat: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
+    """The yaw-only rotation of a body frame: the heading frame that tracking errors use."""
+    rot = quat_to_mat(quat)
+    yaw = jnp.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+    c, s, zero, one = jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw), jnp.ones_like(yaw)
+    return jnp.stack(
+        [
+            jnp.stack([c, -s, zero], -1),
+            jnp.stack([s, c, zero], -1),
+            jnp.stack([zero, zero, one], -1),
+        ],
+        axis=-2,
+    )
+
+
+def smoothstep(s: jax.Array) -> jax.Array:
+    s = jnp.clip(s, 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+class SkillEnv(HumanoidEnv):
+    """A ``HumanoidEnv`` that takes a :class:`Command`. Subclasses are the skills."""
+
+    def __init__(
+        self, embodiment: Embodiment, env: EnvConfig, command: CommandConfig, mode: int = STAND
+    ):
+        if not (embodiment.floating_base and embodiment.legged):
+            raise ConfigError(
+                f"{type(self).__name__} needs a legged, floating-base robot; {embodiment.name} "
+                "is not one (pick a legged robot, e.g. compact or g1)"
+            )
+        super().__init__(embodiment, env)
+        self.mode = mode  # the command mode this skill serves
+        self.command_config = command
+        m = embodiment.mj_model
+        self.upper_names = upper_joint_names(embodiment)
+        self._upper_qadr = jnp.asarray(embodiment.qpos_adr(self.upper_names))
+        self._upper_dadr = jnp.asarray(embodiment.dof_adr(self.upper_names))
+        self._upper_act = jnp.asarray(embodiment.actuator_ids(self.upper_names))
+        self._stand_upper = self._default_qpos[self._upper_qadr]
+        self._upper_lo = self._ctrl_lo[self._upper_act]
+        self._upper_hi = self._ctrl_hi[self._upper_act]
+        free = int(np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)[0])
+        self.root_qadr = int(m.jnt_qposadr[free])
+        self.root_dadr = int(m.jnt_dofadr[free])
+        self.root_body = int(m.jnt_bodyid[free])
+        self.stand_height = self._stand_height
+
+    # --- commands ------------------------------------------------------------------------------
+    @property
+    def upper_size(self) -> int:
+        return len(self.upper_names)
+
+    def stand_command(self) -> Command:
+        return Command(
+            mode=jnp.asarray(self.mode, jnp.int32),
+            velocity=jnp.zeros(3),
+            height=jnp.asarray(self.stand_height, jnp.float32),
+            upper=self._stand_upper,
+        )
+
+    def _sample_upper(self, key: jax.Array) -> Float[Array, " U"]:
+        key_u, key_hold = jax.random.split(key)
+        uniform = jax.random.uniform(key_u, (self.upper_size,))
+        anywhere = self._upper_lo + uniform * (self._upper_hi - self._upper_lo)
+        target = self._stand_upper + self.command_config.upper_fraction * (
+            anywhere - self._stand_upper
+        )
+        hold = jax.random.uniform(key_hold) < self.command_config.upper_hold_prob
+        return jnp.where(hold, self._stand_upper, target)
+
+    def _steps(self, key: jax.Array, interval_s: tuple[float, float]) -> jax.Array:
+        lo, hi = interval_s
+        return jnp.maximum((jax.random.uniform(key, (), minval=lo, maxval=hi) / self.dt), 1).astype(
+            jnp.int32
+        )
+
+    def _sample_command(self, key: jax.Array, carry: SkillCarry) -> tuple[Command, jax.Array]:
+        """A new base command and its reference clip (hook; the stand skill keeps zero velocity)."""
+        return carry.command, carry.clip
+
+    def _initial_carry(self, key: jax.Array) -> SkillCarry:
+        key_cmd, key_next, key_upper, key_unext = jax.random.split(key, 4)
+        zero_i = jnp.zeros((), jnp.int32)
+        blank = SkillCarry(
+            command=self.stand_command(),
+            t=zero_i,
+            phase=jnp.zeros(()),
+            clip=zero_i,
+            command_next=self._steps(key_next, self.command_config.interval_s),
+            upper_from=self._stand_upper,
+            upper_to=self._sample_upper(key_upper),
+            upper_start=zero_i,
+            upper_next=self._steps(key_unext, self.command_config.upper_interval_s),
+            prev_action=jnp.zeros(self.action_size),
+        )
+        command, clip = self._sample_command(key_cmd, blank)
+        return blank.replace(command=command, clip=clip)
+
+    def advance(self, carry: SkillCarry, key: jax.Array, sample: bool = True) -> SkillCarry:
+        """One control step of the carry: time, phase, and (if ``sample``) the command schedule.
+
+        With ``sample=False`` the command is left as given (the controller sets it from outside).
+        """
+        t = carry.t + 1
+        carry = carry.replace(t=t, phase=self._advance_phase(carry))
+        if not sample:
+            return carry
+        key_cmd, key_next, key_upper, key_unext = jax.random.split(key, 4)
+        new_command, new_clip = self._sample_command(key_cmd, carry)
+        resample = t >= carry.command_next
+        command = jax.tree.map(lambda a, b: jnp.where(resample, a, b), new_command, carry.command)
+        clip = jnp.where(resample, new_clip, carry.clip)
+        command_next = jnp.where(
+            resample, t + self._steps(key_next, self.command_config.interval_s), carry.command_next
+        )
+        # Upper-body targets: when a blend ends, the next one starts from where it ended.
+        renew = t >= carry.upper_next
+        upper_from = jnp.where(renew, carry.upper_to, carry.upper_from)
+        upper_to = jnp.where(renew, self._sample_upper(key_upper), carry.upper_to)
+        upper_start = jnp.where(renew, t, carry.upper_start)
+        upper_next = jnp.where(
+            renew,
+            t + self._steps(key_unext, self.command_config.upper_interval_s),
+            carry.upper_next,
+        )
+        s = smoothstep((t - upper_start) / jnp.maximum(upper_next - upper_start, 1))
+        upper = upper_from + s * (upper_to - upper_from)  # (U,)
+        return carry.replace(
+            command=command.replace(upper=upper),
+            clip=clip,
+            command_next=command_next,
+            upper_from=upper_from,
+            upper_to=upper_to,
+            upper_start=upper_start,
+            upper_next=upper_next,
+        )
+
+    def _advance_phase(self, carry: SkillCarry) -> jax.Array:
+        return carry.phase
+
+    def command_obs(self, command: Command) -> Float[Array, " C"]:
+        """Mode one-hot (M), velocity (3), height - stand height (1), upper targets - stand (U)."""
+        return jnp.concatenate(
+            [
+                jax.nn.one_hot(command.mode, len(MODES)),
+                command.velocity,
+                (command.height - self.stand_height)[None],
+                command.upper - self._stand_upper,
+            ]
+        )
+
+    @property
+    def command_obs_size(self) -> int:
+        return len(MODES) + 3 + 1 + self.upper_size
+
+    # --- actions -------------------------------------------------------------------------------
+    def compose_action(self, action: Float[Array, " A"], carry: SkillCarry) -> Float[Array, " A"]:
+        """Policy action -> env action: upper-body entries become normalised absolute targets."""
+        action = jnp.clip(action, -1.0, 1.0)
+        target = (
+            carry.command.upper + self.command_config.upper_residual_scale * action[self._upper_act]
+        )
+        span = self._upper_hi - self._upper_lo
+        normalised = jnp.clip(2.0 * (target - self._upper_lo) / span - 1.0, -1.0, 1.0)
+        return action.at[self._upper_act].set(normalised)
+
+    def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
+        ctrl = super()._ctrl(action)
+        upper = self._upper_lo + 0.5 * (action[self._upper_act] + 1.0) * (
+            self._upper_hi - self._upper_lo
+        )
+        return ctrl.at[self._upper_act].set(upper)
+
+    # --- brax Env interface --------------------------------------------------------------------
+    def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
+        """(qpos, qvel) to start from (hook): the stand pose with joint noise."""
+        noise = jax.random.uniform(key, self._noise_adr.shape, minval=-1.0, maxval=1.0)
+        qpos = self._default_qpos.at[self._noise_adr].add(noise * self.config.reset_noise)
+        return qpos, jnp.zeros(self.embodiment.mj_model.nv)
+
+    def _post_step(self, state: State) -> State:
+        """Hook after each step (after the auto-reset restore of the carry)."""
+        return state
+
+    def reset(self, rng: jax.Array) -> State:
+        key_carry, key_state, key_latency, key_push, key_next = jax.random.split(rng, 5)
+        del rng
+        carry = self._initial_carry(key_carry)
+        qpos, qvel = self._initial_state(key_state, carry)
+        data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel, ctrl=self._default_ctrl)
+        data = mjx.forward(self.sys, data)
+        zeros = jnp.zeros(self.action_size)
+        info = SkillInfo(
+            rng=key_next,
+            step=jnp.zeros((), jnp.int32),
+            last_action=zeros,
+            action_queue=jnp.zeros((self.config.max_latency_steps + 1, self.action_size)),
+            latency=jax.random.randint(key_latency, (), 0, self.config.max_latency_steps + 1),
+            next_push=self._draw_push_step(key_push, jnp.zeros((), jnp.int32)),
+            nonfinite=jnp.zeros((), bool),
+            skill=carry,
+            first=carry,
+        )
+        state = State(
+            pipeline_state=data,
+            obs=self._observation(data, info),
+            reward=jnp.zeros(()),
+            done=jnp.zeros(()),
+            metrics={f"reward/{k}": jnp.zeros(()) for k in self._reward_names()},
+            info={"env": info},
+        )
+        return self._post_step(state)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        info: SkillInfo = state.info["env"]
+        applied = self.compose_action(action, info.skill)
+        key_skill, key_env = jax.random.split(info.rng)
+        skill = self.advance(info.skill, key_skill).replace(prev_action=info.last_action)
+        info = info.replace(rng=key_env, skill=skill)
+        state = super().step(state.replace(info={**state.info, "env": info}), applied)
+        info = state.info["env"]
+        done = state.done > 0
+        # brax's auto-reset restores the first physics state; restore the matching carry.
+        skill = jax.tree.map(lambda a, b: jnp.where(done, a, b), info.first, info.skill)
+        return self._post_step(state.replace(info={**state.info, "env": info.replace(skill=skill)}))
+
+
+__all__ = [
+    "KNEEL",
+    "MODES",
+    "STAND",
+    "UPPER_PARTS",
+    "WALK",
+    "Command",
+    "CommandConfig",
+    "SkillCarry",
+    "SkillEnv",
+    "SkillInfo",
+    "make_command",
+    "mode_index",
+    "upper_joint_names",
+]

@@ -1,0 +1,339 @@
+"""DeepMimic-style tracking skills: stand and walk follow a reference from a motion library.
+
+The policy sees the reference phase (``sin``/``cos``) and the command; the reward compares the
+robot with the reference clip the command selects (the library's nearest grid point) at the
+current phase:
+
+* DeepMimic terms (paper weights and kernel scales, :class:`hexjax.wbc.rewards.RewardConfig`):
+  joint positions and velocities, foot positions and the centre of mass. Positions are relative to
+  the root in its heading frame, so a walking robot that drifts sideways from the reference is
+  judged on its posture, and the clip's own position in the world does not matter.
+* Command velocity tracking (``vx, vy, yaw_rate`` in the heading frame): the reference only exists
+  at the library's grid points, and this term makes the policy move at commanded speeds between
+  them.
+* Upper-body tracking of the commanded arm and waist targets. These joints follow the command,
+  not the reference, so the pose, velocity and end-effector terms leave them (and the hands, which
+  they carry) out.
+* Regularisers that make the policy deployable: action rate, torque, joint limits, foot slip,
+  orientation (weights in the config).
+
+Episodes start from a random phase of the reference with its velocities (reference-state
+initialisation) and end early on a fall or when the tracking error grows past a bound.
+
+Shape letters: ``K`` clips, ``T`` frames, ``E`` tracked end effectors (feet), ``J`` tracked joints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from jaxtyping import Array, Float, Int
+from mujoco import mjx
+
+from hexjax.embodiment.robot import Embodiment
+from hexjax.errors import ConfigError
+from hexjax.sim.env import EnvConfig, PushConfig
+from hexjax.wbc import rewards
+from hexjax.wbc.skills.command import (
+    WALK,
+    Command,
+    CommandConfig,
+    SkillCarry,
+    SkillEnv,
+    SkillInfo,
+    heading_mat,
+    quat_to_mat,
+)
+
+TRACKED_SITES: tuple[str, ...] = ("left_foot", "right_foot")
+TRACKING_TERMS: tuple[str, ...] = (
+    "pose",
+    "velocity",
+    "end_effector",
+    "com",
+    "command_velocity",
+    "upper_body",
+    "action_rate",
+    "torque",
+    "joint_limit",
+    "feet_slip",
+    "orientation",
+    "base_height",
+)
+
+# The paper's DeepMimic weights and scales (RewardConfig's defaults), plus command tracking and
+# the regularisers a deployable policy needs.
+TRACKING_REWARD = rewards.RewardConfig(
+    command_velocity=0.5,
+    upper_body=0.2,
+    action_rate=-0.01,
+    torque=-1e-5,
+    joint_limit=-1.0,
+    feet_slip=-0.1,
+    orientation=-1.0,
+    base_height=0.0,
+)
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    env: EnvConfig = EnvConfig(max_latency_steps=1, push=PushConfig(enabled=True))
+    command: CommandConfig = CommandConfig()
+    reward: rewards.RewardConfig = TRACKING_REWARD
+    max_pose_error: float = 3.0  # sum of squared tracked-joint errors (rad^2) ending an episode
+    max_ee_error: float = 0.3  # mean foot position error (m) ending an episode
+    stand_start_prob: float = (
+        0.1  # episodes starting in the stand keyframe instead of the reference
+    )
+    observe_base_velocity: bool = True  # heading-frame base velocity in the obs (a state estimate)
+    contact_height: float = 0.02  # a foot site below this height (m) counts as in contact
+
+    def __post_init__(self):
+        if self.max_pose_error <= 0 or self.max_ee_error <= 0:
+            raise ConfigError("TrackingConfig.max_pose_error and max_ee_error must be > 0")
+        if not 0.0 <= self.stand_start_prob <= 1.0:
+            raise ConfigError("TrackingConfig.stand_start_prob must be in [0, 1]")
+
+
+@struct.dataclass
+class Reference:
+    """A motion library as the env uses it: jnp arrays, positions in the root heading frame."""
+
+    qpos: Float[Array, "K T nq"]
+    qvel: Float[Array, "K T nv"]
+    ee: Float[Array, "K T E 3"]  # tracked sites relative to the root, heading frame
+    com: Float[Array, "K T 3"]  # centre of mass relative to the root, heading frame
+    commands: Float[Array, "K 3"]
+    period: Float[Array, " K"]  # clip duration (s)
+    cyclic: bool = struct.field(pytree_node=False)
+
+
+def root_relative(
+    points: Float[Array, "... N 3"],
+    root_pos: Float[Array, "... 3"],
+    root_quat: Float[Array, "... 4"],
+) -> Float[Array, "... N 3"]:
+    """World points -> the root's heading frame, origin at the root."""
+    rot = heading_mat(root_quat)  # (..., 3, 3)
+    return jnp.einsum("...ji,...nj->...ni", rot, points - root_pos[..., None, :])
+
+
+def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
+    """Stack a ``MotionLibrary`` into a :class:`Reference` (site names resolved, never ids)."""
+    names = list(library.site_names)
+    missing = [s for s in TRACKED_SITES if s not in names]
+    if missing:
+        raise ConfigError(f"the motion library lacks sites {missing}; it has {names}")
+    qpos = jnp.asarray(library.qpos, jnp.float32)  # (K, T, nq)
+    if qpos.ndim != 3 or qpos.shape[-1] != emb.mj_model.nq:
+        raise ConfigError(
+            f"library qpos must be (K, T, nq={emb.mj_model.nq}) for {emb.name}, got {qpos.shape}"
+        )
+    site_pos = jnp.asarray(library.site_pos, jnp.float32)[
+        :, :, [names.index(s) for s in TRACKED_SITES]
+    ]
+    root_pos = qpos[..., root_qadr : root_qadr + 3]  # (K, T, 3)
+    root_quat = qpos[..., root_qadr + 3 : root_qadr + 7]  # (K, T, 4)
+    com = jnp.asarray(library.com, jnp.float32)[..., None, :]  # (K, T, 1, 3)
+    cyclic = bool(np.all(np.asarray(library.cyclic)))
+    return Reference(
+        qpos=qpos,
+        qvel=jnp.asarray(library.qvel, jnp.float32),
+        ee=root_relative(site_pos, root_pos, root_quat),
+        com=root_relative(com, root_pos, root_quat)[..., 0, :],
+        commands=jnp.asarray(library.commands, jnp.float32).reshape(qpos.shape[0], 3),
+        period=jnp.full((qpos.shape[0],), qpos.shape[1] * float(library.dt), jnp.float32),
+        cyclic=cyclic,
+    )
+
+
+def select_clip(commands: Float[Array, "K 3"], command: Float[Array, " 3"]) -> Int[Array, ""]:
+    """The clip whose command is nearest (Euclidean in (vx, vy, yaw_rate)) to ``command``."""
+    return jnp.argmin(jnp.sum(jnp.square(commands - command), axis=-1))
+
+
+def frame_index(ref: Reference, phase: jax.Array) -> jax.Array:
+    frames = ref.qpos.shape[1]
+    return jnp.clip(jnp.floor(phase * frames).astype(jnp.int32), 0, frames - 1)
+
+
+class TrackingEnv(SkillEnv):
+    """Stand or walk by tracking clips of a ``MotionLibrary`` (one env class, two skills)."""
+
+    def __init__(
+        self, embodiment: Embodiment, library, config: TrackingConfig = TrackingConfig(), mode=WALK
+    ):
+        super().__init__(embodiment, config.env, config.command, mode)
+        self.tracking = config
+        self.ref = make_reference(library, embodiment, self.root_qadr)
+        tracked = tuple(j for j in embodiment.joint_names if j not in set(self.upper_names))
+        self.tracked_joints = tracked
+        self._track_qadr = jnp.asarray(embodiment.qpos_adr(tracked))
+        self._track_dadr = jnp.asarray(embodiment.dof_adr(tracked))
+        self._sites = jnp.asarray([embodiment.site_id(s) for s in TRACKED_SITES])
+        self._imu = embodiment.site_id("imu")
+        joints = embodiment.joint_names
+        self._act_qadr = jnp.asarray(embodiment.qpos_adr(joints))
+        act = embodiment.actuator_ids(joints)
+        self._act_lo, self._act_hi = self._ctrl_lo[act], self._ctrl_hi[act]
+        self._cmd_lo = jnp.min(self.ref.commands, axis=0)
+        self._cmd_hi = jnp.max(self.ref.commands, axis=0)
+
+    # --- commands, phase, initial state --------------------------------------------------------
+    def _sample_command(self, key: jax.Array, carry: SkillCarry) -> tuple[Command, jax.Array]:
+        key_v, key_h = jax.random.split(key)
+        velocity = jax.random.uniform(key_v, (3,), minval=self._cmd_lo, maxval=self._cmd_hi)
+        lo, hi = self.command_config.height_offset
+        height = self.stand_height + jax.random.uniform(key_h, (), minval=lo, maxval=hi)
+        command = carry.command.replace(velocity=velocity, height=height)
+        return command, select_clip(self.ref.commands, velocity)
+
+    def _advance_phase(self, carry: SkillCarry) -> jax.Array:
+        phase = carry.phase + self.dt / self.ref.period[carry.clip]
+        return jnp.mod(phase, 1.0) if self.ref.cyclic else jnp.minimum(phase, 1.0 - 1e-6)
+
+    def _initial_carry(self, key: jax.Array) -> SkillCarry:
+        key_carry, key_phase = jax.random.split(key)
+        carry = super()._initial_carry(key_carry)
+        return carry.replace(phase=jax.random.uniform(key_phase, ()))
+
+    def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
+        """Reference-state initialisation: the clip's pose and velocities at the carry's phase."""
+        key_stand, key_noise = jax.random.split(key)
+        k = frame_index(self.ref, carry.phase)
+        qpos = self.ref.qpos[carry.clip, k]
+        qpos = qpos.at[self.root_qadr : self.root_qadr + 2].set(0.0)  # start over the origin
+        qpos = qpos.at[self._upper_qadr].set(carry.command.upper)  # arms follow the command
+        qvel = self.ref.qvel[carry.clip, k].at[self._upper_dadr].set(0.0)
+        stand_qpos, stand_qvel = super()._initial_state(key_noise, carry)
+        from_stand = jax.random.uniform(key_stand) < self.tracking.stand_start_prob
+        noise = stand_qpos - self._default_qpos
+        return (
+            jnp.where(from_stand, stand_qpos, qpos + noise),
+            jnp.where(from_stand, stand_qvel, qvel),
+        )
+
+    # --- what the robot does vs the reference --------------------------------------------------
+    def base_velocity(self, data) -> Float[Array, " 3"]:
+        """(vx, vy, yaw_rate): root linear velocity in the heading frame, world yaw rate."""
+        quat = data.qpos[self.root_qadr + 3 : self.root_qadr + 7]
+        lin = heading_mat(quat).T @ data.qvel[self.root_dadr : self.root_dadr + 3]
+        ang_world = quat_to_mat(quat) @ data.qvel[self.root_dadr + 3 : self.root_dadr + 6]
+        return jnp.concatenate([lin[:2], ang_world[2:]])
+
+    def tracking_state(self, data) -> dict[str, jax.Array]:
+        """Robot quantities the DeepMimic terms compare (works on mjx.Data and mujoco.MjData)."""
+        root_pos = data.qpos[self.root_qadr : self.root_qadr + 3]
+        root_quat = data.qpos[self.root_qadr + 3 : self.root_qadr + 7]
+        points = jnp.concatenate(
+            [data.site_xpos[self._sites], data.subtree_com[self.root_body][None]]
+        )
+        rel = root_relative(points, root_pos, root_quat)  # (E + 1, 3)
+        return {
+            "q": data.qpos[self._track_qadr],
+            "qd": data.qvel[self._track_dadr],
+            "ee": rel[:-1],
+            "com": rel[-1],
+        }
+
+    def reference_state(self, carry: SkillCarry) -> dict[str, jax.Array]:
+        k = frame_index(self.ref, carry.phase)
+        return {
+            "q": self.ref.qpos[carry.clip, k][self._track_qadr],
+            "qd": self.ref.qvel[carry.clip, k][self._track_dadr],
+            "ee": self.ref.ee[carry.clip, k],
+            "com": self.ref.com[carry.clip, k],
+        }
+
+    def tracking_errors(self, data, carry: SkillCarry) -> dict[str, jax.Array]:
+        """Pose error (sum of squares, rad^2) and mean foot position error (m)."""
+        now, ref = self.tracking_state(data), self.reference_state(carry)
+        return {
+            "pose": jnp.sum(jnp.square(now["q"] - ref["q"])),
+            "ee": jnp.mean(jnp.linalg.norm(now["ee"] - ref["ee"], axis=-1)),
+        }
+
+    # --- HumanoidEnv hooks ---------------------------------------------------------------------
+    def _reward_names(self) -> tuple[str, ...]:
+        return TRACKING_TERMS
+
+    def _reward_terms(
+        self, prev: mjx.Data, data: mjx.Data, action: jax.Array, info: SkillInfo
+    ) -> dict[str, jax.Array]:
+        cfg, carry = self.tracking.reward, info.skill
+        now, ref = self.tracking_state(data), self.reference_state(carry)
+        terms = rewards.deepmimic_terms(
+            cfg,
+            now["q"],
+            ref["q"],
+            now["qd"],
+            ref["qd"],
+            now["ee"],
+            ref["ee"],
+            now["com"],
+            ref["com"],
+        )
+        feet = data.site_xpos[self._sites]  # (E, 3)
+        feet_velocity = (feet - prev.site_xpos[self._sites])[:, :2] / self.dt  # (E, 2)
+        contact = (feet[:, 2] < self.tracking.contact_height).astype(jnp.float32)
+        gravity = -data.site_xmat[self._imu].reshape(3, 3)[2, :]
+        terms |= {
+            "command_velocity": rewards.command_velocity_reward(
+                self.base_velocity(data), carry.command.velocity, cfg.command_velocity_sigma
+            ),
+            "upper_body": rewards.upper_body_reward(
+                data.qpos[self._upper_qadr], carry.command.upper, cfg.upper_body_sigma
+            ),
+            "action_rate": rewards.action_rate_cost(action, carry.prev_action),
+            "torque": rewards.torque_cost(data.actuator_force),
+            "joint_limit": rewards.joint_limit_cost(
+                data.qpos[self._act_qadr], self._act_lo, self._act_hi, cfg.joint_limit_soft_fraction
+            ),
+            "feet_slip": rewards.feet_slip_cost(feet_velocity, contact),
+            "orientation": rewards.orientation_cost(gravity),
+            "base_height": rewards.base_height_cost(self.torso_height(data), carry.command.height),
+        }
+        _, metrics = rewards.combine_rewards(terms, cfg)
+        return {name: metrics[f"reward/{name}"] for name in TRACKING_TERMS}
+
+    def _terminated(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
+        errors = self.tracking_errors(data, info.skill)
+        return (errors["pose"] > self.tracking.max_pose_error) | (
+            errors["ee"] > self.tracking.max_ee_error
+        )
+
+    def _extra_obs_size(self) -> int:
+        return self.command_obs_size + 2 + 3 * self.tracking.observe_base_velocity
+
+    def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
+        carry = info.skill
+        angle = 2.0 * jnp.pi * carry.phase
+        parts = [self.command_obs(carry.command), jnp.stack([jnp.sin(angle), jnp.cos(angle)])]
+        if self.tracking.observe_base_velocity:
+            parts.append(self.base_velocity(data))
+        return jnp.concatenate(parts)
+
+
+def with_eval_termination(config: TrackingConfig) -> TrackingConfig:
+    """The config for evaluation: only falls end an episode (tracking errors are measured)."""
+    return dataclasses.replace(config, max_pose_error=float("inf"), max_ee_error=float("inf"))
+
+
+__all__ = [
+    "TRACKED_SITES",
+    "TRACKING_REWARD",
+    "TRACKING_TERMS",
+    "Reference",
+    "TrackingConfig",
+    "TrackingEnv",
+    "frame_index",
+    "make_reference",
+    "root_relative",
+    "select_clip",
+    "with_eval_termination",
+]
