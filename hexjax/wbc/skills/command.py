@@ -247,9 +247,13 @@ class SkillEnv(HumanoidEnv):
             jnp.int32
         )
 
-    def _sample_command(self, key: jax.Array, carry: SkillCarry) -> tuple[Command, jax.Array]:
-        """A new base command and its reference clip (hook; the stand skill keeps zero velocity)."""
-        return carry.command, carry.clip
+    def _sample_command(self, key: jax.Array, carry: SkillCarry) -> Command:
+        """A new base command (hook; the base keeps the current one)."""
+        return carry.command
+
+    def _clip_for(self, command: Command) -> jax.Array:
+        """The reference clip a command selects (hook; the base has one clip)."""
+        return jnp.zeros((), jnp.int32)
 
     def _initial_carry(self, key: jax.Array) -> SkillCarry:
         key_cmd, key_next, key_upper, key_unext = jax.random.split(key, 4)
@@ -266,23 +270,24 @@ class SkillEnv(HumanoidEnv):
             upper_next=self._steps(key_unext, self.command_config.upper_interval_s),
             prev_action=jnp.zeros(self.action_size),
         )
-        command, clip = self._sample_command(key_cmd, blank)
-        return blank.replace(command=command, clip=clip)
+        command = self._sample_command(key_cmd, blank)
+        return blank.replace(command=command, clip=self._clip_for(command))
 
     def advance(self, carry: SkillCarry, key: jax.Array, sample: bool = True) -> SkillCarry:
         """One control step of the carry: time, phase, and (if ``sample``) the command schedule.
 
-        With ``sample=False`` the command is left as given (the controller sets it from outside).
+        With ``sample=False`` the command is left as given (the controller sets it from outside);
+        the reference clip always follows the command.
         """
         t = carry.t + 1
         carry = carry.replace(t=t, phase=self._advance_phase(carry))
         if not sample:
-            return carry
+            return carry.replace(clip=self._clip_for(carry.command))
         key_cmd, key_next, key_upper, key_unext = jax.random.split(key, 4)
-        new_command, new_clip = self._sample_command(key_cmd, carry)
+        new_command = self._sample_command(key_cmd, carry)
         resample = t >= carry.command_next
         command = jax.tree.map(lambda a, b: jnp.where(resample, a, b), new_command, carry.command)
-        clip = jnp.where(resample, new_clip, carry.clip)
+        clip = self._clip_for(command)
         command_next = jnp.where(
             resample, t + self._steps(key_next, self.command_config.interval_s), carry.command_next
         )

@@ -108,7 +108,8 @@ class Reference:
     qvel: Float[Array, "K T nv"]
     ee: Float[Array, "K T E 3"]  # tracked sites relative to the root, heading frame
     com: Float[Array, "K T 3"]  # centre of mass relative to the root, heading frame
-    commands: Float[Array, "K 3"]
+    commands: Float[Array, "K 3"]  # walk commands (vx, vy, yaw_rate), zeros for stands
+    heights: Float[Array, " K"]  # mean torso height of each clip (m): how stands are selected
     period: Float[Array, " K"]  # clip duration (s)
     cyclic: bool = struct.field(pytree_node=False)
 
@@ -123,38 +124,52 @@ def root_relative(
     return jnp.einsum("...ji,...nj->...ni", rot, points - root_pos[..., None, :])
 
 
+def _site_index(library, emb: Embodiment, role: str) -> int:
+    names = list(library.site_names)
+    name = emb.sites.get(role, role)
+    if name not in names:
+        raise ConfigError(f"the motion library lacks the {role} site {name!r}; it has {names}")
+    return names.index(name)
+
+
 def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
     """Stack a ``MotionLibrary`` into a :class:`Reference` (site names resolved, never ids)."""
-    names = list(library.site_names)
-    missing = [s for s in TRACKED_SITES if s not in names]
-    if missing:
-        raise ConfigError(f"the motion library lacks sites {missing}; it has {names}")
     qpos = jnp.asarray(library.qpos, jnp.float32)  # (K, T, nq)
     if qpos.ndim != 3 or qpos.shape[-1] != emb.mj_model.nq:
         raise ConfigError(
             f"library qpos must be (K, T, nq={emb.mj_model.nq}) for {emb.name}, got {qpos.shape}"
         )
-    site_pos = jnp.asarray(library.site_pos, jnp.float32)[
-        :, :, [names.index(s) for s in TRACKED_SITES]
-    ]
+    index = [_site_index(library, emb, role) for role in TRACKED_SITES]
+    site_pos = jnp.asarray(library.site_pos, jnp.float32)[:, :, index]  # (K, T, E, 3)
+    torso = np.asarray(library.site_pos)[:, :, _site_index(library, emb, "torso"), 2]  # (K, T)
     root_pos = qpos[..., root_qadr : root_qadr + 3]  # (K, T, 3)
     root_quat = qpos[..., root_qadr + 3 : root_qadr + 7]  # (K, T, 4)
     com = jnp.asarray(library.com, jnp.float32)[..., None, :]  # (K, T, 1, 3)
-    cyclic = bool(np.all(np.asarray(library.cyclic)))
     return Reference(
         qpos=qpos,
         qvel=jnp.asarray(library.qvel, jnp.float32),
         ee=root_relative(site_pos, root_pos, root_quat),
         com=root_relative(com, root_pos, root_quat)[..., 0, :],
         commands=jnp.asarray(library.commands, jnp.float32).reshape(qpos.shape[0], 3),
+        heights=jnp.asarray(torso.mean(axis=1), jnp.float32),
         period=jnp.full((qpos.shape[0],), qpos.shape[1] * float(library.dt), jnp.float32),
-        cyclic=cyclic,
+        cyclic=bool(np.all(np.asarray(library.cyclic))),
     )
 
 
-def select_clip(commands: Float[Array, "K 3"], command: Float[Array, " 3"]) -> Int[Array, ""]:
-    """The clip whose command is nearest (Euclidean in (vx, vy, yaw_rate)) to ``command``."""
-    return jnp.argmin(jnp.sum(jnp.square(commands - command), axis=-1))
+def nearest(table: Float[Array, "K C"], query: Float[Array, " C"]) -> Int[Array, ""]:
+    """The row of ``table`` nearest to ``query``, each column scaled by the table's span (so m/s
+    and rad/s weigh alike; the motion library's own rule)."""
+    span = jnp.max(table, axis=0) - jnp.min(table, axis=0)
+    scale = 1.0 / jnp.where(span > 1e-9, span, 1.0)
+    return jnp.argmin(jnp.sum(jnp.square((table - query) * scale), axis=-1))
+
+
+def select_clip(ref: Reference, command: Command, by_velocity: bool) -> Int[Array, ""]:
+    """The reference clip a command asks for: walks by (vx, vy, yaw_rate), stands by height."""
+    if by_velocity:
+        return nearest(ref.commands, command.velocity)
+    return nearest(ref.heights[:, None], command.height[None])
 
 
 def frame_index(ref: Reference, phase: jax.Array) -> jax.Array:
@@ -181,17 +196,28 @@ class TrackingEnv(SkillEnv):
         self._act_qadr = jnp.asarray(embodiment.qpos_adr(joints))
         act = embodiment.actuator_ids(joints)
         self._act_lo, self._act_hi = self._ctrl_lo[act], self._ctrl_hi[act]
+        self.by_velocity = mode == WALK
         self._cmd_lo = jnp.min(self.ref.commands, axis=0)
         self._cmd_hi = jnp.max(self.ref.commands, axis=0)
 
     # --- commands, phase, initial state --------------------------------------------------------
-    def _sample_command(self, key: jax.Array, carry: SkillCarry) -> tuple[Command, jax.Array]:
+    def _sample_command(self, key: jax.Array, carry: SkillCarry) -> Command:
+        """Walk: a velocity inside the library's command box (zero for a stand); stand: a height
+        inside the range of the library's stand clips."""
         key_v, key_h = jax.random.split(key)
         velocity = jax.random.uniform(key_v, (3,), minval=self._cmd_lo, maxval=self._cmd_hi)
         lo, hi = self.command_config.height_offset
-        height = self.stand_height + jax.random.uniform(key_h, (), minval=lo, maxval=hi)
-        command = carry.command.replace(velocity=velocity, height=height)
-        return command, select_clip(self.ref.commands, velocity)
+        offset = jax.random.uniform(key_h, (), minval=lo, maxval=hi)
+        if self.by_velocity:
+            height = self.stand_height + offset
+        else:
+            height = jax.random.uniform(
+                key_h, (), minval=jnp.min(self.ref.heights), maxval=jnp.max(self.ref.heights)
+            )
+        return carry.command.replace(velocity=velocity, height=height)
+
+    def _clip_for(self, command: Command) -> jax.Array:
+        return select_clip(self.ref, command, self.by_velocity)
 
     def _advance_phase(self, carry: SkillCarry) -> jax.Array:
         phase = carry.phase + self.dt / self.ref.period[carry.clip]
@@ -334,6 +360,7 @@ __all__ = [
     "frame_index",
     "make_reference",
     "root_relative",
+    "nearest",
     "select_clip",
     "with_eval_termination",
 ]

@@ -1,0 +1,315 @@
+"""WBC run folders: orbax checkpoints, a JSON sidecar, and ``load_policy(path)``.
+
+A run folder written by ``python -m hexjax.train_wbc`` holds::
+
+    run.json              the sidecar: robot, skill, the full TrainConfig, git commit, metrics,
+                          wall time, device kind, observation/action sizes, latest step
+    checkpoints/<step>/   orbax, one folder per step, items ``params`` (policy and value networks)
+                          and ``normalizer`` (the observation statistics) saved separately
+    motions/              the reference motions the env was built from (.npz)
+    metrics.json, curves.png, eval.json
+
+Nothing is pickled. Every failure to read a run is a :class:`hexjax.errors.CheckpointError` that
+names the file and the fix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import subprocess
+import types
+import typing
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.training.acme import running_statistics, specs
+from brax.training.agents.ppo import networks as ppo_networks
+from flax import serialization
+from jaxtyping import Array, Float
+
+from hexjax.errors import CheckpointError, ConfigError
+
+SIDECAR = "run.json"
+CHECKPOINTS = "checkpoints"
+FORMAT_VERSION = 1
+
+
+# --- run folders ---
+def prepare_run(out: Path, overwrite: bool, resume: bool) -> Path:
+    """Create (or reuse, when resuming) a run folder. Refuses to overwrite without being asked."""
+    out = Path(out).absolute()
+    if overwrite and resume:
+        raise ConfigError("--overwrite and --resume exclude each other: pick one")
+    if resume:
+        if not (out / SIDECAR).is_file():
+            raise CheckpointError(
+                f"cannot resume: {out / SIDECAR} does not exist; train without --resume first"
+            )
+        return out
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise ConfigError(
+                f"run folder {out} already exists; pass --overwrite to replace it, --resume to "
+                "continue it, or choose another --out"
+            )
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def git_commit() -> str:
+    try:
+        here = Path(__file__).resolve().parent
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def device_kind() -> str:
+    return jax.devices()[0].device_kind
+
+
+# --- configs to and from JSON ---
+def to_jsonable(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (tuple, list)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, float) and not np.isfinite(value):
+        return str(value)  # "inf": JSON has no infinity
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+def from_jsonable(cls: type, data: Mapping[str, Any]) -> Any:
+    """Rebuild a (nested, frozen) dataclass from :func:`to_jsonable`'s output."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in data:
+            kwargs[f.name] = _convert(hints[f.name], data[f.name])
+    return cls(**kwargs)
+
+
+def _convert(hint: Any, value: Any) -> Any:
+    origin = typing.get_origin(hint)
+    if value is None:
+        return None
+    if dataclasses.is_dataclass(hint):
+        return from_jsonable(hint, value)
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _convert(options[0], value)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        inner = args[0] if args else Any
+        return tuple(_convert(inner, v) for v in value)
+    if hint is float:
+        return float(value)
+    if hint is Path:
+        return Path(value)
+    return value
+
+
+# --- sidecar ---
+def read_sidecar(run: Path) -> dict:
+    path = Path(run) / SIDECAR
+    if not path.is_file():
+        raise CheckpointError(
+            f"{path} not found: {run} is not a hexjax WBC run folder; pass the --out folder "
+            "that python -m hexjax.train_wbc wrote"
+        )
+    try:
+        sidecar = json.loads(path.read_text())
+        sidecar["robot"], sidecar["skill"], sidecar["config"]  # noqa: B018
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise CheckpointError(
+            f"{path} is corrupt ({err}); retrain with python -m hexjax.train_wbc --overwrite"
+        ) from err
+    return sidecar
+
+
+def write_sidecar(run: Path, sidecar: Mapping[str, Any]) -> None:
+    path = Path(run) / SIDECAR
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(to_jsonable(dict(sidecar)), indent=2, sort_keys=True))
+    tmp.replace(path)
+
+
+def check_run(sidecar: Mapping[str, Any], run: Path, robot: str | None, skill: str | None) -> None:
+    """Refuse a run made for another robot or skill than the caller's."""
+    for key, want in (("robot", robot), ("skill", skill)):
+        if want is not None and sidecar[key] != want:
+            raise CheckpointError(
+                f"{Path(run) / SIDECAR}: this checkpoint was trained for {key} "
+                f"{sidecar[key]!r}, not {want!r}; pass a run of {want!r} or use --{key} "
+                f"{sidecar[key]}"
+            )
+
+
+# --- orbax ---
+def _manager(run: Path, create: bool = True):
+    import orbax.checkpoint as ocp
+
+    options = ocp.CheckpointManagerOptions(max_to_keep=3, create=create)
+    return ocp.CheckpointManager(
+        Path(run).absolute() / CHECKPOINTS, options=options, item_names=("params", "normalizer")
+    )
+
+
+def save(run: Path, step: int, params: tuple[Any, Any, Any]) -> None:
+    """Save brax's ``(normalizer, policy, value)`` params at ``step``."""
+    import orbax.checkpoint as ocp
+
+    normalizer, policy, value = jax.device_get(params)
+    manager = _manager(run)
+    manager.save(
+        int(step),
+        args=ocp.args.Composite(
+            params=ocp.args.StandardSave(
+                serialization.to_state_dict({"policy": policy, "value": value})
+            ),
+            normalizer=ocp.args.StandardSave(serialization.to_state_dict(normalizer)),
+        ),
+        force=True,
+    )
+    manager.wait_until_finished()
+    manager.close()
+
+
+def latest_step(run: Path) -> int | None:
+    if not (Path(run) / CHECKPOINTS).is_dir():
+        return None
+    manager = _manager(run, create=False)
+    try:
+        return manager.latest_step()
+    finally:
+        manager.close()
+
+
+def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> tuple[int, tuple]:
+    """``(step, (normalizer, policy, value))`` from a run's latest (or given) checkpoint."""
+    import orbax.checkpoint as ocp
+
+    folder = Path(run) / CHECKPOINTS
+    step = latest_step(run) if step is None else step
+    if step is None:
+        raise CheckpointError(
+            f"no checkpoint under {folder}; the run never saved one: retrain with --overwrite"
+        )
+    templates = _templates(sidecar)
+    manager = _manager(run, create=False)
+    try:
+        restored = manager.restore(
+            step,
+            args=ocp.args.Composite(
+                params=ocp.args.StandardRestore(), normalizer=ocp.args.StandardRestore()
+            ),
+        )
+        params = serialization.from_state_dict(templates[1], restored["params"])
+        normalizer = serialization.from_state_dict(templates[0], restored["normalizer"])
+    except Exception as err:  # orbax raises many kinds on a damaged folder
+        raise CheckpointError(
+            f"checkpoint {folder / str(step)} is corrupt or incomplete ({type(err).__name__}: "
+            f"{err}); delete that step folder to fall back to an earlier one, or retrain with "
+            "--overwrite"
+        ) from err
+    finally:
+        manager.close()
+    return step, (normalizer, params["policy"], params["value"])
+
+
+def _ppo_config(sidecar: Mapping[str, Any]):
+    from hexjax.wbc.ppo import PPOConfig
+
+    return from_jsonable(PPOConfig, sidecar["config"]["ppo"])
+
+
+def _network(sidecar: Mapping[str, Any]):
+    from hexjax.wbc.ppo import make_network_factory
+
+    normalize = running_statistics.normalize
+    return make_network_factory(_ppo_config(sidecar))(
+        int(sidecar["observation_size"]),
+        int(sidecar["action_size"]),
+        preprocess_observations_fn=normalize,
+    )
+
+
+def _templates(sidecar: Mapping[str, Any]):
+    network = _network(sidecar)
+    key_policy, key_value = jax.random.split(jax.random.PRNGKey(0))
+    normalizer = running_statistics.init_state(
+        specs.Array((int(sidecar["observation_size"]),), jnp.dtype("float32"))
+    )
+    params = {
+        "policy": network.policy_network.init(key_policy),
+        "value": network.value_network.init(key_value),
+    }
+    return normalizer, params
+
+
+# --- policies ---
+@dataclasses.dataclass(frozen=True)
+class LoadedPolicy:
+    """A ready policy: ``policy(obs) -> action`` (deterministic, jitted), with its run's facts."""
+
+    run: Path
+    step: int
+    sidecar: dict
+    params: tuple[Any, Any, Any]
+    apply: Callable[[Float[Array, "... O"]], Float[Array, "... A"]]
+
+    def __call__(self, obs: Float[Array, "... O"]) -> Float[Array, "... A"]:
+        return self.apply(obs)
+
+
+def make_apply(sidecar: Mapping[str, Any], params) -> Callable:
+    """The deterministic policy function of brax params (normalizer, policy, value)."""
+    inference = ppo_networks.make_inference_fn(_network(sidecar))(
+        (params[0], params[1]), deterministic=True
+    )
+    key = jax.random.PRNGKey(0)  # unused by a deterministic policy
+    return jax.jit(lambda obs: inference(obs, key)[0])
+
+
+def load_policy(
+    path: str | Path, robot: str | None = None, skill: str | None = None, step: int | None = None
+) -> LoadedPolicy:
+    """Load a trained skill from its run folder; refuse one made for another robot or skill."""
+    run = Path(path).absolute()
+    sidecar = read_sidecar(run)
+    check_run(sidecar, run, robot, skill)
+    step, params = restore(run, sidecar, step)
+    return LoadedPolicy(
+        run=run, step=step, sidecar=sidecar, params=params, apply=make_apply(sidecar, params)
+    )
+
+
+__all__ = [
+    "LoadedPolicy",
+    "check_run",
+    "device_kind",
+    "from_jsonable",
+    "git_commit",
+    "latest_step",
+    "load_policy",
+    "make_apply",
+    "prepare_run",
+    "read_sidecar",
+    "restore",
+    "save",
+    "to_jsonable",
+    "write_sidecar",
+]

@@ -1,0 +1,291 @@
+"""The half-kneel skill, trained with adversarial motion priors (AMP) instead of frame tracking.
+
+The policy is not told *how* to move frame by frame. A discriminator, trained on state
+transitions ``(s, s')`` of the kneel clip(s), scores how much the robot's own transitions look
+like the clip; that style reward is mixed with a task reward for reaching and holding the
+commanded posture (:class:`hexjax.wbc.amp_train.AMPConfig` holds the mix):
+
+* command mode ``kneel``: the legs' joint angles and the torso height of the clip's last frame;
+* command mode ``stand``: the stand keyframe, so when the command flips back the robot gets up.
+
+The posture command flips every few seconds during training. Episodes start standing or, for
+part of them, at a random frame of a kneel clip with its velocities (reference-state
+initialisation), so the policy sees the whole motion early.
+
+AMP features of one state (``F = 10 + 2 L + 3 C`` values, ``L`` leg joints, ``C = 2`` feet):
+root height (1), gravity in the root frame (3), root linear and angular velocity in the root frame
+(3 + 3), leg joint positions and velocities (2 L), foot positions in the root frame (3 C). Arms,
+waist and hands are left out: they follow the upper-body command, not the clip, and a style
+reward on them would fight that command.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import State
+from jaxtyping import Array, Float
+from mujoco import mjx
+
+from hexjax.embodiment.robot import Embodiment
+from hexjax.errors import ConfigError
+from hexjax.sim.env import EnvConfig, PushConfig
+from hexjax.wbc import rewards
+from hexjax.wbc.skills.command import (
+    KNEEL,
+    STAND,
+    Command,
+    CommandConfig,
+    SkillCarry,
+    SkillEnv,
+    SkillInfo,
+    quat_to_mat,
+)
+
+FEET: tuple[str, ...] = ("left_foot", "right_foot")
+LEG_PARTS: tuple[str, ...] = ("left_leg", "right_leg")
+KNEEL_TERMS: tuple[str, ...] = (
+    "pose",
+    "base_height",
+    "upper_body",
+    "action_rate",
+    "torque",
+    "joint_limit",
+    "orientation",
+)
+KNEEL_REWARD = rewards.RewardConfig(
+    pose=0.6,
+    velocity=0.0,
+    end_effector=0.0,
+    com=0.0,
+    upper_body=0.2,
+    base_height=-10.0,
+    action_rate=-0.01,
+    torque=-1e-5,
+    joint_limit=-1.0,
+    orientation=-1.0,
+)
+
+
+@dataclass(frozen=True)
+class KneelConfig:
+    # Kneeling lowers the torso: the fall threshold sits below the kneel height.
+    env: EnvConfig = EnvConfig(
+        max_latency_steps=1,
+        fall_height_fraction=0.35,
+        push=PushConfig(enabled=True, max_speed=0.3),
+    )
+    command: CommandConfig = CommandConfig(interval_s=(3.0, 6.0))
+    reward: rewards.RewardConfig = KNEEL_REWARD
+    clip_start_prob: float = 0.5  # episodes starting at a random frame of a kneel clip
+    success_height_tol: float = 0.05  # torso height (m) within this of the target: posture reached
+
+    def __post_init__(self):
+        if not 0.0 <= self.clip_start_prob <= 1.0:
+            raise ConfigError("KneelConfig.clip_start_prob must be in [0, 1]")
+
+
+def _resample(clip, emb: Embodiment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(qpos, qvel, feet positions) of a clip at the control period (every ``stride``-th frame)."""
+    ctrl_dt = emb.ctrl_dt
+    stride = ctrl_dt / float(clip.dt)
+    if abs(stride - round(stride)) > 1e-6 or round(stride) < 1:
+        raise ConfigError(
+            f"clip dt {clip.dt} s must divide the control period {ctrl_dt} s; regenerate the "
+            "motions with dt = ctrl_dt / n"
+        )
+    names = list(clip.site_names)
+    missing = [emb.sites[f] for f in FEET if emb.sites[f] not in names]
+    if missing:
+        raise ConfigError(f"kneel clip {clip.name!r} lacks sites {missing}; it has {names}")
+    feet = np.asarray(clip.site_pos)[:, [names.index(emb.sites[f]) for f in FEET]]
+    s = int(round(stride))
+    return np.asarray(clip.qpos)[::s], np.asarray(clip.qvel)[::s], feet[::s]
+
+
+class KneelEnv(SkillEnv):
+    """Half-kneel and stand back up on command; emits ``info["amp_features"]`` for AMP."""
+
+    def __init__(
+        self, embodiment: Embodiment, clips: Sequence, config: KneelConfig = KneelConfig()
+    ):
+        super().__init__(embodiment, config.env, config.command, KNEEL)
+        if not clips:
+            raise ConfigError("KneelEnv needs at least one kneel clip")
+        self.kneel = config
+        m = embodiment.mj_model
+        legs = tuple(j for part in LEG_PARTS for j in embodiment.parts[part])
+        self._leg_qadr = jnp.asarray(embodiment.qpos_adr(legs))
+        self._leg_dadr = jnp.asarray(embodiment.dof_adr(legs))
+        self._feet = jnp.asarray([embodiment.site_id(s) for s in FEET])
+        self._imu = embodiment.site_id("imu")
+        joints = embodiment.joint_names
+        self._act_qadr = jnp.asarray(embodiment.qpos_adr(joints))
+        act = embodiment.actuator_ids(joints)
+        self._act_lo, self._act_hi = self._ctrl_lo[act], self._ctrl_hi[act]
+
+        frames = [_resample(c, embodiment) for c in clips]
+        self.clips = frames
+        lengths = [f[0].shape[0] for f in frames]
+        pad = max(lengths)
+        self._clip_qpos = jnp.asarray(
+            np.stack([np.pad(q, ((0, pad - len(q)), (0, 0)), mode="edge") for q, _, _ in frames])
+        )  # (K, T, nq)
+        self._clip_qvel = jnp.asarray(
+            np.stack([np.pad(v, ((0, pad - len(v)), (0, 0)), mode="edge") for _, v, _ in frames])
+        )  # (K, T, nv)
+        self._clip_len = jnp.asarray(lengths)
+        # The kneel target: the first clip's last frame (leg joints and torso height).
+        final = frames[0][0][-1]
+        data = mujoco.MjData(m)
+        data.qpos[:] = final
+        mujoco.mj_kinematics(m, data)
+        self.kneel_height = float(data.site_xpos[embodiment.site_id("torso"), 2])
+        self._kneel_legs = jnp.asarray(final)[self._leg_qadr]
+        self._stand_legs = self._default_qpos[self._leg_qadr]
+        if self.kneel_height < config.env.fall_height_fraction * self.stand_height + 0.05:
+            raise ConfigError(
+                f"the kneel torso height {self.kneel_height:.2f} m is within 5 cm of the fall "
+                f"threshold ({config.env.fall_height_fraction} x {self.stand_height:.2f} m); "
+                "lower KneelConfig.env.fall_height_fraction"
+            )
+
+    # --- posture command -----------------------------------------------------------------------
+    def _posture(self, mode: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(leg joint targets, torso height target) of a posture command."""
+        kneeling = mode == KNEEL
+        return (
+            jnp.where(kneeling, self._kneel_legs, self._stand_legs),
+            jnp.where(kneeling, self.kneel_height, self.stand_height),
+        )
+
+    def posture_command(self, command: Command, kneel: jax.Array) -> Command:
+        mode = jnp.where(kneel, KNEEL, STAND).astype(jnp.int32)
+        return command.replace(mode=mode, height=self._posture(mode)[1], velocity=jnp.zeros(3))
+
+    def _sample_command(self, key: jax.Array, carry: SkillCarry) -> Command:
+        """The posture flips at every resample: kneel, then stand back up, then kneel ..."""
+        return self.posture_command(carry.command, carry.command.mode != KNEEL)
+
+    def _clip_for(self, command: Command) -> jax.Array:
+        return jnp.zeros((), jnp.int32)  # the clips are only start states; the target is fixed
+
+    def _initial_carry(self, key: jax.Array) -> SkillCarry:
+        key_carry, key_mode, key_clip, key_phase = jax.random.split(key, 4)
+        carry = super()._initial_carry(key_carry)
+        command = self.posture_command(carry.command, jax.random.bernoulli(key_mode))
+        clip = jax.random.randint(key_clip, (), 0, self._clip_qpos.shape[0])
+        return carry.replace(command=command, clip=clip, phase=jax.random.uniform(key_phase, ()))
+
+    def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
+        key_start, key_noise = jax.random.split(key)
+        k = jnp.minimum(
+            (carry.phase * self._clip_len[carry.clip]).astype(jnp.int32),
+            self._clip_len[carry.clip] - 1,
+        )
+        qpos = self._clip_qpos[carry.clip, k].at[self.root_qadr : self.root_qadr + 2].set(0.0)
+        qpos = qpos.at[self._upper_qadr].set(carry.command.upper)
+        qvel = self._clip_qvel[carry.clip, k].at[self._upper_dadr].set(0.0)
+        stand_qpos, stand_qvel = super()._initial_state(key_noise, carry)
+        from_clip = jax.random.uniform(key_start) < self.kneel.clip_start_prob
+        return jnp.where(from_clip, qpos, stand_qpos), jnp.where(from_clip, qvel, stand_qvel)
+
+    def posture_error(self, data, command: Command) -> dict[str, jax.Array]:
+        """Leg pose error (sum of squares, rad^2) and torso height error (m) to the command."""
+        legs, height = self._posture(command.mode)
+        return {
+            "pose": jnp.sum(jnp.square(data.qpos[self._leg_qadr] - legs)),
+            "height": jnp.abs(self.torso_height(data) - height),
+        }
+
+    # --- AMP features --------------------------------------------------------------------------
+    def features(
+        self,
+        qpos: Float[Array, "... nq"],
+        qvel: Float[Array, "... nv"],
+        feet: Float[Array, "... C 3"],
+    ) -> Float[Array, "... F"]:
+        """AMP features of states given as arrays (sim data or clip frames alike)."""
+        root = qpos[..., self.root_qadr : self.root_qadr + 3]
+        rot = quat_to_mat(qpos[..., self.root_qadr + 3 : self.root_qadr + 7])  # (..., 3, 3)
+        rot_t = jnp.swapaxes(rot, -1, -2)
+        gravity = -rot[..., 2, :]  # world -z in the root frame
+        lin = jnp.einsum("...ij,...j->...i", rot_t, qvel[..., self.root_dadr : self.root_dadr + 3])
+        ang = qvel[..., self.root_dadr + 3 : self.root_dadr + 6]  # already in the root frame
+        feet_local = jnp.einsum("...ij,...nj->...ni", rot_t, feet - root[..., None, :])
+        return jnp.concatenate(
+            [
+                root[..., 2:3],
+                gravity,
+                lin,
+                ang,
+                qpos[..., self._leg_qadr],
+                qvel[..., self._leg_dadr],
+                feet_local.reshape(*feet_local.shape[:-2], -1),
+            ],
+            axis=-1,
+        )
+
+    @property
+    def feature_size(self) -> int:
+        return 10 + 2 * int(self._leg_qadr.size) + 3 * len(FEET)
+
+    def data_features(self, data) -> Float[Array, " F"]:
+        return self.features(data.qpos, data.qvel, data.site_xpos[self._feet])
+
+    def expert_pairs(self, hold_pairs: int = 16) -> np.ndarray:
+        """(N, 2F) expert ``[s, s']`` pairs: each clip forwards (kneel down), backwards (stand up,
+        velocities negated), and ``hold_pairs`` still pairs at its first and last frame."""
+        rows = []
+        for qpos, qvel, feet in self.clips:
+            forward = np.asarray(self.features(qpos, qvel, feet))  # (T, F)
+            backward = np.asarray(self.features(qpos, -qvel, feet))  # (T, F)
+            still = np.asarray(self.features(qpos[[0, -1]], 0.0 * qvel[[0, -1]], feet[[0, -1]]))
+            rows.append(np.concatenate([forward[:-1], forward[1:]], axis=-1))
+            rows.append(np.concatenate([backward[1:], backward[:-1]], axis=-1))
+            rows.append(np.repeat(np.concatenate([still, still], axis=-1), hold_pairs, axis=0))
+        return np.concatenate(rows).astype(np.float32)
+
+    # --- HumanoidEnv hooks ---------------------------------------------------------------------
+    def _post_step(self, state: State) -> State:
+        features = self.data_features(state.pipeline_state)
+        return state.replace(info={**state.info, "amp_features": features})
+
+    def _reward_names(self) -> tuple[str, ...]:
+        return KNEEL_TERMS
+
+    def _reward_terms(
+        self, prev: mjx.Data, data: mjx.Data, action: jax.Array, info: SkillInfo
+    ) -> dict[str, jax.Array]:
+        cfg, carry = self.kneel.reward, info.skill
+        legs, height = self._posture(carry.command.mode)
+        gravity = -data.site_xmat[self._imu].reshape(3, 3)[2, :]
+        terms = {
+            "pose": rewards.pose_reward(data.qpos[self._leg_qadr], legs, cfg.pose_scale),
+            "base_height": rewards.base_height_cost(self.torso_height(data), height),
+            "upper_body": rewards.upper_body_reward(
+                data.qpos[self._upper_qadr], carry.command.upper, cfg.upper_body_sigma
+            ),
+            "action_rate": rewards.action_rate_cost(action, carry.prev_action),
+            "torque": rewards.torque_cost(data.actuator_force),
+            "joint_limit": rewards.joint_limit_cost(
+                data.qpos[self._act_qadr], self._act_lo, self._act_hi, cfg.joint_limit_soft_fraction
+            ),
+            "orientation": rewards.orientation_cost(gravity),
+        }
+        _, metrics = rewards.combine_rewards(terms, cfg)
+        return {name: metrics[f"reward/{name}"] for name in KNEEL_TERMS}
+
+    def _extra_obs_size(self) -> int:
+        return self.command_obs_size
+
+    def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
+        return self.command_obs(info.skill.command)
+
+
+__all__ = ["FEET", "KNEEL_REWARD", "KNEEL_TERMS", "KneelConfig", "KneelEnv"]

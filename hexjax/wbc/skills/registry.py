@@ -1,0 +1,169 @@
+"""The skill registry: skill name -> env class, trainer, motions and default configs.
+
+``TrainConfig`` is everything needed to rebuild a skill's env and policy (it is stored whole in
+each checkpoint's JSON sidecar); :func:`default_config` gives the defaults of one skill, which the
+recipes in ``train/`` adjust with ``dataclasses.replace``.
+
+Skills:
+
+========  ==========  =========  ===============================================
+name      env         trainer    reference motions
+========  ==========  =========  ===============================================
+stand     TrackingEnv PPO        the stand library (postures, selected by height)
+walk      TrackingEnv PPO        the walk library (selected by velocity command)
+kneel     KneelEnv    AMP + PPO  the kneel clip(s): expert pairs and start states
+========  ==========  =========  ===============================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+from hexjax.embodiment.robot import Embodiment
+from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.sim.randomize import RandomizeConfig
+from hexjax.wbc.amp_train import AMPConfig
+from hexjax.wbc.ppo import PPOConfig
+from hexjax.wbc.skills.command import KNEEL, STAND, WALK, SkillEnv
+from hexjax.wbc.skills.kneel import KneelConfig, KneelEnv
+from hexjax.wbc.skills.tracking import TrackingConfig, TrackingEnv
+
+
+@dataclass(frozen=True)
+class SkillSpec:
+    name: str
+    mode: int  # the command mode the skill serves
+    trainer: str  # "ppo" or "amp"
+    motion_kind: str  # which motions it needs: "stand", "walk" or "kneel"
+
+
+SKILLS: dict[str, SkillSpec] = {
+    "stand": SkillSpec("stand", STAND, "ppo", "stand"),
+    "walk": SkillSpec("walk", WALK, "ppo", "walk"),
+    "kneel": SkillSpec("kneel", KNEEL, "amp", "kneel"),
+}
+
+
+def names() -> list[str]:
+    return list(SKILLS)
+
+
+def get(name: str) -> SkillSpec:
+    """The spec of a skill; an unknown name raises with the valid names listed."""
+    if name not in SKILLS:
+        raise UnknownNameError("skill", name, SKILLS)
+    return SKILLS[name]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    episodes: int = 64  # parallel episodes (MJX) or sequential ones (MuJoCo: capped by max_cpu)
+    seconds: float = 20.0
+    seed: int = 1
+    max_cpu_episodes: int = 8  # plain-MuJoCo episodes run one after another on the CPU
+
+    def __post_init__(self):
+        if self.episodes <= 0 or self.seconds <= 0:
+            raise ConfigError("EvalConfig.episodes and seconds must be > 0")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One skill's training run. ``amp.ppo`` is ignored: ``ppo`` is the one PPO config."""
+
+    robot: str = "compact"
+    skill: str = "walk"
+    out: Path = Path(
+        "runs/wbc"
+    )  # the run folder (refused if it exists, unless --overwrite/--resume)
+    overwrite: bool = False  # delete an existing run folder first
+    resume: bool = False  # continue the run in `out` from its latest checkpoint
+    ppo: PPOConfig = PPOConfig()
+    amp: AMPConfig = AMPConfig()
+    tracking: TrackingConfig = TrackingConfig()  # stand and walk
+    kneel: KneelConfig = KneelConfig()
+    domain_randomization: bool = True  # friction, masses and PD gains (PPO skills)
+    randomize: RandomizeConfig = RandomizeConfig()
+    motions: Path | None = None  # a motion .npz (library or clip); None: generate them
+    motion_seed: int = 0
+    eval: EvalConfig = EvalConfig()
+    progress: bool = True  # show a progress bar
+
+    def __post_init__(self):
+        get(self.skill)
+
+
+def default_config(skill: str) -> TrainConfig:
+    """The defaults of one skill (the PPO sizes suit one GPU; tests shrink them)."""
+    spec = get(skill)
+    ppo = PPOConfig(num_timesteps=100_000_000, num_evals=10, episode_length=1000)
+    if spec.trainer == "amp":
+        ppo = dataclasses.replace(ppo, num_timesteps=50_000_000)
+    if skill == "stand":
+        tracking = TrackingConfig(
+            reward=dataclasses.replace(TrackingConfig().reward, command_velocity=0.3)
+        )
+    else:
+        tracking = TrackingConfig()
+    return TrainConfig(skill=skill, ppo=ppo, tracking=tracking)
+
+
+def make_env(emb: Embodiment, cfg: TrainConfig, motions) -> SkillEnv:
+    """The skill's env on ``emb``. ``motions``: a ``MotionLibrary`` (stand/walk), or for kneel a
+    library or a sequence of clips."""
+    spec = get(cfg.skill)
+    if spec.trainer == "amp":
+        clips = (
+            [motions.clip(k) for k in range(len(motions))]
+            if hasattr(motions, "clip")
+            else list(motions)
+        )
+        return KneelEnv(emb, clips, cfg.kneel)
+    if not hasattr(motions, "commands"):
+        raise ConfigError(f"the {cfg.skill} skill needs a MotionLibrary, got {type(motions)}")
+    return TrackingEnv(emb, motions, cfg.tracking, spec.mode)
+
+
+def load_motions(emb: Embodiment, cfg: TrainConfig):
+    """The skill's reference motions: read from ``cfg.motions`` or generated for ``emb``."""
+    from hexjax.wbc import motions as motion_lib
+
+    kind = get(cfg.skill).motion_kind
+    if cfg.motions is not None:
+        loaded = motion_lib.load(cfg.motions, robot=emb.name)
+        if getattr(loaded, "kind", kind) != kind:
+            raise ConfigError(
+                f"{cfg.motions} holds {loaded.kind} motions; the {cfg.skill} skill needs {kind}"
+            )
+        return loaded
+    generate = getattr(motion_lib, "generate", None)
+    if generate is None:
+        raise ConfigError(
+            "hexjax.wbc.motions has no generator yet; pass --motions FILE.npz (a saved "
+            f"{kind} motion) instead"
+        )
+    return _pick(generate(emb, motion_lib.MotionConfig(), seed=cfg.motion_seed), kind)
+
+
+def _pick(generated, kind: str):
+    """The motions of one kind from the generator's result (a mapping or an object by kind)."""
+    if isinstance(generated, dict):
+        if kind not in generated:
+            raise ConfigError(f"the motion generator made {sorted(generated)}, not {kind!r}")
+        return generated[kind]
+    return getattr(generated, kind)
+
+
+__all__ = [
+    "SKILLS",
+    "EvalConfig",
+    "SkillSpec",
+    "TrainConfig",
+    "default_config",
+    "get",
+    "load_motions",
+    "make_env",
+    "names",
+]
