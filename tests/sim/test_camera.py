@@ -52,7 +52,9 @@ SCENE = """
   </worldbody>
 </mujoco>
 """
-CFG = CameraConfig(width=32, height=32)
+N = 33  # odd: the centre pixel's ray is the optical axis
+CFG = CameraConfig(width=N, height=N)
+C = N // 2  # centre row and column
 BOX_FACE_X = 1.75
 render_jit = jax.jit(render, static_argnums=(2, 3))
 
@@ -94,14 +96,14 @@ def test_centre_pixel_sees_the_box_at_its_analytic_depth(scene, eye):
     _finite(eye)
     ids, depth, rgb = np.asarray(eye.geom_id), np.asarray(eye.depth), np.asarray(eye.rgb)
     box = scene.gid("box")
-    for i, j in [(15, 15), (16, 16), (15, 16), (16, 15)]:
+    for i, j in [(C, C), (C - 1, C), (C + 1, C), (C, C - 1), (C, C + 1)]:
         assert ids[i, j] == box
         assert rgb[i, j, 0] > rgb[i, j, 1] + 0.2 and rgb[i, j, 0] > rgb[i, j, 2] + 0.2
     # Only the front face is visible from the box's mid-height, so all its pixels share one depth.
     np.testing.assert_allclose(depth[ids == box], BOX_FACE_X, rtol=1e-3)
     # Half-height 0.25 at distance 1.75 with tan(30 deg) per half image: ~4.4 rows each side.
     rows = np.flatnonzero((ids == box).any(axis=1))
-    half_rows = 0.25 / (BOX_FACE_X * math.tan(math.radians(30))) * 16
+    half_rows = 0.25 / (BOX_FACE_X * math.tan(math.radians(30))) * N / 2
     assert abs(len(rows) - 2 * half_rows) <= 2
 
 
@@ -109,17 +111,17 @@ def test_floor_below_and_background_above_the_horizon(scene, eye):
     ids, depth, rgb = np.asarray(eye.geom_id), np.asarray(eye.depth), np.asarray(eye.rgb)
     assert (ids[-1] == scene.gid("floor")).all()
     # A level camera sees the floor at a z-depth that depends on the row only.
-    ndc_y = 1.0 - 2.0 * 31.5 / 32
+    ndc_y = 1.0 - 2.0 * (N - 0.5) / N
     expected = 0.5 / (-ndc_y * math.tan(math.radians(30)))
     np.testing.assert_allclose(depth[-1], expected, rtol=1e-4)
     assert (ids[0] == -1).all()
-    np.testing.assert_allclose(rgb[0], np.broadcast_to(CFG.background, (32, 3)), atol=1e-6)
+    np.testing.assert_allclose(rgb[0], np.broadcast_to(CFG.background, (N, 3)), atol=1e-6)
     np.testing.assert_array_equal(depth[0], CFG.far)
 
 
 def test_sphere_appears_in_the_left_half(scene, eye):
     cols = np.flatnonzero((np.asarray(eye.geom_id) == scene.gid("ball")).any(axis=0))
-    assert cols.size > 0 and cols.max() < 16  # +y is to the camera's left
+    assert cols.size > 0 and cols.max() < C  # +y is to the camera's left
 
 
 def test_floor_shading_is_lambert_plus_ambient_with_a_checker(scene, eye):
@@ -136,18 +138,17 @@ def test_camera_body_is_excluded_unless_asked(scene, eye):
     assert not (np.asarray(eye.geom_id) == scene.gid("visor")).any()
     cfg = dataclasses.replace(CFG, exclude_camera_body=False)
     with_own_body = render_jit(scene.m, scene.d, cam, cfg)
-    assert np.asarray(with_own_body.geom_id)[16, 16] == scene.gid("visor")
-    np.testing.assert_allclose(np.asarray(with_own_body.depth)[16, 16], 0.09, rtol=1e-3)
+    assert np.asarray(with_own_body.geom_id)[C, C] == scene.gid("visor")
+    np.testing.assert_allclose(np.asarray(with_own_body.depth)[C, C], 0.09, rtol=1e-3)
 
 
 @pytest.mark.parametrize("cam_name", ["eye", "above"])
 def test_matches_mujoco_mj_ray_pixel_by_pixel(scene, cam_name):
     """The oracle: C MuJoCo's ray caster sees the same geom at the same distance at every pixel."""
     cam = camera_id(scene.mj, cam_name)
-    cfg = dataclasses.replace(CFG, width=33, height=33)  # odd size: a ray along the optical axis
-    frame = render_jit(scene.m, scene.d, cam, cfg)
+    frame = render_jit(scene.m, scene.d, cam, CFG)
     _finite(frame)
-    origin, dirs = (np.asarray(x, np.float64) for x in pixel_rays(scene.m, scene.d, cam, cfg))
+    origin, dirs = (np.asarray(x, np.float64) for x in pixel_rays(scene.m, scene.d, cam, CFG))
     md = mujoco.MjData(scene.mj)
     md.qpos[:3] = (2.0, 0.0, 0.5)
     mujoco.mj_forward(scene.mj, md)
@@ -155,14 +156,15 @@ def test_matches_mujoco_mj_ray_pixel_by_pixel(scene, cam_name):
     body, hit = int(scene.mj.cam_bodyid[cam]), np.zeros(1, np.int32)
     ids, depth = np.asarray(frame.geom_id), np.asarray(frame.depth)
     seen = set()
-    for i in range(cfg.height):
-        for j in range(cfg.width):
+    for i in range(N):
+        for j in range(N):
             dist = mujoco.mj_ray(scene.mj, md, origin, dirs[i, j], None, 1, body or -1, hit)
             assert ids[i, j] == hit[0], (i, j)
             if hit[0] >= 0:
                 seen.add(int(hit[0]))
                 np.testing.assert_allclose(depth[i, j], dist * dirs[i, j] @ forward, rtol=1e-4)
-    assert len(seen) >= 4  # the comparison covered several geom types, not just the floor
+    every_type = ("floor", "box", "ball", "cyl", "cap", "ell", "slab", "upright")
+    assert seen == {scene.gid(name) for name in every_type}  # each geom type was compared
 
 
 def test_vmap_over_a_batch_matches_single_renders(scene):
@@ -173,12 +175,12 @@ def test_vmap_over_a_batch_matches_single_renders(scene):
     frames = jax.jit(jax.vmap(render, in_axes=(None, 0, None, None)), static_argnums=(2, 3))(
         scene.m, batch, cam, CFG
     )
-    assert frames.rgb.shape == (3, 32, 32, 3) and frames.depth.shape == (3, 32, 32)
+    assert frames.rgb.shape == (3, N, N, 3) and frames.depth.shape == (3, N, N)
     for k, d in enumerate(datas):
         single = render_jit(scene.m, d, cam, CFG)
         np.testing.assert_array_equal(np.asarray(frames.geom_id[k]), np.asarray(single.geom_id))
         np.testing.assert_allclose(np.asarray(frames.rgb[k]), np.asarray(single.rgb), atol=1e-4)
-        np.testing.assert_allclose(np.asarray(frames.depth[k, 16, 16]), xs[k] - 0.25, rtol=1e-3)
+        np.testing.assert_allclose(np.asarray(frames.depth[k, C, C]), xs[k] - 0.25, rtol=1e-3)
     for a, b in [(0, 1), (1, 2), (0, 2)]:
         assert not np.array_equal(np.asarray(frames.rgb[a]), np.asarray(frames.rgb[b]))
 
@@ -187,7 +189,7 @@ def test_invisible_and_filtered_geoms_are_not_rendered(scene):
     cam, box = camera_id(scene.mj, "eye"), scene.gid("box")
     clear = scene.m.replace(geom_rgba=scene.m.geom_rgba.at[box, 3].set(0.0))
     ids = np.asarray(render_jit(clear, scene.d, cam, CFG).geom_id)
-    assert not (ids == box).any() and ids[16, 16] == -1  # the sky behind it
+    assert not (ids == box).any() and ids[C, C] == -1  # the sky behind it
     scene.mj.geom_group[box] = 3
     try:
         ids = np.asarray(render_jit(mjx.put_model(scene.mj), scene.d, cam, CFG).geom_id)
@@ -250,7 +252,7 @@ def test_unitree_mesh_robot_renders_as_boxes():
     ids = np.asarray(frame.geom_id)
     meshes = ids[ids >= 0][mj.geom_type[ids[ids >= 0]] == mujoco.mjtGeom.mjGEOM_MESH]
     assert meshes.size > 20  # the robot fills a good part of the image
-    assert ids[16, 16] >= 0 and mj.geom_bodyid[ids[16, 16]] != 0  # the torso is in the centre
+    assert ids[C, C] >= 0 and mj.geom_bodyid[ids[C, C]] != 0  # the torso is in the centre
 
 
 # Runs in a subprocess: MuJoCo picks its OpenGL backend (MUJOCO_GL) once, at import.
@@ -260,7 +262,7 @@ mj = mujoco.MjModel.from_xml_string(sys.stdin.read())
 md = mujoco.MjData(mj)
 md.qpos[:3] = (2.0, 0.0, 0.5)
 mujoco.mj_forward(mj, md)
-renderer, out = mujoco.Renderer(mj, 32, 32), {}
+renderer, out = mujoco.Renderer(mj, 33, 33), {}
 for cam in ("eye", "above"):
     renderer.enable_depth_rendering()
     renderer.update_scene(md, camera=cam)
@@ -289,8 +291,8 @@ def test_matches_opengl_rendering_when_a_context_exists(scene, tmp_path):
     if proc.returncode != 0:  # no GPU/EGL/OSMesa here: nothing to compare against
         pytest.skip(f"no OpenGL context for mujoco.Renderer: {proc.stderr.strip()[-300:]}")
     gl = np.load(out)
-    cfg = dataclasses.replace(CFG, exclude_camera_body=False)  # OpenGL draws every body
-    for cam in ("eye", "above"):
+    own_body = dataclasses.replace(CFG, exclude_camera_body=False)  # OpenGL draws every body
+    for cam, cfg in (("eye", own_body), ("above", CFG)):
         frame = render_jit(scene.m, scene.d, camera_id(scene.mj, cam), cfg)
         ids, depth = np.asarray(frame.geom_id), np.asarray(frame.depth)
         same = ids == gl[cam + "_seg"]
