@@ -33,7 +33,8 @@ class CameraConfig:
     # MJCF geom groups to render; MuJoCo's viewer shows 0, 1, 2 by default, and robot models
     # (Menagerie, Unitree) put visual geoms in 2 and collision duplicates in 3.
     geom_groups: tuple[int, ...] = (0, 1, 2)
-    # Skip the geoms of the body that carries the camera (the head seen from inside).
+    # Skip the geoms of the body that carries the camera (the head seen from inside). Where a
+    # robot's camera hangs on its torso body (the converted Unitree models), the torso goes too.
     exclude_camera_body: bool = True
     # Checker squares on planes, in metres, so that ego-motion shows on a plain floor; 0 disables.
     checker_size: float = 0.5
