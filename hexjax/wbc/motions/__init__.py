@@ -38,6 +38,7 @@ from hexjax.wbc.motions.library import (
     load_motions,
     load_or_generate,
     save_motions,
+    stand_postures,
 )
 from hexjax.wbc.motions.postures import (
     KneelConfig,
@@ -79,5 +80,6 @@ __all__ = [
     "save_motions",
     "squat_clip",
     "stand_clip",
+    "stand_postures",
     "walk_clip",
 ]
