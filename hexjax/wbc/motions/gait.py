@@ -17,6 +17,11 @@ The plan, in the frame of the cycle's start (x forward, under the stand pelvis):
 - The pelvis follows the base with a lateral sway towards the stance foot (a cosine peaking at
   mid-swing), is lowered by ``pelvis_drop`` and, where long strides need it, by as much more as
   keeps every hip-ankle distance within ``max_extension`` of the leg length, for the whole clip.
+
+Known limit: legs without an ankle roll joint (h1, tall) cannot keep both soles flat while the
+feet's lateral distance changes, which sideways walking needs in double support; their vy != 0
+clips fail the IK check by a few cm. Generate those robots with ``--config.gait.vy 0.0`` until a
+roll-compliant foot target exists.
 """
 
 from __future__ import annotations
