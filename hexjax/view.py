@@ -1,0 +1,56 @@
+"""``python -m hexjax.view``: watch a humanoid in the browser (viser).
+
+    python -m hexjax.view replay episodes/ep_0000.mcap       # or a folder of episodes
+    python -m hexjax.view live --robot g1 --num-envs 8       # base env, holds the stand pose
+    python -m hexjax.view live --ckpt runs/wbc/walk          # a trained skill, driven by the GUI
+
+Then open the printed address. The server binds 127.0.0.1; ``--host 0.0.0.0`` exposes it to the
+network (with a warning: the viewer has no authentication). Library code: ``hexjax.viewer``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from hexjax.viewer import app
+
+
+@dataclass(frozen=True)
+class Replay:
+    """Play back recorded episodes: robot, timeline, camera image, instruction, stage, success."""
+
+    path: Path  # an .mcap episode, or a folder of them
+    host: str = app.DEFAULT_HOST  # bind address; anything but loopback is reachable by others
+    port: int = app.DEFAULT_PORT  # 0 picks a free port
+
+
+@dataclass(frozen=True)
+class Live:
+    """Run a batch of MJX envs and drive the shown one from the browser."""
+
+    robot: str | None = None  # registry name; default: the checkpoint's robot, else "compact"
+    ckpt: Path | None = None  # a WBC skill run (python -m hexjax.train_wbc); None: hold stand
+    num_envs: int = 4  # envs stepped together; a selector picks the one shown
+    host: str = app.DEFAULT_HOST
+    port: int = app.DEFAULT_PORT
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    cmd = tyro.cli(Replay | Live, args=argv)
+    if isinstance(cmd, Replay):
+        from hexjax.viewer import replay
+
+        replay.serve(cmd.path, host=cmd.host, port=cmd.port)
+    else:
+        from hexjax.viewer import live
+
+        robot = cmd.robot or (None if cmd.ckpt else "compact")
+        live.serve(robot, cmd.ckpt, cmd.num_envs, host=cmd.host, port=cmd.port)
+
+
+if __name__ == "__main__":
+    main()

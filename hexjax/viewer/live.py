@@ -1,0 +1,274 @@
+"""Live mode: a batch of MJX envs stepped in real time, one shown, driven from the browser.
+
+Two drivers share one loop (``LiveSim``):
+
+* the base env (``HumanoidEnv``) with a policy that holds the stand pose (zero action = PD targets
+  at the stand keyframe). The arm gizmos still work: their targets are solved to arm joint angles
+  (``arm_ik``) and sent as the arm actions, so a person can pose the arms with no checkpoint.
+* a trained skill (``--ckpt RUN``, loaded by ``hexjax.wbc.checkpoint.load_policy``): the skill env
+  is rebuilt from the run's sidecar and the GUI command (mode, base velocity, arm targets) is
+  written into its carry every step (``with_command``), in place of the training schedule.
+
+The VLA checkpoint will plug in the same way (a policy over the batch's observations).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import viser
+from jaxtyping import Array, Float
+
+from hexjax import embodiment as hemb
+from hexjax.errors import ConfigError
+from hexjax.sim.env import HumanoidEnv
+from hexjax.viewer import app, overlays
+
+Policy = Callable[[Float[Array, "B O"]], Float[Array, "B A"]]
+ARM_SIDES = (("left_hand", "left_arm"), ("right_hand", "right_arm"))
+_NEVER = np.iinfo(np.int32).max  # a resample step that never comes
+
+
+def arm_ik(
+    emb: hemb.Embodiment,
+    qpos: Float[np.ndarray, " nq"],
+    site_role: str,
+    target: Float[np.ndarray, " 3"],
+    joints: tuple[str, ...],
+    iterations: int = 30,
+    damping: float = 0.05,
+) -> Float[np.ndarray, " J"]:
+    """Joint angles of ``joints`` that bring a site to ``target`` (damped least squares).
+
+    Damping keeps the step bounded when the target is out of reach (the arm then points at it);
+    angles are clipped to the joint ranges after every step. Runs on the C model, off the jit
+    path, once per gizmo move.
+    """
+    m = emb.mj_model
+    data = mujoco.MjData(m)
+    data.qpos[:] = qpos
+    site = emb.site_id(site_role)
+    qadr, dadr = emb.qpos_adr(joints), emb.dof_adr(joints)
+    jids = [emb.id(mujoco.mjtObj.mjOBJ_JOINT, j) for j in joints]
+    lo, hi = m.jnt_range[jids].T
+    limited = m.jnt_limited[jids].astype(bool)
+    jac = np.zeros((3, m.nv))
+    for _ in range(iterations):
+        mujoco.mj_kinematics(m, data)
+        mujoco.mj_comPos(m, data)
+        err = np.asarray(target, float) - data.site_xpos[site]
+        if np.linalg.norm(err) < 1e-4:
+            break
+        mujoco.mj_jacSite(m, data, jac, None, site)
+        jj = jac[:, dadr]  # (3, J)
+        step = jj.T @ np.linalg.solve(jj @ jj.T + damping**2 * np.eye(3), err)
+        q = data.qpos[qadr] + step
+        data.qpos[qadr] = np.where(limited, np.clip(q, lo, hi), q)
+    return data.qpos[qadr].copy()
+
+
+def site_position(emb: hemb.Embodiment, qpos: np.ndarray, role: str) -> np.ndarray:
+    data = mujoco.MjData(emb.mj_model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(emb.mj_model, data)
+    return data.site_xpos[emb.site_id(role)].copy()
+
+
+def with_command(state, command):
+    """``state`` with the skill carry told to follow ``command`` (batched) and never resample."""
+    info = state.info["env"]
+    carry = info.skill
+    carry = carry.replace(
+        command=command,
+        command_next=jnp.full_like(carry.command_next, _NEVER),
+        upper_from=command.upper,
+        upper_to=command.upper,
+        upper_start=carry.t,
+        upper_next=jnp.full_like(carry.upper_next, _NEVER),
+    )
+    return state.replace(info={**state.info, "env": info.replace(skill=carry)})
+
+
+class LiveSim:
+    """A jitted batch of ``num_envs`` envs and a policy; ``step`` advances all of them once."""
+
+    def __init__(self, env: HumanoidEnv, policy: Policy | None, num_envs: int, seed: int = 0):
+        if num_envs < 1:
+            raise ConfigError(f"num_envs must be >= 1, got {num_envs}")
+        self.env, self.num_envs, self.seed = env, num_envs, seed
+        self.emb = env.embodiment
+        self.skill = hasattr(env, "command_obs")  # a SkillEnv takes a Command
+        self.arm_actions = np.zeros(env.action_size, np.float32)  # base env: arm targets
+        if policy is None:
+            policy = self._hold_stand
+        self._reset = jax.jit(jax.vmap(env.reset))
+
+        def step(state, extra):
+            action = policy(state.obs) + extra  # (B, A)
+            return jax.vmap(env.step)(state, action)
+
+        self._step = jax.jit(step)
+        self.reset()
+
+    def _hold_stand(self, obs: Float[Array, "B O"]) -> Float[Array, "B A"]:
+        return jnp.zeros((obs.shape[0], self.env.action_size))
+
+    def reset(self) -> None:
+        self.state = self._reset(jax.random.split(jax.random.PRNGKey(self.seed), self.num_envs))
+
+    def step(self, command=None) -> None:
+        state = self.state
+        if self.skill and command is not None:
+            batched = jax.tree.map(
+                lambda x: jnp.broadcast_to(x, (self.num_envs, *x.shape)), command
+            )
+            state = with_command(state, batched)
+        extra = jnp.broadcast_to(
+            jnp.asarray(self.arm_actions), (self.num_envs, self.env.action_size)
+        )
+        self.state = self._step(state, extra if not self.skill else jnp.zeros_like(extra))
+
+    def qpos(self, i: int) -> np.ndarray:
+        return np.asarray(self.state.pipeline_state.qpos[i], np.float64)
+
+    def body_pose(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        data = self.state.pipeline_state
+        return np.asarray(data.xpos[i]), np.asarray(data.xquat[i])
+
+    def set_arm_targets(self, side: str, angles: np.ndarray) -> None:
+        """Base env: arm joint targets (rad) -> the actions that put the PD targets there."""
+        joints = self.emb.parts[side]
+        ids = self.emb.actuator_ids(joints)
+        scale = self.env.config.action_scale
+        self.arm_actions[ids] = np.clip((angles - self.emb.default_ctrl[ids]) / scale, -1, 1)
+
+
+def load_skill(path: str | Path, robot: str | None = None):
+    """(env, policy) of a trained skill run: its env rebuilt from the sidecar, its policy."""
+    from hexjax.wbc import checkpoint
+    from hexjax.wbc.skills import registry
+
+    policy = checkpoint.load_policy(path, robot=robot)
+    cfg = checkpoint.from_jsonable(registry.TrainConfig, policy.sidecar["config"])
+    emb = hemb.load(policy.sidecar["robot"])
+    motions = registry.load_run_motions(policy.run, emb, policy.sidecar["skill"])
+    return registry.make_env(emb, cfg, motions), policy.apply
+
+
+class LivePanel:
+    """The browser controls of live mode and the loop that steps and draws the shown env."""
+
+    def __init__(self, server: viser.ViserServer, sim: LiveSim):
+        self.server, self.sim, self.emb = server, sim, sim.emb
+        self.robot = app.RobotScene(server, self.emb.mj_model)
+        self.markers = overlays.TargetMarkers(server, [role for role, _ in ARM_SIDES])
+        self.paused = False
+        gui = server.gui
+        with gui.add_folder("Live"):
+            self.env = gui.add_dropdown(
+                "env", [str(i) for i in range(sim.num_envs)], initial_value="0"
+            )
+            self.status = gui.add_markdown("")
+            buttons = gui.add_button_group("sim", ["pause", "reset"])
+        with gui.add_folder("Command"):
+            self.mode = gui.add_dropdown("mode", ("stand", "walk", "kneel"), initial_value="stand")
+            self.vx = gui.add_slider("vx (m/s)", -1.0, 1.0, 0.05, 0.0)
+            self.vy = gui.add_slider("vy (m/s)", -0.5, 0.5, 0.05, 0.0)
+            self.yaw = gui.add_slider("yaw rate (rad/s)", -1.0, 1.0, 0.05, 0.0)
+            self.arms = gui.add_checkbox("arm targets (gizmos)", False)
+        buttons.on_click(lambda e: self._on_button(e.target.value))
+        self.arms.on_update(lambda _: self._toggle_gizmos())
+        qpos = sim.qpos(0)
+        self.upper = {side: qpos[self.emb.qpos_adr(self.emb.parts[side])] for _, side in ARM_SIDES}
+        self.gizmos = {}
+        for role, side in ARM_SIDES:
+            gizmo = server.scene.add_transform_controls(
+                f"/gizmo/{role}",
+                scale=0.2,
+                disable_rotations=True,
+                visible=False,
+                position=site_position(self.emb, qpos, role),
+            )
+            gizmo.on_update(lambda _, r=role, s=side: self._on_gizmo(r, s))
+            self.gizmos[role] = gizmo
+        app.look_at(server, qpos[:3] if self.emb.floating_base else (0, 0, 0.8))
+
+    def _on_button(self, which: str) -> None:
+        if which == "pause":
+            self.paused = not self.paused
+        else:
+            self.sim.reset()
+
+    def _toggle_gizmos(self) -> None:
+        for role, gizmo in self.gizmos.items():
+            gizmo.visible = self.arms.value
+            self.markers.set(role, np.asarray(gizmo.position) if self.arms.value else None)
+
+    def _on_gizmo(self, role: str, side: str) -> None:
+        target = np.asarray(self.gizmos[role].position)
+        qpos = self.sim.qpos(int(self.env.value))
+        self.upper[side] = arm_ik(self.emb, qpos, role, target, self.emb.parts[side])
+        self.markers.set(role, target)
+        if not self.sim.skill:
+            self.sim.set_arm_targets(side, self.upper[side])
+
+    def command(self):
+        """The GUI's command as a ``Command`` (skill envs only)."""
+        if not self.sim.skill:
+            return None
+        from hexjax.wbc.skills.command import make_command
+
+        upper = {side: self.upper[side] for _, side in ARM_SIDES} if self.arms.value else None
+        return make_command(
+            self.emb, self.mode.value, (self.vx.value, self.vy.value, self.yaw.value), upper=upper
+        )
+
+    def tick(self) -> None:
+        """One control step of every env (unless paused), then draw the selected one."""
+        if not self.paused:
+            self.sim.step(self.command())
+        i = int(self.env.value)
+        self.robot.set_pose(*self.sim.body_pose(i))
+        driver = "skill checkpoint" if self.sim.skill else "base env, holding the stand pose"
+        note = "" if self.sim.skill else "; mode and velocity need a controller checkpoint (--ckpt)"
+        done = bool(np.asarray(self.sim.state.done[i]) > 0)
+        self.status.content = f"{self.emb.name}: {driver}{note}" + (" - **fell**" if done else "")
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            start = time.perf_counter()
+            self.tick()
+            time.sleep(max(0.0, self.emb.ctrl_dt - (time.perf_counter() - start)))
+
+
+def serve(
+    robot: str | None = "compact",
+    ckpt: str | Path | None = None,
+    num_envs: int = 4,
+    host: str = app.DEFAULT_HOST,
+    port: int = app.DEFAULT_PORT,
+    stop: threading.Event | None = None,
+) -> None:
+    """Run live mode and block until ``stop`` is set (or Ctrl-C)."""
+    if ckpt is not None:
+        env, policy = load_skill(ckpt, robot=robot)
+    else:
+        env, policy = HumanoidEnv(hemb.load(robot or "compact")), None
+    sim = LiveSim(env, policy, num_envs)
+    server = app.start_server(host, port)
+    stop = stop or threading.Event()
+    try:
+        panel = LivePanel(server, sim)
+        print(f"hexjax viewer (live, {env.embodiment.name}): http://{host}:{server.get_port()}")
+        panel.run(stop)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
