@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import tyro
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from hexjax.embodiment import CANONICAL_PARTS, registry
@@ -80,7 +81,9 @@ def main(args: Args) -> None:
         table.add_column(col)
     for row in rows(args):
         if "error" in row:
-            table.add_row(row["name"], row["source"], *[""] * 12, f"[red]{row['error']}[/red]")
+            table.add_row(
+                row["name"], row["source"], *[""] * 12, f"[red]{escape(row['error'])}[/red]"
+            )
             continue
         dofs = [str(row["dofs"][p]) for p in CANONICAL_PARTS]
         table.add_row(
@@ -99,7 +102,7 @@ def cli() -> None:
     try:
         main(tyro.cli(Args))
     except HexjaxError as err:
-        Console(stderr=True).print(f"[red]error:[/red] {err}")
+        Console(stderr=True).print(f"[red]error:[/red] {escape(str(err))}")
         raise SystemExit(2) from None
 
 

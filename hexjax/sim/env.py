@@ -69,6 +69,14 @@ class EnvInfo:
     nonfinite: jax.Array  # () bool, physics went non-finite this step
 
 
+def delay_action(
+    queue: Float[Array, "L1 A"], action: Float[Array, " A"], latency: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Push ``action`` into the queue of the last L + 1 actions; return the one ``latency`` old."""
+    queue = jnp.concatenate([queue[1:], action[None]], axis=0)
+    return queue, queue[-1 - latency]
+
+
 class HumanoidEnv(Env):
     """Base MJX environment of one embodiment: brax ``Env`` with ``reset`` and ``step``."""
 
@@ -141,9 +149,7 @@ class HumanoidEnv(Env):
         info: EnvInfo = state.info["env"]
         key_push, key_next = jax.random.split(info.rng)
         action = jnp.clip(action, -1.0, 1.0)
-        # Latency: the queue holds the last L + 1 actions; apply the one `latency` steps old.
-        queue = jnp.concatenate([info.action_queue[1:], action[None]], axis=0)
-        applied = queue[-1 - info.latency]
+        queue, applied = delay_action(info.action_queue, action, info.latency)
         data = self._maybe_push(state.pipeline_state, info, key_push)
         data = self._physics(data, self._ctrl(applied))
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))

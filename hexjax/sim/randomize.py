@@ -31,13 +31,14 @@ class RandomizeConfig:
                 raise ConfigError(f"{name} must satisfy 0 < low <= high, got {(lo, hi)}")
 
 
-def randomize_model(sys: mjx.Model, rng: jax.Array, cfg: RandomizeConfig) -> mjx.Model:
-    """One randomised copy of ``sys`` (vmap this over keys)."""
+_FIELDS = ("pair_friction", "body_mass", "actuator_gainprm", "actuator_biasprm")
+
+
+def _randomized_fields(sys: mjx.Model, rng: jax.Array, cfg: RandomizeConfig) -> dict:
     key_f, key_m, key_p, key_d = jax.random.split(rng, 4)
     del rng
     npair = sys.pair_friction.shape[0]
     friction = jax.random.uniform(key_f, (npair,), minval=cfg.friction[0], maxval=cfg.friction[1])
-    pair_friction = sys.pair_friction.at[:, 0].set(friction).at[:, 1].set(friction)
     body_mass = sys.body_mass * jax.random.uniform(
         key_m, sys.body_mass.shape, minval=cfg.mass_scale[0], maxval=cfg.mass_scale[1]
     )
@@ -46,29 +47,29 @@ def randomize_model(sys: mjx.Model, rng: jax.Array, cfg: RandomizeConfig) -> mjx
     kd = jax.random.uniform(key_d, (nu,), minval=cfg.kd_scale[0], maxval=cfg.kd_scale[1])
     # Position actuators: force = kp * ctrl - kp * q - kd * qdot
     # (gainprm[0], biasprm[1], biasprm[2]).
-    gainprm = sys.actuator_gainprm.at[:, 0].multiply(kp)
-    biasprm = sys.actuator_biasprm.at[:, 1].multiply(kp).at[:, 2].multiply(kd)
-    return sys.tree_replace(
-        {
-            "pair_friction": pair_friction,
-            "body_mass": body_mass,
-            "actuator_gainprm": gainprm,
-            "actuator_biasprm": biasprm,
-        }
-    )
+    return {
+        "pair_friction": sys.pair_friction.at[:, 0].set(friction).at[:, 1].set(friction),
+        "body_mass": body_mass,
+        "actuator_gainprm": sys.actuator_gainprm.at[:, 0].multiply(kp),
+        "actuator_biasprm": sys.actuator_biasprm.at[:, 1].multiply(kp).at[:, 2].multiply(kd),
+    }
+
+
+def randomize_model(sys: mjx.Model, rng: jax.Array, cfg: RandomizeConfig) -> mjx.Model:
+    """One randomised copy of ``sys``."""
+    return sys.tree_replace(_randomized_fields(sys, rng, cfg))
 
 
 def domain_randomizer(cfg: RandomizeConfig = RandomizeConfig()):
-    """A brax ``randomization_fn(sys, rng) -> (batched_sys, in_axes)``."""
+    """A brax ``randomization_fn(sys, rng) -> (batched_sys, in_axes)``.
+
+    Only the randomised fields get a leading batch axis (one entry per key in ``rng``); every
+    other field stays shared, and ``in_axes`` says so (0 for the randomised fields, else None).
+    """
 
     def fn(sys: mjx.Model, rng: jax.Array):
-        batched = jax.vmap(lambda key: randomize_model(sys, key, cfg))(rng)
-        fields = ("pair_friction", "body_mass", "actuator_gainprm", "actuator_biasprm")
-        in_axes = jax.tree.map(lambda _: None, sys)
-        in_axes = in_axes.tree_replace({f: 0 for f in fields})
-        return batched, in_axes
+        fields = jax.vmap(lambda key: _randomized_fields(sys, key, cfg))(rng)
+        in_axes = jax.tree.map(lambda _: None, sys).tree_replace({f: 0 for f in _FIELDS})
+        return sys.tree_replace(fields), in_axes
 
     return fn
-
-
-__all__ = ["RandomizeConfig", "domain_randomizer", "randomize_model"]

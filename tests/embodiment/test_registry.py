@@ -1,4 +1,5 @@
 import mujoco
+import numpy as np
 import pytest
 from mujoco import mjx
 
@@ -56,8 +57,9 @@ def test_real_robot_is_mjx_ready(name):
     assert all(m.geom_contype == 0) and all(m.geom_conaffinity == 0)
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     assert m.npair == 8
-    assert all(m.pair_geom2 == floor)
-    feet = {m.body(m.geom_bodyid[g]).name for g in m.pair_geom1}
+    pairs = np.stack([m.pair_geom1, m.pair_geom2], axis=1)  # MuJoCo may order either way
+    assert all((pairs == floor).sum(axis=1) == 1)
+    feet = {m.body(m.geom_bodyid[g]).name for g in pairs[pairs != floor]}
     assert len(feet) == 2
     # PD position actuators named as their joints, one per joint of the parts.
     assert m.nu == len(emb.joint_names)

@@ -1,4 +1,8 @@
-"""Smoke test over every registered embodiment, plus the base env's safety behaviour."""
+"""Smoke test over every registered embodiment, plus the base env's safety behaviour.
+
+MJX compiles dominate on the CPU, so each robot's ``reset`` and ``step`` are compiled once and
+shared by every test that uses that robot.
+"""
 
 import functools
 
@@ -8,53 +12,43 @@ import numpy as np
 import pytest
 
 from hexjax import embodiment
-from hexjax.sim.env import EnvConfig, HumanoidEnv, PushConfig
+from hexjax.errors import ConfigError
+from hexjax.sim.env import EnvConfig, HumanoidEnv, PushConfig, delay_action
 
 STAND_STEPS = 100  # 2 s at ctrl_dt = 0.02
 
 
 @functools.cache
-def _env(name: str) -> HumanoidEnv:
-    return HumanoidEnv(embodiment.load(name))
-
-
-def _stand_rollout(env: HumanoidEnv, steps: int):
-    """reset, then `steps` zero actions (= hold the stand pose under PD), in one compile."""
-
-    @jax.jit
-    def run(rng):
-        state = env.reset(rng)
-
-        def body(s, _):
-            s = env.step(s, jnp.zeros(env.action_size))
-            return s, (env.torso_height(s.pipeline_state), s.done)
-
-        last, (heights, dones) = jax.lax.scan(body, state, None, length=steps)
-        return state, last, heights, dones
-
-    return run(jax.random.PRNGKey(0))
+def _compiled(name: str):
+    env = HumanoidEnv(embodiment.load(name))
+    return env, jax.jit(env.reset), jax.jit(env.step)
 
 
 @pytest.mark.parametrize("name", embodiment.names())
 def test_reset_step_and_stand_for_two_seconds(name):
-    env = _env(name)
-    first, last, heights, dones = _stand_rollout(env, STAND_STEPS)
-    assert first.obs.shape == (env.observation_size,)
-    assert last.obs.shape == (env.observation_size,)
-    assert np.all(np.isfinite(np.asarray(last.obs)))
-    assert np.all(np.isfinite(np.asarray(last.pipeline_state.qpos)))
-    assert not np.any(np.asarray(dones)), "fell (or went non-finite) while holding the stand pose"
-    h0 = float(env.torso_height(first.pipeline_state))
-    assert float(np.min(heights)) > 0.8 * h0
-    assert float(last.reward) > 1.5  # alive (1) + upright (~1)
-    assert set(last.metrics) == {"reward/alive", "reward/upright"}
+    env, reset, step = _compiled(name)
+    state = reset(jax.random.PRNGKey(0))
+    assert state.obs.shape == (env.observation_size,)
+    h0 = float(env.torso_height(state.pipeline_state))
+    zero = jnp.zeros(env.action_size)  # zero action = the stand pose as PD target
+    heights = []
+    for _ in range(STAND_STEPS):
+        state = step(state, zero)
+        assert float(state.done) == 0.0, "fell (or went non-finite) while holding the stand pose"
+        heights.append(float(env.torso_height(state.pipeline_state)))
+    assert state.obs.shape == (env.observation_size,)
+    assert np.all(np.isfinite(np.asarray(state.obs)))
+    assert np.all(np.isfinite(np.asarray(state.pipeline_state.qpos)))
+    assert min(heights) > 0.8 * h0
+    assert float(state.reward) > 1.5  # alive (1) + upright (~1)
+    assert set(state.metrics) == {"reward/alive", "reward/upright"}
 
 
 def test_non_finite_physics_terminates_without_nan():
-    env = _env("compact")
-    state = jax.jit(env.reset)(jax.random.PRNGKey(1))
+    env, reset, step = _compiled("compact")
+    state = reset(jax.random.PRNGKey(1))
     bad = state.pipeline_state.replace(qvel=state.pipeline_state.qvel.at[0].set(jnp.nan))
-    after = jax.jit(env.step)(state.replace(pipeline_state=bad), jnp.zeros(env.action_size))
+    after = step(state.replace(pipeline_state=bad), jnp.zeros(env.action_size))
     assert float(after.done) == 1.0
     assert bool(after.info["env"].nonfinite)
     assert np.all(np.isfinite(np.asarray(after.obs)))
@@ -62,34 +56,43 @@ def test_non_finite_physics_terminates_without_nan():
 
 
 def test_fall_terminates():
-    env = _env("compact")
-    state = jax.jit(env.reset)(jax.random.PRNGKey(2))
+    env, reset, step = _compiled("compact")
+    state = reset(jax.random.PRNGKey(2))
     d = state.pipeline_state
     lying = d.replace(qpos=d.qpos.at[2].set(0.15))  # pelvis on the floor
-    after = jax.jit(env.step)(state.replace(pipeline_state=lying), jnp.zeros(env.action_size))
+    after = step(state.replace(pipeline_state=lying), jnp.zeros(env.action_size))
     assert float(after.done) == 1.0
     assert not bool(after.info["env"].nonfinite)
 
 
-def test_push_changes_base_velocity_and_latency_delays_actions():
-    cfg = EnvConfig(max_latency_steps=1, push=PushConfig(enabled=True, interval_s=(0.02, 0.02)))
-    env = HumanoidEnv(embodiment.load("compact"), cfg)
-    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
-    state = state.replace(info={"env": state.info["env"].replace(latency=jnp.asarray(1))})
-    action = jnp.full(env.action_size, 0.3)
-    after = jax.jit(env.step)(state, action)
-    # Latency 1: the applied action is the previous one (zeros), the new one waits in the queue.
-    np.testing.assert_array_equal(after.info["env"].last_action, jnp.zeros(env.action_size))
-    np.testing.assert_array_equal(after.info["env"].action_queue[-1], action)
-    # A push every control step: base speed jumps well above what standing produces.
-    speed = float(jnp.linalg.norm(after.pipeline_state.qvel[:2]))
-    assert speed > 0.1
+def test_latency_queue_applies_the_action_latency_steps_old():
+    queue = jnp.zeros((3, 2))  # latency up to 2 steps
+    applied = []
+    for t in range(1, 5):
+        queue, a = delay_action(queue, jnp.full(2, float(t)), jnp.asarray(2))
+        applied.append(float(a[0]))
+    assert applied == [0.0, 0.0, 1.0, 2.0]
+    queue, a = delay_action(queue, jnp.full(2, 5.0), jnp.asarray(0))
+    assert float(a[0]) == 5.0
+
+
+def test_push_kicks_the_base_only_when_due():
+    env = HumanoidEnv(
+        embodiment.load("compact"), EnvConfig(push=PushConfig(enabled=True, max_speed=0.5))
+    )
+    state = env.reset(jax.random.PRNGKey(3))  # eager: no physics step is compiled here
+    data, info = state.pipeline_state, state.info["env"]
+    due = env._maybe_push(data, info.replace(next_push=info.step + 1), jax.random.PRNGKey(4))
+    np.testing.assert_allclose(float(jnp.linalg.norm(due.qvel[:2] - data.qvel[:2])), 0.5, rtol=1e-5)
+    np.testing.assert_array_equal(due.qvel[2:], data.qvel[2:])
+    later = env._maybe_push(data, info.replace(next_push=info.step + 50), jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(later.qvel, data.qvel)
 
 
 def test_config_validation():
-    from hexjax.errors import ConfigError
-
     with pytest.raises(ConfigError, match="action_scale"):
         EnvConfig(action_scale=0.0)
     with pytest.raises(ConfigError, match="fall_height_fraction"):
         EnvConfig(fall_height_fraction=1.5)
+    with pytest.raises(ConfigError, match="max_latency_steps"):
+        EnvConfig(max_latency_steps=-1)
