@@ -33,7 +33,7 @@ from hexjax.embodiment.robot import Embodiment
 from hexjax.errors import ConfigError
 
 COLLISION_GROUP = 3  # MuJoCo's convention: groups >= 3 are hidden by default
-INFINITE_PLANE_HALF_SIZE = 10.0  # m; a plane of size 0 is infinite in MuJoCo, drawn this large
+INFINITE_PLANE_HALF_SIZE = 25.0  # m; a plane of size 0 is infinite in MuJoCo, drawn this large
 _SPHERE_SUBDIVISIONS = 2  # icosphere of 320 faces: smooth at humanoid scale, cheap to send
 _ROUND_SECTIONS = 16  # segments around capsules and cylinders
 _DEFAULT_GEOM_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)  # MuJoCo's unset geom colour

@@ -12,7 +12,7 @@ from hexjax.embodiment import state as part_state
 from hexjax.embodiment.parts import MAX_PART_ACTION_DIM, NUM_PARTS
 
 
-def episode_from_qpos(emb, qpos: np.ndarray, qvel: np.ndarray | None = None, fps: float = 50.0):
+def _episode_from_qpos(emb, qpos: np.ndarray, qvel: np.ndarray | None = None, fps: float = 50.0):
     """An Episode whose part state is read (by the real packing code) from the given qpos rows."""
     m = emb.mj_model
     lay = part_state.layout(emb)
@@ -42,7 +42,7 @@ def episode_from_qpos(emb, qpos: np.ndarray, qvel: np.ndarray | None = None, fps
     )
 
 
-def waving_qpos(emb, steps: int) -> np.ndarray:
+def _waving_qpos(emb, steps: int) -> np.ndarray:
     """Stand keyframe with every joint swept by a different, known offset per step."""
     qpos = np.tile(emb.default_qpos, (steps, 1))
     adr = emb.qpos_adr(emb.joint_names)
@@ -57,3 +57,15 @@ def waving_qpos(emb, steps: int) -> np.ndarray:
 @pytest.fixture(scope="session")
 def compact():
     return embodiment.load("compact")
+
+
+@pytest.fixture(scope="session")
+def episode_from_qpos():
+    """``episode_from_qpos(emb, qpos, qvel=None, fps=50.0) -> Episode``."""
+    return _episode_from_qpos
+
+
+@pytest.fixture(scope="session")
+def waving_qpos():
+    """``waving_qpos(emb, steps) -> (steps, nq)``: stand pose with every joint swept."""
+    return _waving_qpos

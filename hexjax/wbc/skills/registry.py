@@ -129,10 +129,11 @@ def make_env(emb: Embodiment, cfg: TrainConfig, motions) -> SkillEnv:
 def load_motions(emb: Embodiment, cfg: TrainConfig):
     """The skill's reference motions: read from ``cfg.motions`` or generated for ``emb``."""
     from hexjax.wbc import motions as motion_lib
+    from hexjax.wbc.motions import clip as motion_clip
 
     kind = get(cfg.skill).motion_kind
     if cfg.motions is not None:
-        loaded = motion_lib.load(cfg.motions, robot=emb.name)
+        loaded = motion_clip.load(cfg.motions, robot=emb.name)
         if getattr(loaded, "kind", kind) != kind:
             raise ConfigError(
                 f"{cfg.motions} holds {loaded.kind} motions; the {cfg.skill} skill needs {kind}"
@@ -156,6 +157,40 @@ def _pick(generated, kind: str):
     return getattr(generated, kind)
 
 
+
+
+# --- motions saved with a run ---
+MOTIONS_DIR = "motions"
+
+
+def save_motions(run: Path, motions) -> None:
+    """Keep the exact motions a run was trained on (the env is rebuilt from them)."""
+    from hexjax.wbc.motions import clip as motion_clip
+
+    folder = Path(run) / MOTIONS_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    items = [motions] if hasattr(motions, "qpos") else list(motions)
+    for i, item in enumerate(items):
+        motion_clip.save(item, folder / f"motion_{i}.npz")
+
+
+def load_run_motions(run: Path, emb: Embodiment, skill: str):
+    """The motions saved by :func:`save_motions` (a library, or kneel clips)."""
+    from hexjax.errors import CheckpointError
+    from hexjax.wbc.motions import clip as motion_clip
+
+    files = sorted((Path(run) / MOTIONS_DIR).glob("motion_*.npz"))
+    if not files:
+        raise CheckpointError(
+            f"{Path(run) / MOTIONS_DIR} holds no motion_*.npz; the run is incomplete: retrain "
+            "with --overwrite"
+        )
+    items = [motion_clip.load(f, robot=emb.name) for f in files]
+    if get(skill).trainer == "amp":
+        return items
+    return items[0]
+
+
 __all__ = [
     "SKILLS",
     "EvalConfig",
@@ -164,6 +199,8 @@ __all__ = [
     "default_config",
     "get",
     "load_motions",
+    "load_run_motions",
+    "save_motions",
     "make_env",
     "names",
 ]
