@@ -74,6 +74,18 @@ def arm_ik(
     return data.qpos[qadr].copy()
 
 
+def arm_actions(
+    emb: hemb.Embodiment, action_scale: float, side: str, angles: Float[np.ndarray, " J"]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(actuator ids, actions) that put the base env's PD targets of an arm at ``angles``.
+
+    The base env maps an action ``a`` to the target ``stand + action_scale * a`` (clipped to
+    [-1, 1]), so this is its inverse; targets beyond that reach saturate.
+    """
+    ids = emb.actuator_ids(emb.parts[side])
+    return ids, np.clip((np.asarray(angles) - emb.default_ctrl[ids]) / action_scale, -1.0, 1.0)
+
+
 def site_position(emb: hemb.Embodiment, qpos: np.ndarray, role: str) -> np.ndarray:
     data = mujoco.MjData(emb.mj_model)
     data.qpos[:] = qpos
@@ -143,11 +155,9 @@ class LiveSim:
         return np.asarray(data.xpos[i]), np.asarray(data.xquat[i])
 
     def set_arm_targets(self, side: str, angles: np.ndarray) -> None:
-        """Base env: arm joint targets (rad) -> the actions that put the PD targets there."""
-        joints = self.emb.parts[side]
-        ids = self.emb.actuator_ids(joints)
-        scale = self.env.config.action_scale
-        self.arm_actions[ids] = np.clip((angles - self.emb.default_ctrl[ids]) / scale, -1, 1)
+        """Base env: arm joint targets (rad) become the arm entries of every env's action."""
+        ids, actions = arm_actions(self.emb, self.env.config.action_scale, side, angles)
+        self.arm_actions[ids] = actions
 
 
 def load_skill(path: str | Path, robot: str | None = None):

@@ -1,0 +1,107 @@
+"""Live mode: arm IK, the base env's arm actions, command injection into a skill carry, and
+(slow: MJX compiles for minutes on the CPU) the jitted batch driven by the panel."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import State
+
+from hexjax.viewer import live
+
+
+def test_arm_ik_reaches_a_reachable_target(compact):
+    stand = compact.default_qpos
+    arm = compact.parts["left_arm"]
+    bent = stand.copy()
+    bent[compact.qpos_adr(arm)] += np.linspace(-0.3, 0.4, len(arm))  # a pose the arm can take
+    target = live.site_position(compact, bent, "left_hand")
+    angles = live.arm_ik(compact, stand, "left_hand", target, arm)
+    reached = stand.copy()
+    reached[compact.qpos_adr(arm)] = angles
+    assert np.linalg.norm(live.site_position(compact, reached, "left_hand") - target) < 5e-3
+    start = np.linalg.norm(live.site_position(compact, stand, "left_hand") - target)
+    assert start > 0.05  # the test moved the hand
+
+
+def test_arm_actions_invert_the_base_env_action_map(compact):
+    joints = compact.parts["right_arm"]
+    ids = compact.actuator_ids(joints)
+    angles = compact.default_ctrl[ids] + 0.2
+    got_ids, actions = live.arm_actions(compact, 0.5, "right_arm", angles)
+    np.testing.assert_array_equal(got_ids, ids)
+    np.testing.assert_allclose(actions, 0.4)
+    _, saturated = live.arm_actions(compact, 0.5, "right_arm", angles + 5.0)
+    np.testing.assert_allclose(saturated, 1.0)
+
+
+def test_with_command_freezes_the_training_schedule(compact):
+    from hexjax.sim.env import EnvInfo
+    from hexjax.wbc.skills.command import SkillCarry, SkillInfo, make_command
+
+    command = make_command(compact, "walk", (0.5, 0.0, 0.1))
+    zero = jnp.zeros((), jnp.int32)
+    stand = make_command(compact)
+    carry = SkillCarry(
+        command=stand,
+        t=zero + 7,
+        phase=jnp.zeros(()),
+        clip=zero,
+        command_next=zero + 9,
+        upper_from=stand.upper,
+        upper_to=stand.upper + 1,
+        upper_start=zero,
+        upper_next=zero + 9,
+        prev_action=jnp.zeros(3),
+    )
+    base = EnvInfo(
+        rng=jnp.zeros(2, jnp.uint32),
+        step=zero,
+        last_action=jnp.zeros(3),
+        action_queue=jnp.zeros((1, 3)),
+        latency=zero,
+        next_push=zero,
+        nonfinite=jnp.zeros((), bool),
+    )
+    info = SkillInfo(**vars(base), skill=carry, first=carry)
+    state = State(
+        pipeline_state=None,
+        obs=jnp.zeros(1),
+        reward=jnp.zeros(()),
+        done=jnp.zeros(()),
+        metrics={},
+        info={"env": info, "other": 1},
+    )
+    out = live.with_command(state, command).info["env"].skill
+    assert int(out.command.mode) == 1 and float(out.command.velocity[0]) == 0.5
+    assert int(out.command_next) > 10**9 and int(out.upper_next) > 10**9
+    np.testing.assert_array_equal(out.upper_from, command.upper)
+    np.testing.assert_array_equal(out.upper_to, command.upper)
+    assert int(out.upper_start) == 7
+
+
+@pytest.mark.slow
+def test_live_panel_steps_the_batch_and_poses_the_arm(compact):
+    from hexjax.sim.env import HumanoidEnv
+    from hexjax.viewer import app
+
+    sim = live.LiveSim(HumanoidEnv(compact), None, num_envs=2)
+    server = app.start_server(port=0)
+    try:
+        panel = live.LivePanel(server, sim)
+        panel.env.value = "1"
+        panel.arms.value = True
+        gizmo = panel.gizmos["left_hand"]
+        target = np.asarray(gizmo.position) + np.array([0.1, 0.0, 0.1])
+        gizmo.position = target
+        panel._on_gizmo("left_hand", "left_arm")
+        for _ in range(25):
+            panel.tick()
+        qpos = sim.qpos(1)
+        reached = np.linalg.norm(live.site_position(compact, qpos, "left_hand") - target)
+        assert reached < 0.06, reached
+        assert qpos[2] > 0.6  # still standing
+        np.testing.assert_allclose(panel.robot.frames[1].position, sim.body_pose(1)[0][1])
+    finally:
+        server.stop()
