@@ -73,7 +73,7 @@ def start_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> viser.Vi
 def look_at(server: viser.ViserServer, target: Sequence[float], distance: float = 3.0) -> None:
     """Point every new client's camera at ``target`` from the front-left, slightly above."""
     target = np.asarray(target, float)
-    offset = distance * np.array([0.75, -0.55, 0.35])
+    offset = distance * np.array([0.55, -0.75, 0.35])
     server.initial_camera.position = tuple(target + offset)
     server.initial_camera.look_at = tuple(target)
     server.initial_camera.up = (0.0, 0.0, 1.0)
