@@ -23,7 +23,7 @@ from hexjax.viewer import app
 class Replay:
     """Play back recorded episodes: robot, timeline, camera image, instruction, stage, success."""
 
-    path: Path  # an .mcap episode, or a folder of them
+    path: tyro.conf.Positional[Path]  # an .mcap episode, or a folder of them
     host: str = app.DEFAULT_HOST  # bind address; anything but loopback is reachable by others
     port: int = app.DEFAULT_PORT  # 0 picks a free port
 

@@ -103,3 +103,12 @@ def test_non_loopback_host_warns(monkeypatch):
     with pytest.warns(app.ExposedViewerWarning, match="no authentication"):
         app.start_server("0.0.0.0", port=8123)
     assert bound == [("0.0.0.0", 8123)]
+
+
+def test_cli_refuses_a_missing_episode_before_serving(tmp_path):
+    from hexjax import view
+
+    with pytest.raises(DataError, match="does not exist"):
+        view.main(["replay", str(tmp_path / "nope.mcap")])
+    with pytest.raises(SystemExit):
+        view.main(["play"])  # unknown subcommand: tyro lists replay and live
