@@ -1,0 +1,116 @@
+"""Task registry: task name -> task class, the robots that can do it, and its variants.
+
+Robots per task follow what the task needs: grippers for one-hand grasps (pour, pick, tidy,
+pack), legs for kneeling and squatting. Every robot has two arms, so it can mirror poses and
+carry a box with both hands; the wheeled robot walks on wheels but does not kneel or squat.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+from dataclasses import dataclass
+
+from hexjax.errors import ConfigError, UnknownNameError
+
+ALL_ROBOTS = ("compact", "tall", "wheeled", "g1", "h1", "h1_2")
+LEGGED = ("compact", "tall", "g1", "h1", "h1_2")
+GRIPPERS = ("compact", "wheeled")
+
+
+@dataclass(frozen=True)
+class Entry:
+    module: str  # hexjax.sim.tasks.<module>
+    cls: str
+    robots: tuple[str, ...]
+    why: str  # why only these robots (shown in the error)
+
+
+TASKS: dict[str, Entry] = {
+    "mirror_pose": Entry("mirror_pose", "MirrorPose", ALL_ROBOTS, "needs two arms"),
+    "pour": Entry("pour", "Pour", GRIPPERS, "needs a gripper"),
+    "human_assistant": Entry(
+        "human_assistant", "HumanAssistant", ALL_ROBOTS, "needs two arms and a mobile base"
+    ),
+    "walk_stop": Entry("walk_stop", "WalkStop", ALL_ROBOTS, "needs a mobile base"),
+    "kneel_pick": Entry("kneel_pick", "KneelPick", ("compact",), "needs legs and grippers"),
+    "tidy_table": Entry("tidy_table", "TidyTable", GRIPPERS, "needs grippers"),
+    "bring_pack": Entry("bring_pack", "BringPack", GRIPPERS, "needs grippers and a mobile base"),
+    "box_convey": Entry("box_convey", "BoxConvey", LEGGED, "needs legs to squat"),
+}
+
+
+def names() -> list[str]:
+    return list(TASKS)
+
+
+def entry(task: str) -> Entry:
+    if task not in TASKS:
+        raise UnknownNameError("task", task, TASKS)
+    return TASKS[task]
+
+
+def task_class(task: str) -> type:
+    e = entry(task)
+    return getattr(importlib.import_module(f"hexjax.sim.tasks.{e.module}"), e.cls)
+
+
+def robots(task: str) -> tuple[str, ...]:
+    """The robots that can do ``task``."""
+    return entry(task).robots
+
+
+def supports(task: str, robot: str) -> bool:
+    return robot in robots(task)
+
+
+def variants(task: str) -> list[str]:
+    return list(task_class(task).variants)
+
+
+def variant_params(task, variant: str):
+    table = type(task).variants
+    if variant not in table:
+        raise UnknownNameError(f"variant of {task.name}", variant, table)
+    return table[variant]
+
+
+def base_embodiment(robot: str):
+    from hexjax import embodiment
+
+    return embodiment.load(robot)
+
+
+def build_scene(task):
+    from hexjax.sim.tasks import scene
+
+    return scene.compose(task.robot, task.build, f"{task.name}-{task.variant}")
+
+
+def check(task: str, robot: str) -> None:
+    """Raise a clear error for an unknown task or a robot that cannot do it."""
+    from hexjax import embodiment
+
+    e = entry(task)
+    if robot not in embodiment.names():
+        raise UnknownNameError("robot", robot, embodiment.names())
+    if robot not in e.robots:
+        raise ConfigError(
+            f"task {task!r} {e.why}; robot {robot!r} cannot do it. Robots that can: "
+            f"{', '.join(e.robots)}"
+        )
+
+
+@functools.cache
+def make(task: str, robot: str = "compact", variant: str = "default"):
+    """The ``Task`` for a robot and variant (cached: scenes compile once per process)."""
+    check(task, robot)
+    return task_class(task)(robot, variant)
+
+
+def make_env(task: str, robot: str = "compact", config=None):
+    """A ``TaskEnv`` for ``task`` on ``robot`` (variant from the config)."""
+    from hexjax.sim.tasks.base import TaskConfig, TaskEnv
+
+    config = config or TaskConfig()
+    return TaskEnv(make(task, robot, config.variant), config)
