@@ -157,8 +157,6 @@ def _pick(generated, kind: str):
     return getattr(generated, kind)
 
 
-
-
 # --- motions saved with a run ---
 MOTIONS_DIR = "motions"
 

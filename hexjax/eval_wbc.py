@@ -1,0 +1,321 @@
+"""``python -m hexjax.eval_wbc --ckpt runs/walk [--backend mujoco]``: evaluate a trained skill.
+
+Episodes of ``eval.seconds`` (20 s) under the env's own random commands, upper-body targets and
+pushes; only falls end an episode (tracking errors are measured, not terminating). The kneel
+skill is commanded to kneel for the first half and to stand up for the second.
+
+Backends:
+
+* ``mjx`` (default): the training env itself, vmapped over episodes and scanned in one jit.
+* ``mujoco``: sim-to-sim. Physics is plain C MuJoCo (``mujoco.mj_step`` on ``MjData``); the
+  observation, the command schedule, the action composition, latency and pushes are the env's own
+  functions, applied with jax on the CPU to a ``Frame`` read from ``MjData``. Its fall rate is
+  comparable with the MJX one.
+
+Metrics (printed, and written to ``<ckpt>/eval[_mujoco].json``): fall rate; base velocity error
+(the mean velocity over each command segment, after a 1 s settling time, against the command);
+reference tracking error (RMS joint error and mean foot error to the reference); kneel success
+(reached the kneel height in the first half, back at stand height at the end, never fell).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from hexjax.errors import HexjaxError
+from hexjax.wbc.skills.registry import EvalConfig
+
+SETTLE_S = 1.0
+
+
+@dataclass(frozen=True)
+class EvalArgs:
+    """Evaluate a WBC checkpoint."""
+
+    ckpt: Path  # a run folder written by python -m hexjax.train_wbc
+    backend: Literal["mjx", "mujoco"] = "mjx"
+    robot: str | None = None  # refuse a checkpoint of another robot
+    eval: EvalConfig | None = None  # default: the run's own eval settings
+    out: Path | None = None  # metrics JSON (default: <ckpt>/eval.json or eval_mujoco.json)
+
+
+def _eval_env(sidecar: dict, run: Path):
+    from hexjax import embodiment
+    from hexjax.wbc import checkpoint
+    from hexjax.wbc.skills import registry
+    from hexjax.wbc.skills.kneel import KneelEnv
+    from hexjax.wbc.skills.tracking import with_eval_termination
+
+    cfg = checkpoint.from_jsonable(registry.TrainConfig, sidecar["config"])
+    never = (1e9, 1e9)
+    cfg = dataclasses.replace(
+        cfg,
+        tracking=with_eval_termination(cfg.tracking),
+        kneel=dataclasses.replace(
+            cfg.kneel,
+            clip_start_prob=0.0,
+            command=dataclasses.replace(cfg.kneel.command, interval_s=never),
+        ),
+    )
+    emb = embodiment.load(sidecar["robot"])
+    env = registry.make_env(emb, cfg, registry.load_run_motions(run, emb, sidecar["skill"]))
+    return env, cfg, isinstance(env, KneelEnv)
+
+
+def _script(env, kneel: bool, t, half, info):
+    """The kneel skill's scripted command: kneel for the first half, then stand up."""
+    if not kneel:
+        return info
+    import jax.numpy as jnp
+
+    skill = info.skill
+    command = env.posture_command(skill.command, jnp.asarray(t < half))
+    return info.replace(skill=skill.replace(command=command))
+
+
+def _measure(env, kneel: bool, data, info) -> dict:
+    """Per-step quantities the metrics need, from mjx.Data or a Frame alike."""
+    import jax.numpy as jnp
+
+    out = {
+        "done": env._fallen(data) | env._terminated(data, info) | ~jnp.all(jnp.isfinite(data.qpos))
+    }
+    command = info.skill.command
+    if kneel:
+        err = env.posture_error(data, command)
+        out |= {"height_error": err["height"], "mode": command.mode}
+    else:
+        err = env.tracking_errors(data, info.skill)
+        out |= {
+            "velocity": env.base_velocity(data),
+            "command": command.velocity,
+            "pose_error": err["pose"],
+            "ee_error": err["ee"],
+        }
+    return out
+
+
+def _rollout_mjx(env, kneel: bool, apply, cfg: EvalConfig) -> dict:
+    import jax
+
+    steps = int(round(cfg.seconds / env.dt))
+    half = steps // 2
+
+    def episode(key):
+        state = env.reset(key)
+
+        def body(state, t):
+            state = state.replace(
+                info={**state.info, "env": _script(env, kneel, t, half, state.info["env"])}
+            )
+            state = env.step(state, apply(state.obs))
+            return state, _measure(env, kneel, state.pipeline_state, state.info["env"])
+
+        _, trace = jax.lax.scan(body, state, jax.numpy.arange(steps))
+        return trace
+
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.episodes)
+    trace = jax.jit(jax.vmap(episode))(keys)  # (N, T, ...)
+    return {k: np.asarray(v) for k, v in jax.device_get(trace).items()}
+
+
+def _rollout_mujoco(env, kneel: bool, params, sidecar: dict, cfg: EvalConfig) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    from flax import struct
+
+    from hexjax.sim.env import delay_action
+    from hexjax.wbc import checkpoint
+
+    @struct.dataclass
+    class Frame:
+        """The MjData fields the env's observation, reward-free measures and pushes read."""
+
+        qpos: jax.Array
+        qvel: jax.Array
+        site_xpos: jax.Array
+        site_xmat: jax.Array
+        sensordata: jax.Array
+        subtree_com: jax.Array
+
+    cpu = jax.devices("cpu")[0]
+    m = env.embodiment.mj_model
+    steps = int(round(cfg.seconds / env.dt))
+    half = steps // 2
+    with jax.default_device(cpu):
+        apply = checkpoint.make_apply(sidecar, jax.device_put(params, cpu))
+
+        def control(frame, info, t):
+            """What HumanoidEnv.step does around the physics, mirrored for C MuJoCo."""
+            info = _script(env, kneel, t, half, info)
+            measured = _measure(env, kneel, frame, info)
+            action = apply(env._observation(frame, info))
+            applied = env.compose_action(action, info.skill)
+            key_skill, key_push, key_next = jax.random.split(info.rng, 3)
+            skill = env.advance(info.skill, key_skill).replace(prev_action=info.last_action)
+            queue, delayed = delay_action(info.action_queue, applied, info.latency)
+            pushed = env._maybe_push(frame, info, key_push)
+            info = info.replace(
+                rng=key_next,
+                step=info.step + 1,
+                last_action=delayed,
+                action_queue=queue,
+                next_push=jnp.where(
+                    info.step + 1 >= info.next_push,
+                    env._draw_push_step(key_push, info.step + 1),
+                    info.next_push,
+                ),
+                skill=skill,
+            )
+            return env._ctrl(delayed), pushed.qvel, info, measured
+
+        control = jax.jit(control)
+        reset = jax.jit(env.reset)
+        traces = []
+        for i in range(min(cfg.episodes, cfg.max_cpu_episodes)):
+            state = reset(jax.random.PRNGKey(cfg.seed * 1000 + i))
+            data = mujoco.MjData(m)
+            data.qpos[:] = np.asarray(state.pipeline_state.qpos)
+            data.qvel[:] = np.asarray(state.pipeline_state.qvel)
+            data.ctrl[:] = env.embodiment.default_ctrl
+            mujoco.mj_forward(m, data)
+            info, rows = state.info["env"], []
+            for t in range(steps):
+                frame = Frame(
+                    *(
+                        jnp.asarray(getattr(data, f), jnp.float32)
+                        for f in (
+                            "qpos",
+                            "qvel",
+                            "site_xpos",
+                            "site_xmat",
+                            "sensordata",
+                            "subtree_com",
+                        )
+                    )
+                )
+                ctrl, qvel, info, measured = control(frame, info, t)
+                data.ctrl[:] = np.asarray(ctrl)
+                data.qvel[:] = np.asarray(qvel)
+                mujoco.mj_step(m, data, nstep=env.embodiment.n_substeps)
+                rows.append(jax.device_get(measured))
+                if not np.all(np.isfinite(data.qpos)):
+                    break
+            traces.append({k: np.stack([r[k] for r in rows]) for k in rows[0]})
+    length = max(len(tr["done"]) for tr in traces)
+    padded = [{k: _pad(v, length) for k, v in tr.items()} for tr in traces]
+    return {k: np.stack([tr[k] for tr in padded]) for k in padded[0]}
+
+
+def _pad(x: np.ndarray, length: int) -> np.ndarray:
+    if len(x) == length:
+        return x
+    fill = np.repeat(x[-1:], length - len(x), axis=0)
+    if x.dtype == bool:
+        fill[:] = True  # an episode cut short by non-finite physics counts as a fall
+    return np.concatenate([x, fill])
+
+
+def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float]:
+    """Metrics from per-step traces of shape (N episodes, T steps, ...)."""
+    fell = np.cumsum(trace["done"].astype(int), axis=1) > 0  # (N, T) latched
+    alive = ~fell
+    out = {"episodes": float(fell.shape[0]), "fall_rate": float(np.mean(fell[:, -1]))}
+    if kneel:
+        h, mode = trace["height_error"], trace["mode"]
+        tol = 0.05
+        half = h.shape[1] // 2
+        reached = np.any((h[:, :half] < tol) & alive[:, :half], axis=1)
+        returned = (h[:, -1] < tol) & alive[:, -1] & (mode[:, -1] != mode[:, 0])
+        out |= {
+            "kneel_reached": float(np.mean(reached)),
+            "kneel_returned": float(np.mean(returned)),
+            "kneel_success": float(np.mean(reached & returned)),
+        }
+        return out
+    settle = int(round(SETTLE_S / dt))
+    errors = []  # (|mean vx - cmd vx|, |mean vxy - cmd vxy|, |mean yaw - cmd yaw|) per segment
+    for n in range(fell.shape[0]):
+        cmd, vel = trace["command"][n], trace["velocity"][n]
+        change = np.flatnonzero(np.any(np.diff(cmd, axis=0) != 0, axis=1)) + 1
+        for lo, hi in zip(np.r_[0, change], np.r_[change, len(cmd)], strict=True):
+            window = np.arange(lo + settle, hi)
+            window = window[alive[n, window]]
+            if window.size < settle:
+                continue
+            delta = vel[window].mean(axis=0) - cmd[lo]
+            errors.append((abs(delta[0]), float(np.linalg.norm(delta[:2])), abs(delta[2])))
+    errors = np.asarray(errors).reshape(-1, 3)
+    mean = errors.mean(axis=0) if len(errors) else np.full(3, np.nan)
+    joints = max(int(trace.get("joints", 1)), 1)
+    out |= {
+        "forward_velocity_error": float(mean[0]),
+        "planar_velocity_error": float(mean[1]),
+        "yaw_rate_error": float(mean[2]),
+        "pose_rms_error": float(np.sqrt(np.mean(trace["pose_error"][alive]) / joints)),
+        "foot_position_error": float(np.mean(trace["ee_error"][alive])),
+    }
+    return out
+
+
+def evaluate(args: EvalArgs) -> dict[str, float]:
+    """Run the evaluation; returns (and writes to JSON) the metrics."""
+    from hexjax.wbc import checkpoint
+
+    policy = checkpoint.load_policy(args.ckpt, robot=args.robot)
+    env, cfg, kneel = _eval_env(policy.sidecar, policy.run)
+    eval_cfg = args.eval or cfg.eval
+    if args.backend == "mjx":
+        trace = _rollout_mjx(env, kneel, policy.apply, eval_cfg)
+    else:
+        trace = _rollout_mujoco(env, kneel, policy.params, policy.sidecar, eval_cfg)
+    if not kneel:
+        trace["joints"] = len(env.tracked_joints)
+    metrics = {
+        "robot": policy.sidecar["robot"],
+        "skill": policy.sidecar["skill"],
+        "backend": args.backend,
+        "step": policy.step,
+        "seconds": eval_cfg.seconds,
+        **summarize(trace, kneel, env.dt),
+    }
+    out = args.out or policy.run / ("eval.json" if args.backend == "mjx" else "eval_mujoco.json")
+    Path(out).write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def print_metrics(metrics: dict, title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for k, v in metrics.items():
+        table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    Console().print(table)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import tyro
+
+    args = tyro.cli(EvalArgs, args=sys.argv[1:] if argv is None else argv)
+    try:
+        metrics = evaluate(args)
+    except HexjaxError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print_metrics(metrics, f"{metrics['robot']}/{metrics['skill']} ({args.backend})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""``python -m hexjax.train_wbc --robot compact --skill walk --out runs/walk``: train one WBC skill.
+
+stand and walk train with brax PPO (``hexjax.wbc.ppo``), kneel with AMP
+(``hexjax.wbc.amp_train``). ``--help`` lists every field of the skill's :class:`TrainConfig`
+(the defaults depend on ``--skill``; recipes in ``train/`` hold the released settings).
+
+The run folder gets step-numbered orbax checkpoints and a JSON sidecar (``hexjax.wbc.checkpoint``),
+``metrics.json``, ``curves.png`` and, after a final evaluation, ``eval.json``. An existing folder
+is refused unless ``--overwrite`` (start again) or ``--resume`` (continue from its latest
+checkpoint: brax restores the policy, value and normaliser through ``restore_params``; the
+optimiser state restarts, which brax's PPO does not checkpoint).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+from hexjax.errors import ConfigError, HexjaxError
+from hexjax.wbc.skills.registry import TrainConfig, default_config, get
+
+
+def parse(argv: list[str]) -> TrainConfig:
+    """``--skill`` picks the defaults; tyro then parses every field over them."""
+    import tyro
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--skill", default="walk")
+    known, _ = pre.parse_known_args(argv)
+    get(known.skill)
+    return tyro.cli(TrainConfig, default=default_config(known.skill), args=argv)
+
+
+class _Progress:
+    """A tqdm bar over env steps, with steps/s and ETA, fed from trainer callbacks."""
+
+    def __init__(self, total: int, initial: int, enabled: bool):
+        from tqdm import tqdm
+
+        self.bar = tqdm(
+            total=total, initial=initial, unit="step", unit_scale=True, disable=not enabled
+        )
+        self.start, self.t0, self.done = initial, time.time(), initial
+
+    def update(self, step: int, metrics: dict) -> None:
+        self.bar.update(max(step - self.done, 0))
+        self.done = max(step, self.done)
+        rate = (self.done - self.start) / max(time.time() - self.t0, 1e-9)
+        reward = metrics.get("eval/episode_reward", metrics.get("reward/total"))
+        postfix = {"steps/s": f"{rate:,.0f}"}
+        if reward is not None:
+            postfix["reward"] = f"{float(reward):.3g}"
+        self.bar.set_postfix(postfix)
+
+    def close(self) -> float:
+        self.bar.close()
+        return (self.done - self.start) / max(time.time() - self.t0, 1e-9)
+
+
+def _scalars(metrics: dict) -> dict[str, float]:
+    out = {}
+    for k, v in metrics.items():
+        try:
+            out[k] = float(v)
+        except (TypeError, ValueError):
+            continue
+    return out
+
+
+def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, history):
+    from brax.training.agents.ppo import train as brax_ppo
+
+    from hexjax.compat import ensure_device_put_replicated
+    from hexjax.sim.randomize import domain_randomizer
+    from hexjax.wbc import checkpoint
+    from hexjax.wbc.ppo import ppo_train_kwargs
+
+    remaining = cfg.ppo.num_timesteps - start
+    kwargs = ppo_train_kwargs(dataclasses.replace(cfg.ppo, num_timesteps=remaining))
+
+    def on_progress(step: int, metrics) -> None:
+        record = {"step": float(start + step), **_scalars(metrics)}
+        history.append(record)
+        progress.update(start + step, record)
+
+    def on_params(step: int, make_policy, params) -> None:
+        if step > 0:
+            checkpoint.save(run, start + step, params)
+            progress.update(start + step, {})
+
+    # hexjax.wbc.ppo.train_ppo takes no extra brax arguments yet (randomisation, restore,
+    # checkpoint callback), so the same boundary is called here with them.
+    ensure_device_put_replicated()
+    _, params, _ = brax_ppo.train(
+        environment=env,
+        progress_fn=on_progress,
+        policy_params_fn=on_params,
+        randomization_fn=domain_randomizer(cfg.randomize) if cfg.domain_randomization else None,
+        restore_params=restore,
+        **kwargs,
+    )
+    return params
+
+
+def _train_amp(env, cfg: TrainConfig, progress, history):
+    from hexjax.wbc.amp_train import train_amp
+
+    def on_progress(step: int, record) -> None:
+        history.append({**_scalars(record), "step": float(step)})
+        progress.update(step, record)
+
+    result = train_amp(
+        env, env.expert_pairs(), dataclasses.replace(cfg.amp, ppo=cfg.ppo), on_progress
+    )
+    return result.params
+
+
+def plot_curves(history: list[dict], path: Path, title: str) -> None:
+    """Episode reward and the per-term rewards against env steps (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    steps = [h["step"] for h in history]
+    for key in ("eval/episode_reward", "reward/total", "reward/task", "reward/style"):
+        points = [(s, h[key]) for s, h in zip(steps, history, strict=True) if key in h]
+        if points:
+            axes[0].plot(*zip(*points, strict=True), marker="o", label=key)
+    terms = sorted({k for h in history for k in h if k.startswith("eval/episode_reward/")})
+    for key in terms:
+        points = [(s, h[key]) for s, h in zip(steps, history, strict=True) if key in h]
+        axes[1].plot(*zip(*points, strict=True), label=key.rsplit("/", 1)[-1])
+    for ax, name in zip(axes, ("reward", "reward terms (per episode)"), strict=True):
+        ax.set_xlabel("env steps")
+        ax.set_title(name)
+        if ax.lines:
+            ax.legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Train (or resume) one skill into ``cfg.out``; returns the final evaluation metrics."""
+    from hexjax import embodiment
+    from hexjax.eval_wbc import EvalArgs, evaluate, print_metrics
+    from hexjax.wbc import checkpoint
+    from hexjax.wbc.skills import registry
+
+    spec = get(cfg.skill)
+    emb = embodiment.load(cfg.robot)
+    if cfg.resume and spec.trainer == "amp":
+        raise ConfigError(
+            "--resume is not available for the kneel skill: hexjax.wbc.amp_train.train_amp has "
+            "no restore argument yet; retrain with --overwrite"
+        )
+    run = checkpoint.prepare_run(cfg.out, cfg.overwrite, cfg.resume)
+    start, restore, history, wall_before = 0, None, [], 0.0
+    if cfg.resume:
+        previous = checkpoint.read_sidecar(run)
+        checkpoint.check_run(previous, run, cfg.robot, cfg.skill)
+        start, restore = checkpoint.restore(run, previous)
+        wall_before = float(previous.get("wall_time_s", 0.0))
+        if (run / "metrics.json").is_file():
+            history = json.loads((run / "metrics.json").read_text())
+        motions = registry.load_run_motions(run, emb, cfg.skill)
+    else:
+        motions = registry.load_motions(emb, cfg)
+        registry.save_motions(run, motions)
+    env = registry.make_env(emb, cfg, motions)
+    sidecar = {
+        "format_version": checkpoint.FORMAT_VERSION,
+        "robot": cfg.robot,
+        "skill": cfg.skill,
+        "config": checkpoint.to_jsonable(cfg),
+        "git_commit": checkpoint.git_commit(),
+        "device_kind": checkpoint.device_kind(),
+        "observation_size": env.observation_size,
+        "action_size": env.action_size,
+        "step": start,
+        "wall_time_s": wall_before,
+        "metrics": history[-1] if history else {},
+    }
+    checkpoint.write_sidecar(run, sidecar)
+
+    t0 = time.time()
+    progress = _Progress(cfg.ppo.num_timesteps, start, cfg.progress)
+    if cfg.ppo.num_timesteps <= start:
+        print(f"{run}: already trained to step {start}; evaluating only")
+        params = restore
+    elif spec.trainer == "ppo":
+        params = _train_ppo(env, cfg, run, start, restore, progress, history)
+    else:
+        params = _train_amp(env, cfg, progress, history)
+    steps_per_s = progress.close()
+    if spec.trainer == "amp" and history:
+        checkpoint.save(run, int(history[-1]["step"]), params)  # train_amp saves nothing itself
+    step = checkpoint.latest_step(run) or start
+    wall = time.time() - t0
+    (run / "metrics.json").write_text(json.dumps(history, indent=1))
+    plot_curves(history, run / "curves.png", f"{cfg.robot} {cfg.skill}")
+    sidecar |= {
+        "step": step,
+        "wall_time_s": wall_before + wall,
+        "metrics": history[-1] if history else {},
+        "env_steps_per_s": steps_per_s,
+    }
+    checkpoint.write_sidecar(run, sidecar)
+    print(
+        f"trained {cfg.robot}/{cfg.skill} to step {step} in {wall:.0f} s "
+        f"({steps_per_s:,.0f} env steps/s)"
+    )
+
+    metrics = evaluate(EvalArgs(ckpt=run, backend="mjx", eval=cfg.eval))
+    print_metrics(metrics, f"{cfg.robot}/{cfg.skill} evaluation (MJX)")
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        train(parse(sys.argv[1:] if argv is None else argv))
+    except HexjaxError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""The whole-body controller: one policy per skill, switched by the command's mode inside jit.
+
+Each control step the controller picks the active skill from the :class:`Command`'s mode with
+``lax.switch``, builds that skill's observation from the physics state (the skill env's own
+observation function), runs its policy and composes the action into actuator targets. Physics is
+stepped once per control step, whatever the skill, so switching never forks the state.
+
+All skills share one carry (:class:`hexjax.wbc.skills.command.SkillInfo`: last action, command,
+phase), so a switch hands the new skill a consistent history. Stand and walk switch at once; the
+kneel skill hands over only after it has brought the robot back up (torso height within
+``stand_tolerance`` of standing): until then it keeps running with the posture command "stand",
+because the stand and walk policies were never trained to get up from a kneel.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from jaxtyping import Array, Float, Int
+from mujoco import mjx
+
+from hexjax.errors import ConfigError
+from hexjax.wbc.skills.command import KNEEL, MODES, Command, SkillEnv, SkillInfo
+from hexjax.wbc.skills.kneel import KneelEnv
+
+Policy = Callable[[Float[Array, " O"]], Float[Array, " A"]]
+
+
+@struct.dataclass
+class ControllerState:
+    info: SkillInfo  # the carry every skill reads (last action, command, phase)
+    active: Int[Array, ""]  # index into MODES of the skill driving the robot
+
+
+class WholeBodyController:
+    """Holds one (env, policy) per mode; ``act`` and ``step`` are pure and jit-able."""
+
+    def __init__(
+        self,
+        envs: Mapping[str, SkillEnv],
+        policies: Mapping[str, Policy],
+        stand_tolerance: float = 0.05,
+    ):
+        missing = [m for m in MODES if m not in envs or m not in policies]
+        if missing:
+            raise ConfigError(
+                f"the controller needs an env and a policy for every mode; missing {missing}"
+            )
+        robots = {env.embodiment.name for env in envs.values()}
+        if len(robots) != 1:
+            raise ConfigError(f"all skills must be of one robot, got {sorted(robots)}")
+        self.envs = [envs[m] for m in MODES]
+        self.policies = [policies[m] for m in MODES]
+        self.stand_tolerance = stand_tolerance
+        self.physics = self.envs[0]
+
+    @classmethod
+    def from_checkpoints(cls, runs: Mapping[str, str | Path], robot: str | None = None):
+        """Load one trained run per mode (``{"stand": dir, "walk": dir, "kneel": dir}``)."""
+        from hexjax import embodiment
+        from hexjax.wbc import checkpoint
+        from hexjax.wbc.skills import registry
+
+        envs, policies = {}, {}
+        for mode, run in runs.items():
+            policy = checkpoint.load_policy(run, robot=robot, skill=mode)
+            cfg = checkpoint.from_jsonable(registry.TrainConfig, policy.sidecar["config"])
+            emb = embodiment.load(policy.sidecar["robot"])
+            robot = robot or emb.name
+            motions = registry.load_run_motions(policy.run, emb, mode)
+            envs[mode], policies[mode] = registry.make_env(emb, cfg, motions), policy.apply
+        return cls(envs, policies)
+
+    # --- state ---------------------------------------------------------------------------------
+    def init(self, command: Command, key: jax.Array) -> ControllerState:
+        """A fresh carry for a robot that stands still; the active skill is the command's."""
+        env = self.envs[0]
+        carry = env._initial_carry(key).replace(command=command)
+        zeros = jnp.zeros(env.action_size)
+        info = SkillInfo(
+            rng=key,
+            step=jnp.zeros((), jnp.int32),
+            last_action=zeros,
+            action_queue=zeros[None],
+            latency=jnp.zeros((), jnp.int32),
+            next_push=jnp.full((), jnp.iinfo(jnp.int32).max, jnp.int32),
+            nonfinite=jnp.zeros((), bool),
+            skill=carry,
+            first=carry,
+        )
+        return ControllerState(info=info, active=jnp.asarray(command.mode, jnp.int32))
+
+    def _next_active(self, active: jax.Array, requested: jax.Array, data) -> jax.Array:
+        kneel_env = self.envs[KNEEL]
+        standing = jnp.abs(kneel_env.torso_height(data) - kneel_env.stand_height) < (
+            self.stand_tolerance
+        )
+        leaving_kneel = (active == KNEEL) & (requested != KNEEL)
+        return jnp.where(leaving_kneel & ~standing, KNEEL, requested).astype(jnp.int32)
+
+    # --- control -------------------------------------------------------------------------------
+    def act(
+        self, state: ControllerState, data, command: Command
+    ) -> tuple[Float[Array, " nu"], ControllerState]:
+        """Actuator targets for ``data`` under ``command``, and the next controller state."""
+        active = self._next_active(state.active, command.mode, data)
+        info = state.info
+        key, key_next = jax.random.split(info.rng)
+
+        def branch(i: int):
+            env, policy = self.envs[i], self.policies[i]
+
+            def run(info: SkillInfo):
+                skill_command = command
+                if isinstance(env, KneelEnv):  # posture: kneel while asked, else get up
+                    skill_command = env.posture_command(command, command.mode == KNEEL)
+                info = info.replace(skill=info.skill.replace(command=skill_command))
+                action = policy(env._observation(data, info))
+                applied = env.compose_action(action, info.skill)
+                skill = env.advance(info.skill, key, sample=False)
+                return env._ctrl(applied), applied, skill
+
+            return run
+
+        ctrl, applied, skill = jax.lax.switch(active, [branch(i) for i in range(len(MODES))], info)
+        info = info.replace(
+            rng=key_next,
+            step=info.step + 1,
+            last_action=applied,
+            skill=skill.replace(prev_action=info.last_action),
+        )
+        return ctrl, ControllerState(info=info, active=active)
+
+    def step(
+        self, state: ControllerState, data: mjx.Data, command: Command
+    ) -> tuple[mjx.Data, ControllerState]:
+        """``act``, then one control period of MJX physics."""
+        ctrl, state = self.act(state, data, command)
+        return self.physics._physics(data, ctrl), state
+
+
+__all__ = ["ControllerState", "Policy", "WholeBodyController"]
