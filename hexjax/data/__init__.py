@@ -7,10 +7,12 @@ Recording (what ``python -m hexjax.make_data`` builds on)::
     with data.EpisodeWriter(path, embodiment="g1", task="pour", instruction="...") as w:
         w.add_step(state=..., state_mask=..., part_present=..., action=..., action_mask=...,
                    image=..., stage=0, success=False)        # one step at a time
+        # optional, on every step or none: depth=(H, W) float32, qpos=(nq,) float32 (the raw
+        # MuJoCo qpos, floating base included, for the viewer's replay)
 
 Both write to a temporary file renamed on success, and refuse to replace a file unless
 ``overwrite=True``. File layout and why it is JSON + jsonschema (Foxglove opens it as is):
-``hexjax.data.schemas``.
+``hexjax.data.schemas``; writer and reader: ``hexjax.data.mcap_writer``, ``.mcap_reader``.
 
 Training::
 
@@ -52,13 +54,8 @@ file; ``Dataset(..., skip_bad_files=True)`` loads the rest and lists what it lef
 from hexjax.data.batch import Sample, TrainBatch, assemble
 from hexjax.data.dataset import Dataset, DatasetConfig
 from hexjax.data.episode import DEFAULT_FPS, Episode, InvalidEpisodeError
-from hexjax.data.mcap_io import (
-    EpisodeInfo,
-    EpisodeWriter,
-    read_episode,
-    read_episode_info,
-    write_episode,
-)
+from hexjax.data.mcap_reader import EpisodeInfo, read_episode, read_episode_info
+from hexjax.data.mcap_writer import EpisodeWriter, write_episode
 from hexjax.data.normalize import STATS_FILENAME, NormStats, compute_stats
 
 __all__ = [

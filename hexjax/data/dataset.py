@@ -28,7 +28,7 @@ from jaxtyping import Bool, Float, Int
 
 from hexjax.data.batch import Sample, Tokenizer, TrainBatch, assemble
 from hexjax.data.episode import Episode
-from hexjax.data.mcap_io import EpisodeInfo, read_episode, read_episode_info
+from hexjax.data.mcap_reader import EpisodeInfo, read_episode, read_episode_info
 from hexjax.data.normalize import STATS_FILENAME, NormStats, compute_stats
 from hexjax.errors import ConfigError, DataError, UnknownNameError
 

@@ -12,6 +12,9 @@ Shapes (legend of ``hexjax.embodiment.parts``; T = steps of this episode):
     action_mask   (T, P, Da) bool      True on the dims the embodiment drives
     image         (T, H, W, 3) uint8   head camera RGB
     depth         (T, H, W) float32    optional head camera depth (None when not recorded)
+    qpos          (T, nq) float32      optional raw MuJoCo ``qpos`` (floating-base pose
+                                       included) for replay; None when not recorded; nq is
+                                       the model's own, the same on every step
     stage         (T,) int32           task stage label of each step
     success       (T,) bool            task success flag at each step
 """
@@ -66,6 +69,7 @@ class Episode:
     task: str
     fps: float = DEFAULT_FPS
     depth: Float[np.ndarray, "T H W"] | None = None
+    qpos: Float[np.ndarray, "T nq"] | None = None
     meta: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
@@ -74,6 +78,8 @@ class Episode:
         set_(self, "action", _as_float32(self.action, "action"))
         if self.depth is not None:
             set_(self, "depth", _as_float32(self.depth, "depth"))
+        if self.qpos is not None:
+            set_(self, "qpos", _as_float32(self.qpos, "qpos"))
         set_(self, "stage", _as_int32(self.stage, "stage"))
         for name in ("state_mask", "part_present", "action_mask", "success"):
             set_(self, name, _require_dtype(getattr(self, name), name, np.bool_))
@@ -94,7 +100,7 @@ class Episode:
     @property
     def nbytes(self) -> int:
         """Decoded size in memory; the dataset's episode cache budgets by it."""
-        arrays = [getattr(self, n) for n in _ARRAY_FIELDS] + [self.depth]
+        arrays = [getattr(self, n) for n in _ARRAY_FIELDS] + [self.depth, self.qpos]
         return sum(a.nbytes for a in arrays if a is not None)
 
     def _check_shapes(self) -> None:
@@ -123,6 +129,13 @@ class Episode:
                     f"(T={t} steps, P={p} canonical parts, Ds={ds}, Da={da}; pad every part to "
                     "the MAX_PART_*_DIM widths of hexjax.embodiment.parts)"
                 )
+        if self.qpos is not None and (
+            self.qpos.ndim != 2 or self.qpos.shape[0] != t or self.qpos.shape[1] < 1
+        ):
+            raise InvalidEpisodeError(
+                f"episode field `qpos` has shape {self.qpos.shape}, expected (T={t}, nq) with "
+                "nq >= 1: one row of raw MuJoCo qpos per step, the same nq on every step"
+            )
         if h < 1 or w < 1:
             raise InvalidEpisodeError(f"episode `image` frames are empty: shape {self.image.shape}")
         absent_but_masked = ~self.part_present[..., None] & self.state_mask

@@ -15,6 +15,17 @@ Camera frames use Foxglove's own schemas so its Image panel shows them: ``foxglo
 ``foxglove.RawImage`` with encoding ``32FC1`` (raw little-endian float32, exact) for depth. In
 JSON, their ``data`` bytes are base64 strings.
 
+Topics (one message per step on each; the optional ones exist only when recorded, as the
+``has_depth`` / ``has_qpos`` metadata fields say):
+    /state          hexjax.PartState          canonical per-part state, mask and presence
+    /action         hexjax.PartAction         canonical per-part action and mask
+    /labels         hexjax.StepLabels         stage and success flag
+    /camera/image   foxglove.CompressedImage  head camera RGB (PNG or JPEG)
+    /camera/depth   foxglove.RawImage         optional head camera depth, 32FC1
+    /qpos           hexjax.Qpos               optional raw MuJoCo ``qpos`` (nq numbers, the
+                                              floating-base pose included) for replay; JSON
+                                              numbers, exact like the state
+
 Episode-level labels (instruction, embodiment, task, fps, length, free-form meta) go in one MCAP
 metadata record, ``hexjax.episode``: the summary section indexes it, so a dataset reads it
 without decompressing any chunk, and Foxglove lists it in its metadata panel. Every message's
@@ -43,7 +54,10 @@ TOPIC_ACTION: Final[str] = "/action"
 TOPIC_LABELS: Final[str] = "/labels"
 TOPIC_IMAGE: Final[str] = "/camera/image"
 TOPIC_DEPTH: Final[str] = "/camera/depth"
+TOPIC_QPOS: Final[str] = "/qpos"
 STEP_TOPICS: Final[tuple[str, ...]] = (TOPIC_STATE, TOPIC_ACTION, TOPIC_LABELS, TOPIC_IMAGE)
+# Recorded only when present: topic -> its ``has_*`` metadata key (missing key: not recorded).
+OPTIONAL_TOPICS: Final[dict[str, str]] = {TOPIC_DEPTH: "has_depth", TOPIC_QPOS: "has_qpos"}
 
 _TIME = {
     "type": "object",
@@ -130,6 +144,14 @@ SCHEMAS: Final[dict[str, tuple[str, dict[str, Any]]]] = {
             },
         },
     ),
+    TOPIC_QPOS: (
+        "hexjax.Qpos",
+        _step_schema(
+            "hexjax.Qpos",
+            "Raw MuJoCo qpos of the step (model order; free joint: xyz, quaternion wxyz, ...)",
+            {"qpos": {"type": "array", "items": {"type": "number"}, "minItems": 1}},
+        ),
+    ),
 }
 
 
@@ -202,6 +224,12 @@ def encode_depth(time_ns: int, depth: np.ndarray) -> bytes:
     )
 
 
+def encode_qpos(time_ns: int, step: int, qpos: np.ndarray) -> bytes:
+    """(nq,) float32 -> a hexjax.Qpos; widened to float64 like the parts, so exact."""
+    values = qpos.astype(np.float64).tolist()
+    return _dumps({"timestamp": _stamp(time_ns), "step": step, "qpos": values})
+
+
 # --- decoders: JSON message bytes -> arrays (raise ValueError/KeyError on a malformed message) --
 
 
@@ -238,3 +266,10 @@ def decode_depth(data: bytes) -> np.ndarray:
     raw = base64.b64decode(message["data"], validate=True)
     shape = (int(message["height"]), int(message["width"]))
     return np.frombuffer(raw, dtype="<f4").reshape(shape).astype(np.float32)
+
+
+def decode_qpos(data: bytes) -> np.ndarray:
+    qpos = np.array(json.loads(data)["qpos"], dtype=np.float64).astype(np.float32)
+    if qpos.ndim != 1 or qpos.size < 1:
+        raise ValueError(f"qpos has shape {qpos.shape}, expected (nq,) with nq >= 1")
+    return qpos

@@ -11,6 +11,7 @@ LAYOUTS = {
     "alpha": {p: (14, 7) for p in PART_INDEX if p != "others"} | {"others": (9, 0)},
     "beta": {"left_arm": (10, 5), "right_arm": (10, 5), "head": (4, 2), "others": (6, 0)},
 }
+NQ = 36  # raw qpos width of the synthetic robot: free joint (7) + 29 joints, like the G1
 PAD_GARBAGE = 7.25  # written into masked-out entries, so "masked entries are 0" can fail
 
 
@@ -21,6 +22,7 @@ def synthetic_episode(
     task: str = "pour",
     image_hw: tuple[int, int] = (16, 16),
     depth: bool = False,
+    qpos: bool = False,
 ) -> Episode:
     t, p = length, NUM_PARTS
     state_mask = np.zeros((t, p, MAX_PART_STATE_DIM), bool)
@@ -45,6 +47,7 @@ def synthetic_episode(
         embodiment=embodiment,
         task=task,
         depth=rng.uniform(0.1, 5.0, (t, *image_hw)).astype(np.float32) if depth else None,
+        qpos=rng.normal(size=(t, NQ)).astype(np.float32) if qpos else None,
         meta={"seed": 3, "expert": "scripted-v1"},
     )
 
@@ -56,7 +59,7 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture
 def make_episode(rng):
-    """``make_episode(length, embodiment=..., task=..., image_hw=..., depth=...)``."""
+    """``make_episode(length, embodiment=..., task=..., image_hw=..., depth=..., qpos=...)``."""
 
     def make(length: int, **kwargs) -> Episode:
         return synthetic_episode(rng, length, **kwargs)

@@ -26,6 +26,7 @@ ARRAYS = (
     "stage",
     "success",
     "depth",
+    "qpos",
 )
 
 

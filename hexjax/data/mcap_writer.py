@@ -1,31 +1,23 @@
-"""Write and read episodes as MCAP files (topics and schemas: ``hexjax.data.schemas``).
+"""Write episodes as MCAP files (topics and schemas: ``hexjax.data.schemas``; reading:
+``hexjax.data.mcap_reader``).
 
 Writing never loses data: steps go to a hidden temporary file in the target folder, which is
 renamed over the target only when ``close()`` finished the file (summary, CRCs and footer); an
 existing file is never replaced unless ``overwrite=True``. A crash mid-episode leaves the
 temporary file, never a truncated episode under the real name.
-
-Reading validates everything it can (magic, record lengths, chunk and data-section CRCs, one
-message per step on every topic), and turns any failure into a ``DataError`` that names the file
-and the fix, whatever the mcap or image library raised underneath.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import tempfile
-from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from jaxtyping import Bool, Float, UInt8
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from hexjax.data import schemas as sc
@@ -38,25 +30,6 @@ _COMPRESSION = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
-_FIX = (
-    "re-record the episode (e.g. `python -m hexjax.make_data ...`), or load the dataset with "
-    "skip_bad_files=True to leave this file out"
-)
-
-
-@dataclass(frozen=True)
-class EpisodeInfo:
-    """What the dataset index needs of a file, read from its summary without decoding chunks."""
-
-    path: Path
-    length: int
-    embodiment: str
-    task: str
-    instruction: str
-    fps: float
-    image_size: tuple[int, int]  # (H, W)
-    has_depth: bool
-    meta: Mapping[str, Any] = field(default_factory=dict)
 
 
 class EpisodeWriter:
@@ -99,6 +72,7 @@ class EpisodeWriter:
         self._length = 0
         self._image_size: tuple[int, int] | None = None
         self._has_depth: bool | None = None
+        self._nq: int | None = None  # qpos width of the first step; 0 = recorded without qpos
         self._channels: dict[str, int] = {}
         self.path.parent.mkdir(parents=True, exist_ok=True)
         # Hidden (dot) name in the target folder: same file system for the final rename, and
@@ -138,8 +112,13 @@ class EpisodeWriter:
         stage: int = 0,
         success: bool = False,
         depth: Float[np.ndarray, "H W"] | None = None,
+        qpos: Float[np.ndarray, " nq"] | None = None,
     ) -> None:
-        """Append one step; validated exactly as a one-step ``Episode`` is."""
+        """Append one step; validated exactly as a one-step ``Episode`` is.
+
+        ``depth`` and ``qpos`` (the raw MuJoCo ``qpos``, for replaying the floating base) are
+        optional, but given on every step of the episode or on none.
+        """
         one = Episode(
             state=np.asarray(state)[None],
             state_mask=np.asarray(state_mask)[None],
@@ -150,6 +129,7 @@ class EpisodeWriter:
             stage=np.asarray([stage], np.int64),
             success=np.asarray([success], np.bool_),
             depth=None if depth is None else np.asarray(depth)[None],
+            qpos=None if qpos is None else np.asarray(qpos)[None],
             **self._labels,
         )
         self._write_step(one, 0)
@@ -170,6 +150,7 @@ class EpisodeWriter:
         step = self._length
         if self._image_size is None:
             self._image_size, self._has_depth = ep.image_size, ep.depth is not None
+            self._nq = 0 if ep.qpos is None else ep.qpos.shape[1]
             self._register_channels()
         if ep.image_size != self._image_size:
             raise InvalidEpisodeError(
@@ -180,7 +161,17 @@ class EpisodeWriter:
             raise InvalidEpisodeError(
                 f"step {step}: depth given on some steps only; record it on all steps or none"
             )
-        for name in ("state", "action"):  # JSON numbers; depth is raw bytes and may hold inf
+        if (ep.qpos is not None) != bool(self._nq):
+            raise InvalidEpisodeError(
+                f"step {step}: qpos given on some steps only; record it on all steps or none"
+            )
+        if ep.qpos is not None and ep.qpos.shape[1] != self._nq:
+            raise InvalidEpisodeError(
+                f"step {step}: qpos has {ep.qpos.shape[1]} values, the first step had {self._nq}; "
+                "one episode has one MuJoCo model"
+            )
+        finite = ("state", "action") + (("qpos",) if self._nq else ())
+        for name in finite:  # JSON numbers; depth is raw bytes and may hold inf
             if not np.isfinite(getattr(ep, name)[t]).all():
                 raise InvalidEpisodeError(
                     f"step {step}: `{name}` holds NaN or infinity; demonstrations must be finite "
@@ -197,6 +188,8 @@ class EpisodeWriter:
         }
         if self._has_depth:
             messages[sc.TOPIC_DEPTH] = sc.encode_depth(ns, ep.depth[t])
+        if self._nq:
+            messages[sc.TOPIC_QPOS] = sc.encode_qpos(ns, step, ep.qpos[t])
         for topic, data in messages.items():
             self._mcap.add_message(
                 self._channels[topic], log_time=ns, data=data, publish_time=ns, sequence=step
@@ -204,7 +197,8 @@ class EpisodeWriter:
         self._length += 1
 
     def _register_channels(self) -> None:
-        topics = sc.STEP_TOPICS + ((sc.TOPIC_DEPTH,) if self._has_depth else ())
+        recorded = {sc.TOPIC_DEPTH: self._has_depth, sc.TOPIC_QPOS: bool(self._nq)}
+        topics = sc.STEP_TOPICS + tuple(t for t in sc.OPTIONAL_TOPICS if recorded[t])
         for topic in topics:
             name, schema = sc.SCHEMAS[topic]
             schema_id = self._mcap.register_schema(name, "jsonschema", json.dumps(schema).encode())
@@ -234,6 +228,7 @@ class EpisodeWriter:
                 "image_width": str(width),
                 "image_format": self._image_format,
                 "has_depth": json.dumps(self._has_depth),
+                "has_qpos": json.dumps(bool(self._nq)),
                 "parts": json.dumps(list(CANONICAL_PARTS)),
                 "state_dim": str(MAX_PART_STATE_DIM),
                 "action_dim": str(MAX_PART_ACTION_DIM),
@@ -288,141 +283,3 @@ def write_episode(
 def _refuse_overwrite(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
         raise DataError(f"{path} exists; pass overwrite=True to replace it, or choose a new path")
-
-
-@contextlib.contextmanager
-def _reading(path: Path) -> Iterator[None]:
-    """Any failure while parsing ``path`` becomes a DataError naming the file and the fix."""
-    if not path.is_file():
-        raise DataError(f"{path}: no such episode file")
-    try:
-        yield
-    except DataError:
-        raise
-    except Exception as err:  # corrupt input can break any layer: mcap, zstd, json, PIL
-        cause = str(err) or "the file ends inside a record"
-        raise DataError(
-            f"{path}: truncated or corrupt episode file ({type(err).__name__}: {cause}); {_FIX}"
-        ) from err
-
-
-def _parse_metadata(path: Path, fields: Mapping[str, str]) -> dict[str, Any]:
-    if fields.get("format") != sc.FORMAT:
-        raise DataError(
-            f"{path}: episode format {fields.get('format')!r}, this hexjax reads {sc.FORMAT!r}; "
-            "convert or re-record the file"
-        )
-    layout = (json.loads(fields["parts"]), int(fields["state_dim"]), int(fields["action_dim"]))
-    if layout != (list(CANONICAL_PARTS), MAX_PART_STATE_DIM, MAX_PART_ACTION_DIM):
-        raise DataError(
-            f"{path}: recorded for parts/widths {layout}, but hexjax.embodiment.parts defines "
-            f"{(list(CANONICAL_PARTS), MAX_PART_STATE_DIM, MAX_PART_ACTION_DIM)}; re-record it"
-        )
-    return {
-        "length": int(fields["length"]),
-        "embodiment": fields["embodiment"],
-        "task": fields["task"],
-        "instruction": fields["instruction"],
-        "fps": float(fields["fps"]),
-        "image_size": (int(fields["image_height"]), int(fields["image_width"])),
-        "has_depth": bool(json.loads(fields["has_depth"])),
-        "meta": json.loads(fields["meta"]),
-    }
-
-
-def read_episode_info(path: str | os.PathLike) -> EpisodeInfo:
-    """Labels and length of an episode file, from its indexed summary (fast, no chunk decoded).
-
-    Catches truncated files (no footer/summary) and garbage; a corruption inside a chunk is found
-    only by ``read_episode``, which checks the CRCs.
-    """
-    path = Path(path)
-    with _reading(path), open(path, "rb") as f:
-        reader = SeekingReader(f)
-        summary = reader.get_summary()
-        if summary is None or summary.statistics is None:
-            raise DataError(f"{path}: the MCAP file has no summary section; {_FIX}")
-        records = [m for m in reader.iter_metadata() if m.name == sc.METADATA_NAME]
-        if len(records) != 1:
-            raise DataError(f"{path}: no `{sc.METADATA_NAME}` metadata record; not a hexjax file")
-        info = _parse_metadata(path, records[0].metadata)
-        counts = summary.statistics.channel_message_counts
-        for channel_id, channel in summary.channels.items():
-            if counts.get(channel_id, 0) != info["length"]:
-                raise DataError(
-                    f"{path}: topic {channel.topic} has {counts.get(channel_id, 0)} messages for "
-                    f"{info['length']} steps; {_FIX}"
-                )
-    return EpisodeInfo(path=path, **info)
-
-
-def read_episode(path: str | os.PathLike) -> Episode:
-    """Decode an episode file completely, validating CRCs and step completeness."""
-    path = Path(path)
-    with _reading(path):
-        topics, metadata = _read_records(path)
-        info = _parse_metadata(path, metadata)
-        n = info["length"]
-        expected = sc.STEP_TOPICS + ((sc.TOPIC_DEPTH,) if info["has_depth"] else ())
-        for topic in expected:
-            steps = [seq for seq, _ in topics.get(topic, [])]
-            if steps != list(range(n)):
-                raise DataError(
-                    f"{path}: topic {topic} has steps {_summarise(steps)}, expected 0..{n - 1}; "
-                    f"{_FIX}"
-                )
-        state = [sc.decode_parts(d, MAX_PART_STATE_DIM, True) for _, d in topics[sc.TOPIC_STATE]]
-        action = [
-            sc.decode_parts(d, MAX_PART_ACTION_DIM, False) for _, d in topics[sc.TOPIC_ACTION]
-        ]
-        labels = [sc.decode_labels(d) for _, d in topics[sc.TOPIC_LABELS]]
-        images = [sc.decode_image(d) for _, d in topics[sc.TOPIC_IMAGE]]
-        depth = None
-        if info["has_depth"]:
-            depth = np.stack([sc.decode_depth(d) for _, d in topics[sc.TOPIC_DEPTH]])
-        return Episode(
-            state=np.stack([s[0] for s in state]),
-            state_mask=np.stack([s[1] for s in state]),
-            part_present=np.stack([s[2] for s in state]),
-            action=np.stack([a[0] for a in action]),
-            action_mask=np.stack([a[1] for a in action]),
-            image=np.stack(images),
-            stage=np.array([lab[0] for lab in labels], np.int32),
-            success=np.array([lab[1] for lab in labels], np.bool_),
-            depth=depth,
-            instruction=info["instruction"],
-            embodiment=info["embodiment"],
-            task=info["task"],
-            fps=info["fps"],
-            meta=info["meta"],
-        )
-
-
-def _read_records(path: Path) -> tuple[dict[str, list[tuple[int, bytes]]], Mapping[str, str]]:
-    """One sequential pass over every record, CRCs checked; messages grouped by topic."""
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    topics: dict[str, list[tuple[int, bytes]]] = {}
-    metadata: Mapping[str, str] | None = None
-    with open(path, "rb") as f:
-        for record in StreamReader(f, validate_crcs=True).records:
-            if isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message):
-                topic = channels[record.channel_id].topic
-                topics.setdefault(topic, []).append((record.sequence, record.data))
-            elif isinstance(record, Metadata) and record.name == sc.METADATA_NAME:
-                metadata = record.metadata
-    if metadata is None:
-        raise DataError(f"{path}: no `{sc.METADATA_NAME}` metadata record; not a hexjax file")
-    for messages in topics.values():
-        messages.sort(key=lambda item: item[0])
-    return topics, metadata
-
-
-def _summarise(steps: list[int]) -> str:
-    if not steps:
-        return "none"
-    return f"{steps[0]}..{steps[-1]} ({len(steps)} messages)"
