@@ -42,7 +42,7 @@ class EvalArgs:
     ckpt: Path  # a run folder written by python -m hexjax.train_wbc
     backend: Literal["mjx", "mujoco"] = "mjx"
     robot: str | None = None  # refuse a checkpoint of another robot
-    eval: EvalConfig | None = None  # default: the run's own eval settings
+    eval: EvalConfig = EvalConfig()
     out: Path | None = None  # metrics JSON (default: <ckpt>/eval.json or eval_mujoco.json)
 
 
@@ -272,7 +272,7 @@ def evaluate(args: EvalArgs) -> dict[str, float]:
 
     policy = checkpoint.load_policy(args.ckpt, robot=args.robot)
     env, cfg, kneel = _eval_env(policy.sidecar, policy.run)
-    eval_cfg = args.eval or cfg.eval
+    eval_cfg = args.eval
     if args.backend == "mjx":
         trace = _rollout_mjx(env, kneel, policy.apply, eval_cfg)
     else:

@@ -1,0 +1,365 @@
+"""Skill envs (tracking, kneel), the command interface and the controller, on the built-in robot.
+
+Reference motions here are small hand-built clips of the real ``MotionClip``/``MotionLibrary``
+types (stand keyframe, a knee oscillation, a crouch), so the tests do not depend on the motion
+generator. MJX compiles dominate on the CPU: compiled resets are shared per module.
+"""
+
+from __future__ import annotations
+
+import functools
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from hexjax import embodiment
+from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.wbc.controller import WholeBodyController
+from hexjax.wbc.motions.clip import SITE_ROLES, MotionClip, MotionLibrary
+from hexjax.wbc.skills import registry
+from hexjax.wbc.skills.command import KNEEL, STAND, WALK, make_command, upper_joint_names
+from hexjax.wbc.skills.kneel import KneelEnv
+from hexjax.wbc.skills.tracking import TrackingEnv, select_clip
+
+ROBOT = "compact"
+
+
+# --- hand-built motions (shared with test_train_cli) -----------------------------------------
+def _root_qadr(emb) -> int:
+    m = emb.mj_model
+    free = int(np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)[0])
+    return int(m.jnt_qposadr[free])
+
+
+def make_clip(emb, kind, qpos, name, command=(0.0, 0.0, 0.0), cyclic=True) -> MotionClip:
+    """A clip of ``qpos`` frames with its sites, centre of mass and finite-difference velocities."""
+    m, d = emb.mj_model, mujoco.MjData(emb.mj_model)
+    sites, com = [], []
+    root_body = m.jnt_bodyid[np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)[0]]
+    for q in qpos:
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        sites.append([d.site_xpos[emb.site_id(r)].copy() for r in SITE_ROLES])
+        com.append(d.subtree_com[root_body].copy())
+    qvel = np.zeros((len(qpos), m.nv))
+    for t in range(len(qpos) - 1):
+        mujoco.mj_differentiatePos(m, qvel[t], emb.ctrl_dt, qpos[t], qpos[t + 1])
+    frames = len(qpos)
+    return MotionClip(
+        name=name,
+        robot=emb.name,
+        kind=kind,
+        dt=emb.ctrl_dt,
+        qpos=np.asarray(qpos),
+        qvel=qvel,
+        site_pos=np.asarray(sites),
+        site_names=tuple(emb.sites[r] for r in SITE_ROLES),
+        com=np.asarray(com),
+        phase=np.arange(frames) / frames,
+        cyclic=cyclic,
+        command=np.asarray(command, float),
+        contact=np.ones((frames, 2), bool),
+    )
+
+
+def stand_library(emb, frames: int = 10) -> MotionLibrary:
+    qpos = np.tile(emb.default_qpos, (frames, 1))
+    return MotionLibrary.stack([make_clip(emb, "stand", qpos, "stand", cyclic=False)])
+
+
+def walk_library(emb, frames: int = 20) -> MotionLibrary:
+    """Two 'walks' in place: knee oscillations whose amplitude differs per command."""
+    knee = emb.qpos_adr(["left_knee_joint", "right_knee_joint"])
+    clips = []
+    for k, vx in enumerate((0.0, 0.5)):
+        qpos = np.tile(emb.default_qpos, (frames, 1))
+        s = np.sin(2 * np.pi * np.arange(frames) / frames)
+        qpos[:, knee[0]] += 0.1 * (k + 1) * np.maximum(s, 0)
+        qpos[:, knee[1]] += 0.1 * (k + 1) * np.maximum(-s, 0)
+        clips.append(make_clip(emb, "walk", qpos, f"walk_{k}", (vx, 0.0, 0.0)))
+    return MotionLibrary.stack(clips)
+
+
+def kneel_clip(emb, frames: int = 15) -> MotionClip:
+    """Stand -> a deep crouch, the root lowered so the soles stay on the floor."""
+    m, d = emb.mj_model, mujoco.MjData(emb.mj_model)
+    bend = {"hip_pitch_joint": -0.5, "knee_joint": 1.0, "ankle_pitch_joint": -0.5}
+    qpos = np.tile(emb.default_qpos, (frames, 1))
+    root_z = _root_qadr(emb) + 2
+    foot = emb.site_id("left_foot")
+    for t, s in enumerate(np.linspace(0, 1, frames)):
+        for side in ("left", "right"):
+            for joint, delta in bend.items():
+                qpos[t, emb.qpos_adr([f"{side}_{joint}"])[0]] += s * delta
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        qpos[t, root_z] -= d.site_xpos[foot, 2]
+    return make_clip(emb, "kneel", qpos, "kneel", cyclic=False)
+
+
+# --- shared envs and compiled functions ------------------------------------------------------
+@pytest.fixture(scope="module")
+def emb():
+    return embodiment.load(ROBOT)
+
+
+@pytest.fixture(scope="module")
+def walk_env(emb):
+    return TrackingEnv(emb, walk_library(emb), mode=WALK)
+
+
+@pytest.fixture(scope="module")
+def walk_resets(walk_env):
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+    return jax.jit(jax.vmap(walk_env.reset))(keys)
+
+
+@pytest.fixture(scope="module")
+def kneel_env(emb):
+    return KneelEnv(emb, [kneel_clip(emb)])
+
+
+def _mj_data(emb, qpos, qvel=None) -> mujoco.MjData:
+    d = mujoco.MjData(emb.mj_model)
+    d.qpos[:] = qpos
+    d.qvel[:] = 0.0 if qvel is None else qvel
+    mujoco.mj_forward(emb.mj_model, d)
+    return d
+
+
+# --- tracking rewards --------------------------------------------------------------------------
+def test_perfect_tracking_earns_the_paper_weights_and_a_displaced_pose_loses_the_hand_value(
+    emb, walk_env
+):
+    env = walk_env
+    carry = env._initial_carry(jax.random.PRNGKey(3)).replace(
+        clip=jnp.asarray(1), phase=jnp.asarray(0.3)
+    )
+    k = int(0.3 * env.ref.qpos.shape[1])
+    qpos = np.asarray(env.ref.qpos[1, k]).copy()
+    qpos[_root_qadr(emb) : _root_qadr(emb) + 2] += (1.5, -0.7)  # far from the clip: must not matter
+    qvel = np.asarray(env.ref.qvel[1, k])
+    data = _mj_data(emb, qpos, qvel)
+    info = SimpleNamespace(skill=carry)
+    terms = env._reward_terms(data, data, jnp.zeros(env.action_size), info)
+    weights = env.tracking.reward
+    for name, weight in (("pose", 0.65), ("velocity", 0.1), ("end_effector", 0.15), ("com", 0.1)):
+        assert getattr(weights, name) == weight
+        np.testing.assert_allclose(float(terms[name]), weight, rtol=1e-5, err_msg=name)
+
+    knee = emb.qpos_adr(["left_knee_joint"])[0]
+    qpos[knee] += 0.1
+    displaced = env._reward_terms(data, _mj_data(emb, qpos, qvel), jnp.zeros(env.action_size), info)
+    expected = 0.65 * np.exp(-weights.pose_scale * 0.1**2)  # exp(-2 * 0.01) * 0.65
+    np.testing.assert_allclose(float(displaced["pose"]), expected, rtol=1e-5)
+    assert float(displaced["end_effector"]) < 0.15  # the foot moved with the knee
+
+
+def test_tracked_joints_leave_out_the_commanded_upper_body(emb, walk_env):
+    upper = set(upper_joint_names(emb))
+    assert upper == set(emb.parts["left_arm"] + emb.parts["right_arm"] + emb.parts["waist"])
+    assert not upper & set(walk_env.tracked_joints)
+    assert set(emb.parts["left_leg"]) <= set(walk_env.tracked_joints)
+
+
+# --- reference-state initialisation and command conditioning -------------------------------------
+def test_rsi_resets_start_at_different_phases_on_the_reference(emb, walk_env, walk_resets):
+    carry = walk_resets.info["env"].skill
+    phases = np.asarray(carry.phase)
+    assert np.unique(np.round(phases, 3)).size >= 6  # 8 resets, random phases
+    qpos = np.asarray(walk_resets.pipeline_state.qpos)
+    track = np.asarray(walk_env._track_qadr)
+    from_stand = 0
+    for n in range(len(phases)):
+        k = int(phases[n] * walk_env.ref.qpos.shape[1])
+        ref = np.asarray(walk_env.ref.qpos[int(carry.clip[n]), k])
+        err = np.max(np.abs(qpos[n, track] - ref[track]))
+        stand = np.max(np.abs(qpos[n, track] - emb.default_qpos[track]))
+        assert (
+            err <= walk_env.config.reset_noise + 1e-5 or stand <= walk_env.config.reset_noise + 1e-5
+        )
+        from_stand += err > walk_env.config.reset_noise + 1e-5
+    assert from_stand < len(phases)  # most start on the reference (stand_start_prob = 0.1)
+    sin_cos = np.asarray(walk_resets.obs)[:, -5:-3]  # phase features precede the base velocity
+    np.testing.assert_allclose(sin_cos[:, 0], np.sin(2 * np.pi * phases), atol=1e-5)
+
+
+def test_command_conditioning_picks_the_nearest_clip(emb, walk_env, walk_resets):
+    lib = walk_library(emb)
+    for velocity, clip in (((0.05, 0.0, 0.0), 0), ((0.3, 0.0, 0.0), 1), ((0.45, 0.0, 0.0), 1)):
+        command = make_command(emb, "walk", velocity)
+        assert int(select_clip(walk_env.ref, command, by_velocity=True)) == clip
+        assert lib.nearest(velocity) == clip
+    carry = walk_resets.info["env"].skill
+    for n in range(8):
+        assert int(carry.clip[n]) == lib.nearest(np.asarray(carry.command.velocity[n]))
+    # The command is in the observation: its velocity follows the mode one-hot.
+    obs = np.asarray(walk_resets.obs)
+    start = walk_env.observation_size - walk_env._extra_obs_size()
+    np.testing.assert_allclose(obs[:, start : start + 3], np.eye(3)[[WALK] * 8])
+    np.testing.assert_allclose(obs[:, start + 3 : start + 6], carry.command.velocity, atol=1e-6)
+
+
+# --- upper-body commands -----------------------------------------------------------------------
+def test_upper_targets_are_resampled_smoothly_within_the_joint_limits(walk_env):
+    env = walk_env
+    advance = jax.jit(env.advance)
+    carry = env._initial_carry(jax.random.PRNGKey(5))
+    targets = []
+    for t in range(400):  # 8 s: several 2-4 s resamples
+        carry = advance(carry, jax.random.fold_in(jax.random.PRNGKey(6), t))
+        targets.append(np.asarray(carry.command.upper))
+    targets = np.asarray(targets)  # (T, U)
+    assert np.all(targets >= np.asarray(env._upper_lo) - 1e-6)
+    assert np.all(targets <= np.asarray(env._upper_hi) + 1e-6)
+    assert np.ptp(targets, axis=0).max() > 0.2  # they do move
+    # Smooth: a smoothstep over >= 2 s moves a joint at most 1.5 * range / 100 steps per step.
+    span = np.asarray(env._upper_hi - env._upper_lo)
+    assert np.max(np.abs(np.diff(targets, axis=0)) / span) < 1.5 * 0.5 / 100 + 1e-6
+
+
+def test_zero_action_drives_the_arms_to_the_commanded_targets(emb, walk_env):
+    env = walk_env
+    upper = {"left_arm": np.linspace(-0.5, 0.5, len(emb.parts["left_arm"]))}
+    command = make_command(emb, "walk", upper=upper)
+    carry = env._initial_carry(jax.random.PRNGKey(0)).replace(command=command)
+    ctrl = np.asarray(env._ctrl(env.compose_action(jnp.zeros(env.action_size), carry)))
+    arm = emb.actuator_ids(emb.parts["left_arm"])
+    np.testing.assert_allclose(ctrl[arm], upper["left_arm"], atol=1e-5)
+    legs = emb.actuator_ids(emb.parts["left_leg"])
+    np.testing.assert_allclose(ctrl[legs], emb.default_ctrl[legs], atol=1e-6)
+    with pytest.raises(ConfigError, match="shape"):
+        make_command(emb, upper={"left_arm": np.zeros(3)})
+    with pytest.raises(UnknownNameError, match="left_arm"):
+        make_command(emb, upper={"tail": np.zeros(3)})
+
+
+# --- kneel (AMP) ---------------------------------------------------------------------------------
+def test_kneel_env_emits_amp_features_of_the_documented_size(emb, kneel_env):
+    legs = len(emb.parts["left_leg"]) + len(emb.parts["right_leg"])
+    assert kneel_env.feature_size == 10 + 2 * legs + 3 * 2
+    state = jax.jit(kneel_env.reset)(jax.random.PRNGKey(0))
+    features = np.asarray(state.info["amp_features"])
+    assert features.shape == (kneel_env.feature_size,)
+    assert np.isfinite(features).all()
+    np.testing.assert_allclose(
+        features[0], state.pipeline_state.qpos[_root_qadr(emb) + 2], atol=1e-6
+    )
+    pairs = kneel_env.expert_pairs(hold_pairs=4)
+    frames = len(kneel_clip(emb).qpos)
+    assert pairs.shape == (2 * (frames - 1) + 2 * 4, 2 * kneel_env.feature_size)
+    # Forward pairs go down, the reversed ones come back up (root height is feature 0).
+    f = kneel_env.feature_size
+    assert pairs[0, f] < pairs[0, 0] and pairs[frames - 1, f] > pairs[frames - 1, 0]
+
+
+def test_kneel_task_rewards_the_commanded_posture(emb, kneel_env):
+    clip = kneel_clip(emb)
+    kneeling = _mj_data(emb, clip.qpos[-1])
+    standing = _mj_data(emb, emb.default_qpos)
+    carry = kneel_env._initial_carry(jax.random.PRNGKey(1))
+    action = jnp.zeros(kneel_env.action_size)
+
+    def pose(data, kneel):
+        command = kneel_env.posture_command(carry.command, jnp.asarray(kneel))
+        info = SimpleNamespace(skill=carry.replace(command=command))
+        return {k: float(v) for k, v in kneel_env._reward_terms(data, data, action, info).items()}
+
+    assert pose(kneeling, True)["pose"] == pytest.approx(kneel_env.kneel.reward.pose, rel=1e-5)
+    assert pose(kneeling, True)["base_height"] == pytest.approx(0.0, abs=1e-8)
+    assert pose(standing, True)["pose"] < 0.5 * pose(kneeling, True)["pose"]
+    assert pose(standing, False)["pose"] == pytest.approx(kneel_env.kneel.reward.pose, rel=1e-5)
+    assert pose(kneeling, False)["base_height"] < pose(standing, False)["base_height"]
+
+
+# --- registry ----------------------------------------------------------------------------------
+def test_registry_maps_skills_and_lists_valid_names(emb):
+    assert registry.names() == ["stand", "walk", "kneel"]
+    assert registry.get("kneel").trainer == "amp" and registry.get("walk").trainer == "ppo"
+    with pytest.raises(UnknownNameError, match="stand, walk") as err:
+        registry.get("run")
+    assert "kneel" in str(err.value)
+    cfg = registry.default_config("stand")
+    assert isinstance(registry.make_env(emb, cfg, stand_library(emb)), TrackingEnv)
+    with pytest.raises(ConfigError, match="MotionLibrary"):
+        registry.make_env(emb, cfg, [kneel_clip(emb)])
+
+
+# --- controller ----------------------------------------------------------------------------------
+def _constant(value: float, size: int):
+    return lambda obs: jnp.full(size, value) + 0.0 * jnp.sum(obs)
+
+
+@functools.cache
+def _controller():
+    emb = embodiment.load(ROBOT)
+    envs = {
+        "stand": TrackingEnv(emb, stand_library(emb), mode=STAND),
+        "walk": TrackingEnv(emb, walk_library(emb), mode=WALK),
+        "kneel": KneelEnv(emb, [kneel_clip(emb)]),
+    }
+    size = envs["walk"].action_size
+    policies = {
+        "stand": _constant(0.1, size),
+        "walk": _constant(-0.1, size),
+        "kneel": _constant(0.2, size),
+    }
+    return WholeBodyController(envs, policies), emb
+
+
+def test_controller_switches_the_active_policy_at_each_mode_change(walk_resets):
+    controller, emb = _controller()
+    data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
+    modes = jnp.asarray([STAND] * 3 + [WALK] * 3 + [STAND] * 2 + [KNEEL] * 3 + [STAND] * 2)
+    base = make_command(emb, "stand")
+    legs = emb.actuator_ids(emb.parts["left_leg"])
+
+    def run(state, mode):
+        command = base.replace(
+            mode=mode, velocity=jnp.where(mode == WALK, 0.4, 0.0) * jnp.eye(3)[0]
+        )
+        ctrl, state = controller.act(state, data, command)
+        return state, (state.active, state.info.last_action[legs[0]], state.info.skill.t, ctrl)
+
+    state = controller.init(base, jax.random.PRNGKey(0))
+    _, (active, leg_action, t, ctrl) = jax.jit(lambda s: jax.lax.scan(run, s, modes))(state)
+    np.testing.assert_array_equal(np.asarray(active), np.asarray(modes))  # standing: no hold
+    expected = np.select([modes == STAND, modes == WALK, modes == KNEEL], [0.1, -0.1, 0.2])
+    np.testing.assert_allclose(np.asarray(leg_action), expected, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(t), np.arange(1, len(modes) + 1))  # one carry
+    assert np.isfinite(np.asarray(ctrl)).all()
+
+
+def test_controller_keeps_kneeling_until_the_robot_is_back_up(walk_resets):
+    controller, emb = _controller()
+    data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
+    low = data.replace(site_xpos=data.site_xpos.at[:, 2].add(-0.2))  # torso 20 cm down
+    state = controller.init(make_command(emb, "kneel"), jax.random.PRNGKey(0))
+    stand = make_command(emb, "stand")
+    _, held = controller.act(state, low, stand)
+    _, released = controller.act(state, data, stand)
+    assert int(held.active) == KNEEL and int(released.active) == STAND
+
+
+@pytest.mark.slow
+def test_controller_steps_physics_through_stand_walk_kneel_transitions(walk_resets):
+    controller, emb = _controller()
+    data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
+    modes = jnp.asarray([STAND] * 10 + [WALK] * 10 + [STAND] * 10 + [KNEEL] * 10 + [STAND] * 10)
+    base = make_command(emb, "stand")
+
+    def run(carry, mode):
+        data, state = carry
+        data, state = controller.step(state, data, base.replace(mode=mode))
+        return (data, state), (data.time, state.active, jnp.all(jnp.isfinite(data.qpos)))
+
+    state = controller.init(base, jax.random.PRNGKey(0))
+    _, (time, active, finite) = jax.jit(lambda c: jax.lax.scan(run, c, modes))((data, state))
+    np.testing.assert_allclose(np.diff(np.asarray(time)), emb.ctrl_dt, rtol=1e-4)
+    assert np.asarray(finite).all()
+    assert set(np.asarray(active).tolist()) == {STAND, WALK, KNEEL}
