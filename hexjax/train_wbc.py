@@ -24,15 +24,17 @@ from hexjax.errors import ConfigError, HexjaxError
 from hexjax.wbc.skills.registry import TrainConfig, default_config, get
 
 
-def parse(argv: list[str]) -> TrainConfig:
-    """``--skill`` picks the defaults; tyro then parses every field over them."""
+def parse(argv: list[str], default: TrainConfig | None = None) -> TrainConfig:
+    """Defaults from ``--skill`` (or a recipe's ``default``); tyro parses every field."""
     import tyro
 
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--skill", default="walk")
-    known, _ = pre.parse_known_args(argv)
-    get(known.skill)
-    return tyro.cli(TrainConfig, default=default_config(known.skill), args=argv)
+    if default is None:
+        pre = argparse.ArgumentParser(add_help=False)
+        pre.add_argument("--skill", default="walk")
+        known, _ = pre.parse_known_args(argv)
+        get(known.skill)
+        default = default_config(known.skill)
+    return tyro.cli(TrainConfig, default=default, args=argv)
 
 
 class _Progress:
@@ -223,9 +225,10 @@ def train(cfg: TrainConfig) -> dict:
     return metrics
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, default: TrainConfig | None = None) -> int:
+    """The CLI; ``default`` is a recipe's config (``train/wbc_*.py``), else the skill's defaults."""
     try:
-        train(parse(sys.argv[1:] if argv is None else argv))
+        train(parse(sys.argv[1:] if argv is None else argv, default))
     except HexjaxError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -115,11 +115,12 @@ def make_env(emb: Embodiment, cfg: TrainConfig, motions) -> SkillEnv:
     library or a sequence of clips."""
     spec = get(cfg.skill)
     if spec.trainer == "amp":
-        clips = (
-            [motions.clip(k) for k in range(len(motions))]
-            if hasattr(motions, "clip")
-            else list(motions)
-        )
+        if hasattr(motions, "clip"):  # a library of kneel clips
+            clips = [motions.clip(k) for k in range(len(motions))]
+        elif hasattr(motions, "qpos"):  # one clip
+            clips = [motions]
+        else:
+            clips = list(motions)
         return KneelEnv(emb, clips, cfg.kneel)
     if not hasattr(motions, "commands"):
         raise ConfigError(f"the {cfg.skill} skill needs a MotionLibrary, got {type(motions)}")

@@ -1,0 +1,204 @@
+"""``python -m hexjax.train_wbc`` / ``hexjax.eval_wbc``: flags, refusals, checkpoint errors, and a
+tiny train -> resume -> evaluate run (slow: three MJX programs compile on the CPU)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_skills import kneel_clip, walk_library
+
+from hexjax import embodiment, eval_wbc, train_wbc
+from hexjax.errors import CheckpointError, ConfigError, UnknownNameError
+from hexjax.wbc import checkpoint
+from hexjax.wbc.motions import clip as motion_clip
+from hexjax.wbc.ppo import PPOConfig
+from hexjax.wbc.skills.registry import EvalConfig, TrainConfig, default_config
+
+TINY_PPO = dict(
+    num_timesteps=64,  # two PPO iterations of 4 envs x 2 minibatches x 4 steps x batch 4 / 4
+    num_envs=4,
+    batch_size=4,
+    num_minibatches=2,
+    unroll_length=4,
+    episode_length=20,
+    num_evals=0,  # no brax evaluation program to compile
+    policy_hidden_layer_sizes=(16,),
+    value_hidden_layer_sizes=(16,),
+)
+TRACKING_KEYS = {
+    "fall_rate",
+    "forward_velocity_error",
+    "planar_velocity_error",
+    "yaw_rate_error",
+    "pose_rms_error",
+    "foot_position_error",
+}
+
+
+def _flags(argv: dict) -> list[str]:
+    out = []
+    for k, v in argv.items():
+        out += [f"--{k}", *(str(x) for x in (v if isinstance(v, tuple) else (v,)))]
+    return out
+
+
+def _tiny_args(out: Path, motions: Path, **extra) -> list[str]:
+    ppo = {f"ppo.{k.replace('_', '-')}": v for k, v in TINY_PPO.items()}
+    evals = {"eval.episodes": 2, "eval.seconds": 1.5, "eval.max-cpu-episodes": 1}
+    return ["--robot", "compact", "--skill", "walk", "--out", str(out), "--motions", str(motions)] + (
+        _flags(ppo | evals | extra)
+    )
+
+
+@pytest.fixture(scope="module")
+def walk_motions(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("motions") / "walk.npz"
+    motion_clip.save(walk_library(embodiment.load("compact")), path)
+    return path
+
+
+def _fake_run(folder: Path, robot: str = "compact", skill: str = "walk") -> Path:
+    """A run folder with a sidecar and an untrained checkpoint (no MJX, no training)."""
+    ppo = dataclasses.replace(PPOConfig(), **{k: v for k, v in TINY_PPO.items()})
+    cfg = dataclasses.replace(default_config(skill), robot=robot, ppo=ppo, out=folder)
+    run = checkpoint.prepare_run(folder, overwrite=False, resume=False)
+    sidecar = {
+        "robot": robot,
+        "skill": skill,
+        "config": checkpoint.to_jsonable(cfg),
+        "observation_size": 5,
+        "action_size": 2,
+    }
+    checkpoint.write_sidecar(run, sidecar)
+    normalizer, params = checkpoint._templates(checkpoint.read_sidecar(run))
+    checkpoint.save(run, 7, (normalizer, params["policy"], params["value"]))
+    return run
+
+
+# --- flags and refusals ------------------------------------------------------------------------
+def _leaf_flags(cls, prefix: str = "") -> list[str]:
+    flags = []
+    for f in dataclasses.fields(cls):
+        hint = typing.get_type_hints(cls)[f.name]
+        name = f"{prefix}{f.name.replace('_', '-')}"
+        if dataclasses.is_dataclass(hint):
+            flags += _leaf_flags(hint, f"{name}.")
+        else:
+            flags.append(f"--{name}")
+    return flags
+
+
+def test_help_lists_every_field(capsys):
+    with pytest.raises(SystemExit):
+        train_wbc.parse(["--skill", "kneel", "--help"])
+    text = capsys.readouterr().out
+    flags = _leaf_flags(TrainConfig)
+    assert len(flags) > 80
+    missing = [f for f in flags if f not in text]
+    assert not missing, missing
+
+
+def test_unknown_skill_and_robot_errors_list_the_valid_names(tmp_path, capsys):
+    with pytest.raises(UnknownNameError, match="stand, walk"):
+        train_wbc.parse(["--skill", "run"])
+    assert train_wbc.main(["--skill", "run"]) == 2
+    assert "valid skills are: kneel, stand, walk" in capsys.readouterr().err
+    cfg = TrainConfig(robot="nope", out=tmp_path / "x")
+    with pytest.raises(UnknownNameError, match="compact"):
+        train_wbc.train(cfg)
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+
+
+def test_an_existing_run_is_refused_without_overwrite(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "keep.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="--overwrite"):
+        train_wbc.train(TrainConfig(out=tmp_path / "run"))
+    assert (tmp_path / "run" / "keep.txt").read_text() == "mine"
+    with pytest.raises(ConfigError, match="exclude"):
+        checkpoint.prepare_run(tmp_path / "run", overwrite=True, resume=True)
+
+
+def test_resume_refuses_missing_runs_other_skills_and_amp(tmp_path):
+    with pytest.raises(CheckpointError, match="without --resume"):
+        train_wbc.train(TrainConfig(out=tmp_path / "none", resume=True))
+    run = _fake_run(tmp_path / "walk")
+    with pytest.raises(CheckpointError, match="skill 'walk', not 'stand'"):
+        train_wbc.train(dataclasses.replace(default_config("stand"), out=run, resume=True))
+    with pytest.raises(ConfigError, match="kneel"):
+        train_wbc.train(dataclasses.replace(default_config("kneel"), out=run, resume=True))
+
+
+# --- checkpoints -------------------------------------------------------------------------------
+def test_load_policy_round_trips_and_refuses_another_robot(tmp_path, capsys):
+    run = _fake_run(tmp_path / "run")
+    policy = checkpoint.load_policy(run, robot="compact", skill="walk")
+    assert policy.step == 7 and policy(jnp.ones(5)).shape == (2,)
+    rebuilt = checkpoint.from_jsonable(TrainConfig, policy.sidecar["config"])
+    assert rebuilt.ppo.num_envs == 4 and rebuilt.tracking == default_config("walk").tracking
+    with pytest.raises(CheckpointError, match="robot 'compact', not 'g1'"):
+        checkpoint.load_policy(run, robot="g1")
+    assert eval_wbc.main(["--ckpt", str(run), "--robot", "g1"]) == 2
+    assert "--robot compact" in capsys.readouterr().err
+
+
+def test_corrupt_checkpoints_raise_checkpoint_errors_naming_the_file(tmp_path):
+    with pytest.raises(CheckpointError, match="not a hexjax WBC run"):
+        checkpoint.load_policy(tmp_path)
+    run = _fake_run(tmp_path / "run")
+    for item in (run / "checkpoints" / "7" / "params").rglob("*"):
+        if item.is_file():
+            item.write_bytes(b"\x00garbage")
+    with pytest.raises(CheckpointError, match=r"checkpoints/7 is corrupt.*--overwrite"):
+        checkpoint.load_policy(run)
+    (run / "run.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match=r"run\.json is corrupt"):
+        checkpoint.load_policy(run)
+
+
+# --- a tiny run end to end ---------------------------------------------------------------------
+@pytest.mark.slow
+def test_train_resume_and_evaluate_with_both_backends(tmp_path, walk_motions):
+    out = tmp_path / "walk"
+    assert train_wbc.main(_tiny_args(out, walk_motions)) == 0
+    sidecar = json.loads((out / "run.json").read_text())
+    first = checkpoint.latest_step(out)
+    assert first == 64 and sidecar["step"] == 64 and sidecar["skill"] == "walk"
+    assert {"git_commit", "device_kind", "wall_time_s", "metrics", "config"} <= set(sidecar)
+    assert (out / "curves.png").stat().st_size > 0 and (out / "checkpoints" / "64").is_dir()
+    assert TRACKING_KEYS <= set(json.loads((out / "eval.json").read_text()))
+
+    resumed = _tiny_args(out, walk_motions, **{"ppo.num-timesteps": 128}) + ["--resume"]
+    assert train_wbc.main(resumed) == 0
+    assert checkpoint.latest_step(out) == 128  # continued from 64, not from scratch
+    assert json.loads((out / "run.json").read_text())["step"] == 128
+
+    evals = EvalConfig(episodes=2, seconds=1.5, max_cpu_episodes=1)
+    for backend in ("mjx", "mujoco"):
+        metrics = eval_wbc.evaluate(eval_wbc.EvalArgs(ckpt=out, backend=backend, eval=evals))
+        assert TRACKING_KEYS <= set(metrics) and metrics["backend"] == backend
+        assert 0.0 <= metrics["fall_rate"] <= 1.0 and np.isfinite(metrics["pose_rms_error"])
+    assert (out / "eval_mujoco.json").is_file()
+
+
+@pytest.mark.slow
+def test_kneel_trains_with_amp_and_evaluates_kneel_success(tmp_path):
+    motions = tmp_path / "kneel.npz"
+    motion_clip.save(kneel_clip(embodiment.load("compact")), motions)
+    amp = {
+        "amp.disc-hidden-layer-sizes": 16,
+        "amp.disc-batch-size": 8,
+        "amp.replay-size": 64,
+        "amp.disc-updates-per-iteration": 1,
+    }
+    args = _tiny_args(tmp_path / "kneel", motions, **amp)
+    args[args.index("walk")] = "kneel"
+    assert train_wbc.main(args) == 0
+    metrics = json.loads((tmp_path / "kneel" / "eval.json").read_text())
+    assert {"fall_rate", "kneel_reached", "kneel_returned", "kneel_success"} <= set(metrics)

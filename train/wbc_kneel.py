@@ -1,0 +1,33 @@
+"""Recipe: the half-kneel skill as released (AMP), sized for one H100 (about 2-3 minutes).
+
+PPO on a mix of the AMP style reward (discriminator on (s, s') pairs of the kneel clip, forwards
+and backwards) and the posture task reward (kneel when commanded, stand back up when the command
+flips); 4096 envs, 30 M steps, discriminator (1024, 512) as in the AMP paper.
+
+    python train/wbc_kneel.py --robot compact --out runs/compact_kneel [any train_wbc flag]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+from hexjax.wbc.amp_train import AMPConfig
+from hexjax.wbc.skills.registry import TrainConfig, default_config
+
+sys.path.insert(0, __file__.rsplit("/", 1)[0])
+from wbc_walk import PPO  # noqa: E402
+
+
+def recipe() -> TrainConfig:
+    ppo = dataclasses.replace(
+        PPO, num_timesteps=30_000_000, num_envs=4096, batch_size=128, num_evals=5
+    )
+    amp = AMPConfig(disc_batch_size=4096, disc_updates_per_iteration=8, replay_size=500_000)
+    return dataclasses.replace(default_config("kneel"), ppo=ppo, amp=amp)
+
+
+if __name__ == "__main__":
+    from hexjax import train_wbc
+
+    sys.exit(train_wbc.main(sys.argv[1:], default=recipe()))

@@ -1,0 +1,29 @@
+"""Recipe: the stand skill as released, sized for one H100 (about 2 minutes of training).
+
+Tracking of the stand postures (selected by commanded torso height) while the arms and waist
+follow random targets under pushes, latency and domain randomisation; 8192 envs, 30 M steps.
+
+    python train/wbc_stand.py --robot compact --out runs/compact_stand [any train_wbc flag]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+from hexjax.wbc.skills.registry import TrainConfig, default_config
+
+sys.path.insert(0, __file__.rsplit("/", 1)[0])
+from wbc_walk import PPO  # noqa: E402  (one PPO recipe for the tracking skills)
+
+
+def recipe() -> TrainConfig:
+    return dataclasses.replace(
+        default_config("stand"), ppo=dataclasses.replace(PPO, num_timesteps=30_000_000)
+    )
+
+
+if __name__ == "__main__":
+    from hexjax import train_wbc
+
+    sys.exit(train_wbc.main(sys.argv[1:], default=recipe()))
