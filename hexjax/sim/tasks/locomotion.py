@@ -122,18 +122,24 @@ class Locomotion:
     def squat_angles(self, drop: Float[Array, ""]) -> Float[Array, "3"]:
         """Increments of (hip pitch, knee, ankle pitch) that lower the hip by ``drop``, feet flat.
 
-        The thigh turns forward by u and the shank back by r u (r = l1 / l2, so the ankle stays
-        under the hip to first order); u solves l1 cos(a0 + u) + l2 cos(b0 + r u) = h0 - drop by
-        Newton steps from the stand pose, where a0 = b0 = 0 approximates the near-straight stand.
+        With the pelvis upright, the thigh leans forward by a0 = -hip and the shank back by
+        b0 = -ankle (knee = a0 + b0). The squat turns the thigh by u and the shank by r u
+        (r = l1 / l2 keeps the ankle under the hip to first order); u solves
+        l1 cos(a0 + u) + l2 cos(b0 + r u) = h(0) - drop by Newton steps.
         """
         legs = self.legs
-        l1, l2, r = legs["l1"], legs["l2"], legs["l1"] / legs["l2"]
-        target = jnp.clip(legs["h0"] - drop, 0.35 * (l1 + l2), legs["h0"])
+        l1, l2 = legs["l1"], legs["l2"]
+        r = l1 / l2
+        a0, b0 = -float(legs["stand"][0, 0]), -float(legs["stand"][0, 2])
+
+        def height(u):
+            return l1 * jnp.cos(a0 + u) + l2 * jnp.cos(b0 + r * u)
+
+        target = height(0.0) - jnp.clip(drop, 0.0, 0.6 * (l1 + l2))
         u = jnp.zeros(())
-        for _ in range(6):
-            f = l1 * jnp.cos(u) + l2 * jnp.cos(r * u) - (l1 + l2) * target / legs["h0"]
-            df = -l1 * jnp.sin(u) - l2 * r * jnp.sin(r * u) - 1e-3
-            u = jnp.clip(u - f / df, 0.0, 1.4)
+        for _ in range(8):
+            slope = -l1 * jnp.sin(a0 + u) - l2 * r * jnp.sin(b0 + r * u) - 1e-3
+            u = jnp.clip(u - (height(u) - target) / slope, 0.0, 1.4)
         return jnp.stack([-u, u + r * u, -r * u])
 
     def apply(

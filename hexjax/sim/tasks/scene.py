@@ -199,7 +199,7 @@ def add_pairs(spec: mujoco.MjSpec, geoms_a: Iterable[str], geoms_b: Iterable[str
 
 def add_base_anchor(spec: mujoco.MjSpec) -> bool:
     """Weld the floating base to a mocap anchor (inactive); False for fixed-base robots."""
-    free = [j for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_FREE]
+    free = [j for j in spec.joints if j.name == "floating_base"]  # the robot's, not a prop's
     if not free:
         return False
     base_body = free[0].parent

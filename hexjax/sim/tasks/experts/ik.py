@@ -26,14 +26,18 @@ from jaxtyping import Array, Bool, Float
 from mujoco import mjx
 
 from hexjax.embodiment.robot import Embodiment
+from hexjax.sim.tasks import geometry as geo
 
 
 @dataclass(frozen=True)
 class IKConfig:
     damping: float = 1e-3  # lambda, m^2
     rest_weight: float = 2e-3  # mu: pull towards the rest pose
-    max_error: float = 0.04  # m of hand error used per step (bounds speed to 2 m/s)
-    max_lead: float = 0.35  # rad a target may lead the measured joint angle
+    max_error: float = 0.025  # m of hand error used per step (bounds speed to ~1 m/s)
+    gain: float = 0.25  # fraction of the solved step applied (the PD servo lags the target)
+    max_lead: float = 0.2  # rad a target may lead the measured joint angle
+    rot_weight: float = 0.15  # m per rad: how orientation errors weigh against position errors
+    max_rot_error: float = 0.15  # rad of orientation error used per step
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,8 +57,7 @@ class ArmIK:
         set_(self, "act", np.stack([emb.actuator_ids(a) for a in arms]))
         set_(self, "rest", emb.default_ctrl[self.act].astype(np.float32))
         set_(self, "site", np.array([emb.site_id(f"{s}_hand") for s in ("left", "right")]))
-        roll = [next((i for i, j in enumerate(a) if "wrist_roll" in j), -1) for a in arms]
-        set_(self, "wrist_roll", np.array(roll))
+        set_(self, "body", m.site_bodyid[self.site])
 
     def jacobian(self, d: mjx.Data, arm: int, point: Float[Array, " 3"]) -> Float[Array, "3 J"]:
         axis = d.xaxis[self.joint[arm]]  # (J, 3)
@@ -68,26 +71,43 @@ class ArmIK:
         goal: Float[Array, "2 3"],
         on: Bool[Array, " 2"],
         offset: Float[Array, "2 3"],
-        frozen: Bool[Array, "2 J"],
+        rot: Float[Array, "2 4"],
+        rot_on: Bool[Array, " 2"],
     ) -> Float[Array, " nu"]:
         """New targets moving each ``on`` arm's point (hand site + ``offset``) towards ``goal``.
 
-        ``frozen`` joints keep their targets (e.g. a wrist roll set by the pour).
+        Where ``rot_on``, the hand body's orientation is also driven to the quaternion ``rot``
+        (angular rows: the joint axes, weighted by ``rot_weight``).
         """
         cfg = self.config
         for arm in (0, 1):
             point = d.site_xpos[self.site[arm]] + offset[arm]
             jac = self.jacobian(d, arm, point)  # (3, J)
-            jac = jnp.where(frozen[arm][None], 0.0, jac)
             err = goal[arm] - point
             err = err * jnp.minimum(1.0, cfg.max_error / (jnp.linalg.norm(err) + 1e-9))
+            w = jnp.where(rot_on[arm], cfg.rot_weight, 0.0)
+            jac_rot = w * d.xaxis[self.joint[arm]].T  # (3, J)
+            err_rot = rotation_error(rot[arm], d.xquat[self.body[arm]])
+            err_rot = err_rot * jnp.minimum(
+                1.0, cfg.max_rot_error / (jnp.linalg.norm(err_rot) + 1e-9)
+            )
+            jac6 = jnp.concatenate([jac, jac_rot], 0)  # (6, J)
+            err6 = jnp.concatenate([err, w * err_rot])
             q = d.qpos[self.qpos_adr[arm]]
             n = jac.shape[1]
-            lhs = jac.T @ jac + (cfg.damping + cfg.rest_weight) * jnp.eye(n)
-            rhs = jac.T @ err + cfg.rest_weight * (jnp.asarray(self.rest[arm]) - q)
-            dq = jnp.where(frozen[arm], 0.0, jnp.linalg.solve(lhs, rhs))
+            lhs = jac6.T @ jac6 + (cfg.damping + cfg.rest_weight) * jnp.eye(n)
+            rhs = jac6.T @ err6 + cfg.rest_weight * (jnp.asarray(self.rest[arm]) - q)
+            dq = cfg.gain * jnp.linalg.solve(lhs, rhs)
             old = targets[self.act[arm]]
             new = jnp.clip(old + dq, q - cfg.max_lead, q + cfg.max_lead)
-            new = jnp.where(frozen[arm], old, new)
             targets = targets.at[self.act[arm]].set(jnp.where(on[arm], new, old))
         return targets
+
+
+def rotation_error(goal: Float[Array, " 4"], current: Float[Array, " 4"]) -> Float[Array, " 3"]:
+    """World-frame rotation vector taking ``current`` to ``goal`` (shortest way)."""
+    q = geo.quat_mul(goal, geo.quat_conj(current))
+    q = q * jnp.where(q[0] < 0, -1.0, 1.0)
+    sin_half = jnp.linalg.norm(q[1:])
+    angle = 2.0 * jnp.arctan2(sin_half, q[0])
+    return q[1:] * angle / jnp.maximum(sin_half, 1e-9)

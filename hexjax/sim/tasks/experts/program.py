@@ -35,7 +35,8 @@ class Goal:
     hand_on: Bool[Array, " 2"]  # which arms the IK drives (others keep their targets)
     offset: Float[Array, "2 3"]  # hand point = hand site + offset (e.g. a held bottle's mouth)
     grip: Float[Array, " 2"]  # 0 open .. 1 closed
-    roll: Float[Array, " 2"]  # wrist roll target offsets from rest (NaN: free, IK decides)
+    rot: Float[Array, "2 4"]  # hand body orientation goals (quaternions)
+    rot_on: Bool[Array, " 2"]  # which hands the orientation goal applies to
     head_pitch: Float[Array, ""]  # rad, > 0 looks down
     lean: Float[Array, ""]  # waist pitch (rad, forward)
     velocity: Float[Array, " 3"]  # base command, heading frame
@@ -82,18 +83,16 @@ class View:
             hand_on=jnp.zeros(2, bool),
             offset=jnp.zeros((2, 3)),
             grip=self.carry.grip,
-            roll=jnp.full(2, jnp.nan),
+            rot=jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (2, 1)),
+            rot_on=jnp.zeros(2, bool),
             head_pitch=jnp.asarray(self.env.task.head_pitch),
             lean=jnp.zeros(()),
             velocity=jnp.zeros(3),
             height=jnp.asarray(self.env._stand_height),
             done=jnp.zeros((), bool),
         )
-        base.update(
-            {k: jnp.asarray(v, jnp.float32) if k != "hand_on" else v for k, v in kw.items()}
-        )
-        base["done"] = jnp.asarray(base["done"], bool)
-        base["hand_on"] = jnp.asarray(base["hand_on"], bool)
+        flags = ("hand_on", "rot_on", "done")
+        base.update({k: jnp.asarray(v, bool if k in flags else jnp.float32) for k, v in kw.items()})
         return Goal(**base)
 
 
@@ -151,16 +150,9 @@ class ScriptedExpert:
         return TaskAction(targets, cmd), carry
 
     def _targets(self, view: View, goal: Goal, targets: jax.Array) -> jax.Array:
-        ik = self.ik
-        roll_set = ~jnp.isnan(goal.roll)  # (2,)
-        frozen = jnp.zeros(ik.act.shape, bool)
-        for arm in (0, 1):
-            if ik.wrist_roll[arm] >= 0:
-                frozen = frozen.at[arm, ik.wrist_roll[arm]].set(roll_set[arm])
-                act = ik.act[arm, ik.wrist_roll[arm]]
-                value = ik.rest[arm, ik.wrist_roll[arm]] + jnp.nan_to_num(goal.roll[arm])
-                targets = targets.at[act].set(jnp.where(roll_set[arm], value, targets[act]))
-        targets = ik.step(view.d, targets, goal.hand, goal.hand_on, goal.offset, frozen)
+        targets = self.ik.step(
+            view.d, targets, goal.hand, goal.hand_on, goal.offset, goal.rot, goal.rot_on
+        )
         if self._fingers.size:
             g = jnp.clip(goal.grip, 0.0, 1.0)[:, None]
             finger = self._finger_lo + g * (self._finger_hi - self._finger_lo)
@@ -188,7 +180,7 @@ def rollout(
         state, carry = c
         act, carry = jax.vmap(expert.act)(state, carry)
         state = jax.vmap(env.step_targets)(state, act)
-        return (state, carry), jax.vmap(env.record)(state)
+        return (state, carry), {**jax.vmap(env.record)(state), "expert_phase": carry.phase}
 
     (state, carry), records = jax.lax.scan(body, (state, carry), None, length=steps)
     return state, records

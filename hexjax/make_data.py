@@ -1,0 +1,137 @@
+"""Record scripted-expert demonstrations as MCAP episodes.
+
+    python -m hexjax.make_data --task pour --robot compact --episodes 64 --out data/pour
+
+Episodes run in batches of ``--batch`` envs inside one jitted rollout (the GPU runs thousands at
+once), with the head camera rendered in the graph; each finished episode is written as one MCAP
+file through ``hexjax.data`` (canonical part state and actions, camera image, instruction, stage
+and success labels, and the raw MuJoCo ``qpos`` per step, from which the viewer replays the
+floating base and the props). ``meta`` holds the seed, variant and expert success.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MakeDataConfig:
+    task: str = "mirror_pose"
+    robot: str = "compact"
+    episodes: int = 8
+    out: Path = Path("data")
+    variant: str = "default"
+    batch: int = 8  # envs per jitted rollout
+    seed: int = 0
+    image_size: tuple[int, int] = (96, 96)  # (height, width) of the head camera
+    episode_s: float | None = None  # None: the task's length
+    only_success: bool = False  # drop episodes the expert failed
+    overwrite: bool = False
+
+
+def episodes_from_records(records: dict, env, index: int) -> dict:
+    """Per-episode numpy arrays of batch column ``index`` of a rollout's (T, B, ...) records."""
+    from hexjax.embodiment import state as part_state
+
+    col = {k: np.asarray(v[:, index]) for k, v in records.items()}
+    t = col["state"].shape[0]
+    mask = part_state.action_mask(env.layout)
+    return dict(
+        state=col["state"].astype(np.float32),
+        state_mask=col["state_mask"].astype(bool),
+        part_present=col["part_present"].astype(bool),
+        action=col["action"].astype(np.float32),
+        action_mask=np.broadcast_to(mask, (t, *mask.shape)).copy(),
+        image=col["image"].astype(np.uint8),
+        stage=col["stage"].astype(np.int32),
+        success=col["success"].astype(bool),
+        qpos=col["qpos"].astype(np.float32),
+    )
+
+
+def run(cfg: MakeDataConfig) -> dict:
+    """Record ``cfg.episodes`` episodes; returns a summary (also written as ``summary.json``)."""
+    import jax
+    from tqdm import tqdm
+
+    from hexjax import data
+    from hexjax.errors import ConfigError
+    from hexjax.sim import camera
+    from hexjax.sim.tasks import experts, registry
+    from hexjax.sim.tasks.base import TaskConfig
+
+    if cfg.episodes < 1 or cfg.batch < 1:
+        raise ConfigError(f"--episodes and --batch must be >= 1, got {cfg.episodes}, {cfg.batch}")
+    h, w = cfg.image_size
+    task_cfg = TaskConfig(
+        variant=cfg.variant,
+        camera=camera.CameraConfig(width=w, height=h),
+        episode_s=cfg.episode_s,
+    )
+    env = registry.make_env(cfg.task, cfg.robot, task_cfg)
+    expert = experts.make(env)
+    rollout = jax.jit(lambda key: experts.rollout(env, expert, key, cfg.batch))
+    out = Path(cfg.out)
+    written, successes, tried = [], 0, 0
+    key = jax.random.PRNGKey(cfg.seed)
+    with tqdm(total=cfg.episodes, desc=f"{cfg.task}/{cfg.robot}", unit="ep") as bar:
+        batch_index = 0
+        while len(written) < cfg.episodes:
+            key_batch = jax.random.fold_in(key, batch_index)
+            _, records = rollout(key_batch)
+            records = jax.device_get(records)
+            for i in range(cfg.batch):
+                if len(written) >= cfg.episodes:
+                    break
+                tried += 1
+                ep = episodes_from_records(records, env, i)
+                ok = bool(ep["success"][-1])
+                successes += ok
+                if cfg.only_success and not ok:
+                    continue
+                path = out / f"{cfg.task}_{cfg.robot}_{len(written):05d}.mcap"
+                episode = data.Episode(
+                    **ep,
+                    instruction=env.task.instruction,
+                    embodiment=cfg.robot,
+                    task=cfg.task,
+                    fps=1.0 / env.dt,
+                    meta=dict(
+                        seed=cfg.seed, batch=batch_index, column=i, variant=cfg.variant,
+                        expert_success=ok, stages=list(env.task.stages),
+                        scene=env.embodiment.mj_model.names.decode().split("\x00")[0],
+                    ),
+                )  # fmt: skip
+                data.write_episode(path, episode, overwrite=cfg.overwrite)
+                written.append(str(path))
+                bar.update(1)
+            batch_index += 1
+            if cfg.only_success and tried >= 20 * cfg.episodes:
+                raise ConfigError(
+                    f"the expert succeeded {successes} times in {tried} tries; not enough "
+                    "episodes for --only-success"
+                )
+    summary = dict(
+        config={k: str(v) for k, v in dataclasses.asdict(cfg).items()},
+        episodes=len(written),
+        tried=tried,
+        expert_success_rate=successes / max(tried, 1),
+    )
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def main() -> None:
+    import tyro
+
+    summary = run(tyro.cli(MakeDataConfig))
+    print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
+
+
+if __name__ == "__main__":
+    main()

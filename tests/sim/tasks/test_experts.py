@@ -1,0 +1,83 @@
+"""MJX: jitted reset/step and scripted-expert episodes (one compile per task, shared).
+
+The default suite runs the mirror-pose expert with the in-graph camera on (tiny images); the pour
+expert and make_data are slow-marked (one more MJX compile each, about two minutes here).
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hexjax.sim import camera
+from hexjax.sim.tasks import experts, registry
+from hexjax.sim.tasks.base import TaskConfig
+
+N_ENVS = 2
+IMAGE = camera.CameraConfig(width=12, height=8)
+
+
+@functools.cache
+def _episode(task: str, robot: str, cam: bool):
+    env = registry.make_env(task, robot, TaskConfig(camera=IMAGE if cam else None))
+    expert = experts.make(env)
+    final, records = jax.jit(lambda k: experts.rollout(env, expert, k, N_ENVS))(
+        jax.random.PRNGKey(0)
+    )
+    return env, jax.device_get(final), jax.device_get(records)
+
+
+def _check_episode(task, robot, cam):
+    env, final, rec = _episode(task, robot, cam)
+    assert np.all(np.isfinite(rec["qpos"])), "physics went non-finite"
+    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
+    assert np.all(np.asarray(final.info["task"].success)), "the expert failed an episode"
+    # Success is latched and comes at the end of the stages.
+    assert np.all(rec["success"][-1]) and not np.any(rec["success"][0])
+    stages = rec["stage"]
+    assert stages[0].max() == 0
+    assert set(np.unique(stages)) == set(range(len(env.task.stages)))
+    return env, rec
+
+
+def test_mirror_pose_expert_episode_with_camera():
+    env, rec = _check_episode("mirror_pose", "compact", cam=True)
+    assert rec["image"].shape == (env.episode_steps, N_ENVS, 8, 12, 3)
+    assert rec["image"].dtype == np.uint8
+    assert rec["image"].std() > 5  # a scene, not a blank frame
+
+
+@pytest.mark.slow
+def test_pour_expert_episode():
+    _check_episode("pour", "compact", cam=False)
+
+
+@pytest.mark.slow
+def test_brax_step_interface_and_no_nan():
+    env = registry.make_env("pour", "wheeled")
+    state = jax.jit(env.reset)(jax.random.PRNGKey(1))
+    step = jax.jit(env.step)
+    for _ in range(3):
+        state = step(state, jnp.zeros(env.action_size))
+    assert np.all(np.isfinite(np.asarray(state.obs)))
+    assert state.obs.shape == (env.observation_size,)
+    assert float(state.done) == 0.0
+
+
+@pytest.mark.slow
+def test_make_data_writes_readable_episodes(tmp_path):
+    from hexjax import data, make_data
+
+    cfg = make_data.MakeDataConfig(
+        task="mirror_pose", robot="compact", episodes=3, batch=2, out=tmp_path,
+        image_size=(8, 12), episode_s=1.0,
+    )  # fmt: skip
+    summary = make_data.run(cfg)
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert summary["episodes"] == 3 and len(files) == 3
+    ep = data.read_episode(files[0])
+    assert ep.task == "mirror_pose" and ep.embodiment == "compact"
+    assert ep.image.shape == (50, 8, 12, 3)
+    assert ep.qpos is not None and ep.qpos.shape[0] == 50
