@@ -1,0 +1,66 @@
+"""Scripted-expert success per task, robot and variant, at a large batch; JSON to $OUT.
+
+    python bench/bench_experts.py --envs 256 --out $OUT/experts.json
+    python bench/bench_experts.py --tasks pour --robots compact wheeled
+
+Every (task, robot) pair the registry supports, every variant (``--variants default`` for the
+seen setting only). The camera is off: success does not depend on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+
+def main() -> None:
+    import jax
+
+    from hexjax.sim.tasks import experts, registry
+    from hexjax.sim.tasks.base import TaskConfig
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--envs", type=int, default=256)
+    parser.add_argument("--tasks", nargs="*", default=registry.names())
+    parser.add_argument("--robots", nargs="*", default=None)
+    parser.add_argument("--variants", nargs="*", default=None)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=os.path.join(os.environ.get("OUT", "."), "experts.json"))
+    args = parser.parse_args()
+
+    results = []
+    for task in args.tasks:
+        for robot in registry.robots(task):
+            if args.robots and robot not in args.robots:
+                continue
+            for variant in args.variants or registry.variants(task):
+                if variant not in registry.variants(task):
+                    continue
+                start = time.time()
+                try:
+                    env = registry.make_env(task, robot, TaskConfig(variant=variant))
+                    expert = experts.make(env)
+                    run = jax.jit(
+                        lambda k, env=env, ex=expert: experts.rollout(env, ex, k, args.envs)
+                    )
+                    final, _ = run(jax.random.PRNGKey(args.seed))
+                    info = final.info["task"]
+                    row = dict(
+                        task=task, robot=robot, variant=variant, envs=args.envs,
+                        success=float(info.success.mean()),
+                        fell=float(final.done.mean()),
+                        seconds=time.time() - start, device=str(jax.devices()[0]),
+                    )  # fmt: skip
+                except Exception as err:  # report, go on: one broken pair must not hide the rest
+                    row = dict(task=task, robot=robot, variant=variant, error=repr(err))
+                print(json.dumps(row), flush=True)
+                results.append(row)
+                Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+                Path(args.out).write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
