@@ -26,11 +26,11 @@ from hexjax.sim.tasks.experts.program import (
 
 
 def make(env, ik: IKConfig | None = None) -> ScriptedExpert:
-    """The scripted expert of ``env``'s task."""
+    """The scripted expert of ``env``'s task (``ik`` overrides the program's own IK settings)."""
     from hexjax.sim.tasks import registry
 
     module = importlib.import_module(f"{__name__}.{registry.entry(env.task.name).module}")
-    return ScriptedExpert(env, module.program(env), ik)
+    return ScriptedExpert(env, module.program(env), ik or getattr(module, "IK", None))
 
 
 __all__ = [

@@ -5,7 +5,11 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from hexjax.sim.tasks import mirror_pose
+from hexjax.sim.tasks.experts.ik import IKConfig
 from hexjax.sim.tasks.experts.program import Step, View
+
+# Fast, free-space arm moves (no held object): the pose must be reached within react_s.
+IK = IKConfig(gain=0.6, max_error=0.05, max_lead=0.35)
 
 
 def program(env) -> tuple[Step, ...]:
