@@ -76,7 +76,7 @@ def _script(env, kneel: bool, t, half, info):
     import jax.numpy as jnp
 
     skill = info.skill
-    command = env.posture_command(skill.command, jnp.asarray(t < half))
+    command = env.posture_command(skill.command, jnp.asarray(t < half), skill.clip)
     return info.replace(skill=skill.replace(command=command))
 
 
@@ -89,7 +89,7 @@ def _measure(env, kneel: bool, data, info) -> dict:
     }
     command = info.skill.command
     if kneel:
-        err = env.posture_error(data, command)
+        err = env.posture_error(data, info.skill)
         out |= {"height_error": err["height"], "mode": command.mode}
     else:
         err = env.tracking_errors(data, info.skill)

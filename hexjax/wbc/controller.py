@@ -117,7 +117,9 @@ class WholeBodyController:
             def run(info: SkillInfo):
                 skill_command = command
                 if isinstance(env, KneelEnv):  # posture: kneel while asked, else get up
-                    skill_command = env.posture_command(command, command.mode == KNEEL)
+                    skill_command = env.posture_command(
+                        command, command.mode == KNEEL, info.skill.clip
+                    )
                 info = info.replace(skill=info.skill.replace(command=skill_command))
                 action = policy(env._observation(data, info))
                 applied = env.compose_action(action, info.skill)

@@ -51,9 +51,16 @@ def _flags(argv: dict) -> list[str]:
 def _tiny_args(out: Path, motions: Path, **extra) -> list[str]:
     ppo = {f"ppo.{k.replace('_', '-')}": v for k, v in TINY_PPO.items()}
     evals = {"eval.episodes": 2, "eval.seconds": 1.5, "eval.max-cpu-episodes": 1}
-    return ["--robot", "compact", "--skill", "walk", "--out", str(out), "--motions", str(motions)] + (
-        _flags(ppo | evals | extra)
-    )
+    return [
+        "--robot",
+        "compact",
+        "--skill",
+        "walk",
+        "--out",
+        str(out),
+        "--motions",
+        str(motions),
+    ] + (_flags(ppo | evals | extra))
 
 
 @pytest.fixture(scope="module")

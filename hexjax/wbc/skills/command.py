@@ -251,9 +251,9 @@ class SkillEnv(HumanoidEnv):
         """A new base command (hook; the base keeps the current one)."""
         return carry.command
 
-    def _clip_for(self, command: Command) -> jax.Array:
-        """The reference clip a command selects (hook; the base has one clip)."""
-        return jnp.zeros((), jnp.int32)
+    def _clip_for(self, command: Command, clip: jax.Array) -> jax.Array:
+        """The reference clip a command selects (hook; the base keeps the current one)."""
+        return clip
 
     def _initial_carry(self, key: jax.Array) -> SkillCarry:
         key_cmd, key_next, key_upper, key_unext = jax.random.split(key, 4)
@@ -271,7 +271,7 @@ class SkillEnv(HumanoidEnv):
             prev_action=jnp.zeros(self.action_size),
         )
         command = self._sample_command(key_cmd, blank)
-        return blank.replace(command=command, clip=self._clip_for(command))
+        return blank.replace(command=command, clip=self._clip_for(command, blank.clip))
 
     def advance(self, carry: SkillCarry, key: jax.Array, sample: bool = True) -> SkillCarry:
         """One control step of the carry: time, phase, and (if ``sample``) the command schedule.
@@ -282,12 +282,12 @@ class SkillEnv(HumanoidEnv):
         t = carry.t + 1
         carry = carry.replace(t=t, phase=self._advance_phase(carry))
         if not sample:
-            return carry.replace(clip=self._clip_for(carry.command))
+            return carry.replace(clip=self._clip_for(carry.command, carry.clip))
         key_cmd, key_next, key_upper, key_unext = jax.random.split(key, 4)
         new_command = self._sample_command(key_cmd, carry)
         resample = t >= carry.command_next
         command = jax.tree.map(lambda a, b: jnp.where(resample, a, b), new_command, carry.command)
-        clip = self._clip_for(command)
+        clip = self._clip_for(command, carry.clip)
         command_next = jnp.where(
             resample, t + self._steps(key_next, self.command_config.interval_s), carry.command_next
         )

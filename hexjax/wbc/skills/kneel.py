@@ -5,7 +5,7 @@ transitions ``(s, s')`` of the kneel clip(s), scores how much the robot's own tr
 like the clip; that style reward is mixed with a task reward for reaching and holding the
 commanded posture (:class:`hexjax.wbc.amp_train.AMPConfig` holds the mix):
 
-* command mode ``kneel``: the legs' joint angles and the torso height of the clip's last frame;
+* command mode ``kneel``: the legs' joint angles and the torso height of the clip's lowest frame;
 * command mode ``stand``: the stand keyframe, so when the command flips back the robot gets up.
 
 The posture command flips every few seconds during training. Episodes start standing or, for
@@ -140,14 +140,23 @@ class KneelEnv(SkillEnv):
             np.stack([np.pad(v, ((0, pad - len(v)), (0, 0)), mode="edge") for _, v, _ in frames])
         )  # (K, T, nv)
         self._clip_len = jnp.asarray(lengths)
-        # The kneel target: the first clip's last frame (leg joints and torso height).
-        final = frames[0][0][-1]
-        data = mujoco.MjData(m)
-        data.qpos[:] = final
-        mujoco.mj_kinematics(m, data)
-        self.kneel_height = float(data.site_xpos[embodiment.site_id("torso"), 2])
-        self._kneel_legs = jnp.asarray(final)[self._leg_qadr]
+        # Each clip's lowest frame (torso height) is a kneel target (leg joints, torso height): a
+        # clip may kneel down and stand back up. An episode kneels towards the clip it drew.
+        data, heights, legs = mujoco.MjData(m), [], []
+        torso = embodiment.site_id("torso")
+        for qpos, _, _ in frames:
+            frame_heights = []
+            for q in qpos:
+                data.qpos[:] = q
+                mujoco.mj_kinematics(m, data)
+                frame_heights.append(float(data.site_xpos[torso, 2]))
+            lowest = int(np.argmin(frame_heights))
+            heights.append(frame_heights[lowest])
+            legs.append(qpos[lowest][np.asarray(self._leg_qadr)])
+        self._kneel_heights = jnp.asarray(heights)  # (K,)
+        self._kneel_legs = jnp.asarray(np.stack(legs))  # (K, L)
         self._stand_legs = self._default_qpos[self._leg_qadr]
+        self.kneel_height = min(heights)
         if self.kneel_height < config.env.fall_height_fraction * self.stand_height + 0.05:
             raise ConfigError(
                 f"the kneel torso height {self.kneel_height:.2f} m is within 5 cm of the fall "
@@ -156,30 +165,29 @@ class KneelEnv(SkillEnv):
             )
 
     # --- posture command -----------------------------------------------------------------------
-    def _posture(self, mode: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def _posture(self, mode: jax.Array, clip: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(leg joint targets, torso height target) of a posture command."""
         kneeling = mode == KNEEL
         return (
-            jnp.where(kneeling, self._kneel_legs, self._stand_legs),
-            jnp.where(kneeling, self.kneel_height, self.stand_height),
+            jnp.where(kneeling, self._kneel_legs[clip], self._stand_legs),
+            jnp.where(kneeling, self._kneel_heights[clip], self.stand_height),
         )
 
-    def posture_command(self, command: Command, kneel: jax.Array) -> Command:
+    def posture_command(self, command: Command, kneel: jax.Array, clip=0) -> Command:
+        """``command`` turned into the posture command kneel (towards ``clip``) or stand."""
         mode = jnp.where(kneel, KNEEL, STAND).astype(jnp.int32)
-        return command.replace(mode=mode, height=self._posture(mode)[1], velocity=jnp.zeros(3))
+        height = self._posture(mode, jnp.asarray(clip))[1]
+        return command.replace(mode=mode, height=height, velocity=jnp.zeros(3))
 
     def _sample_command(self, key: jax.Array, carry: SkillCarry) -> Command:
         """The posture flips at every resample: kneel, then stand back up, then kneel ..."""
-        return self.posture_command(carry.command, carry.command.mode != KNEEL)
-
-    def _clip_for(self, command: Command) -> jax.Array:
-        return jnp.zeros((), jnp.int32)  # the clips are only start states; the target is fixed
+        return self.posture_command(carry.command, carry.command.mode != KNEEL, carry.clip)
 
     def _initial_carry(self, key: jax.Array) -> SkillCarry:
         key_carry, key_mode, key_clip, key_phase = jax.random.split(key, 4)
         carry = super()._initial_carry(key_carry)
-        command = self.posture_command(carry.command, jax.random.bernoulli(key_mode))
         clip = jax.random.randint(key_clip, (), 0, self._clip_qpos.shape[0])
+        command = self.posture_command(carry.command, jax.random.bernoulli(key_mode), clip)
         return carry.replace(command=command, clip=clip, phase=jax.random.uniform(key_phase, ()))
 
     def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
@@ -195,9 +203,9 @@ class KneelEnv(SkillEnv):
         from_clip = jax.random.uniform(key_start) < self.kneel.clip_start_prob
         return jnp.where(from_clip, qpos, stand_qpos), jnp.where(from_clip, qvel, stand_qvel)
 
-    def posture_error(self, data, command: Command) -> dict[str, jax.Array]:
+    def posture_error(self, data, carry: SkillCarry) -> dict[str, jax.Array]:
         """Leg pose error (sum of squares, rad^2) and torso height error (m) to the command."""
-        legs, height = self._posture(command.mode)
+        legs, height = self._posture(carry.command.mode, carry.clip)
         return {
             "pose": jnp.sum(jnp.square(data.qpos[self._leg_qadr] - legs)),
             "height": jnp.abs(self.torso_height(data) - height),
@@ -263,7 +271,7 @@ class KneelEnv(SkillEnv):
         self, prev: mjx.Data, data: mjx.Data, action: jax.Array, info: SkillInfo
     ) -> dict[str, jax.Array]:
         cfg, carry = self.kneel.reward, info.skill
-        legs, height = self._posture(carry.command.mode)
+        legs, height = self._posture(carry.command.mode, carry.clip)
         gravity = -data.site_xmat[self._imu].reshape(3, 3)[2, :]
         terms = {
             "pose": rewards.pose_reward(data.qpos[self._leg_qadr], legs, cfg.pose_scale),

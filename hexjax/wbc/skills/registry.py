@@ -140,22 +140,20 @@ def load_motions(emb: Embodiment, cfg: TrainConfig):
                 f"{cfg.motions} holds {loaded.kind} motions; the {cfg.skill} skill needs {kind}"
             )
         return loaded
-    generate = getattr(motion_lib, "generate", None)
-    if generate is None:
-        raise ConfigError(
-            "hexjax.wbc.motions has no generator yet; pass --motions FILE.npz (a saved "
-            f"{kind} motion) instead"
-        )
-    return _pick(generate(emb, motion_lib.MotionConfig(), seed=cfg.motion_seed), kind)
+    return pick_motions(motion_lib.load_or_generate(emb, seed=cfg.motion_seed), kind)
 
 
-def _pick(generated, kind: str):
-    """The motions of one kind from the generator's result (a mapping or an object by kind)."""
-    if isinstance(generated, dict):
-        if kind not in generated:
-            raise ConfigError(f"the motion generator made {sorted(generated)}, not {kind!r}")
-        return generated[kind]
-    return getattr(generated, kind)
+def pick_motions(generated, kind: str):
+    """One kind from ``hexjax.wbc.motions.generate``'s dict: a library (stand, walk) or, for
+    kneel, every kneel clip (``kneel_left``, ``kneel_right``)."""
+    if kind == "kneel":
+        clips = [generated[k] for k in sorted(generated) if k.startswith("kneel")]
+        if not clips:
+            raise ConfigError(f"the motions hold no kneel clip; they have {sorted(generated)}")
+        return clips
+    if kind not in generated:
+        raise ConfigError(f"the motions hold no {kind!r} entry; they have {sorted(generated)}")
+    return generated[kind]
 
 
 # --- motions saved with a run ---
@@ -202,4 +200,5 @@ __all__ = [
     "save_motions",
     "make_env",
     "names",
+    "pick_motions",
 ]

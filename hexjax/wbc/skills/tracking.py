@@ -216,7 +216,7 @@ class TrackingEnv(SkillEnv):
             )
         return carry.command.replace(velocity=velocity, height=height)
 
-    def _clip_for(self, command: Command) -> jax.Array:
+    def _clip_for(self, command: Command, clip: jax.Array) -> jax.Array:
         return select_clip(self.ref, command, self.by_velocity)
 
     def _advance_phase(self, carry: SkillCarry) -> jax.Array:
