@@ -268,14 +268,18 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float]:
 
 def evaluate(args: EvalArgs) -> dict[str, float]:
     """Run the evaluation; returns (and writes to JSON) the metrics."""
+    import jax
+
     from hexjax.wbc import checkpoint
 
     policy = checkpoint.load_policy(args.ckpt, robot=args.robot)
-    env, cfg, kneel = _eval_env(policy.sidecar, policy.run)
     eval_cfg = args.eval
     if args.backend == "mjx":
+        env, _, kneel = _eval_env(policy.sidecar, policy.run)
         trace = _rollout_mjx(env, kneel, policy.apply, eval_cfg)
-    else:
+    else:  # the env's arrays must live on the CPU, next to MjData (the GPU may be the default)
+        with jax.default_device(jax.devices("cpu")[0]):
+            env, _, kneel = _eval_env(policy.sidecar, policy.run)
         trace = _rollout_mujoco(env, kneel, policy.params, policy.sidecar, eval_cfg)
     if not kneel:
         trace["joints"] = len(env.tracked_joints)
