@@ -22,6 +22,7 @@ export PYTHONPATH=/tmp/site:$PWD
 for robots in "$PWD/shared/robots" "$PWD/../shared/robots"; do
   if [ -z "${HEXJAX_ROBOTS:-}" ] && [ -d "$robots" ]; then export HEXJAX_ROBOTS=$robots; fi
 done
+export HEXJAX_MOTIONS=${HEXJAX_MOTIONS:-/tmp/hexjax_motions}  # generate the motions once per call
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 
 RUNS=$(mktemp -d)
