@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.errors import ConfigError, RobotModelError, UnknownNameError
 from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks import locomotion, mirror_pose, pour, registry, scene
 
@@ -36,12 +36,17 @@ def test_unknown_variant_lists_variants():
         registry.make("mirror_pose", "compact", "slow")
 
 
-@pytest.mark.parametrize(
-    "task,robot", [(t, r) for t in registry.names() for r in registry.robots(t) if r in BUILTIN]
-)
+PAIRS = [(t, r) for t in registry.names() for r in registry.robots(t)]
+
+
+@pytest.mark.parametrize("task,robot", PAIRS)
 def test_scene_keeps_robot_layout_and_stands_in_c_mujoco(task, robot):
     """The composite scene keeps the robot's qpos layout, and holds still for 1 s of physics."""
-    t = registry.make(task, robot)
+    try:
+        t = registry.make(task, robot)
+    except RobotModelError as err:  # a real robot whose model files are not on this machine
+        assert robot not in BUILTIN
+        pytest.skip(str(err))
     emb = t.scene.embodiment
     base = registry.base_embodiment(robot)
     m = emb.mj_model
