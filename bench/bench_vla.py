@@ -1,0 +1,265 @@
+"""Benchmark of the HEX policy: inference latency, training throughput, MFU, peak memory.
+
+    python bench/bench_vla.py --config tiny                     # CPU smoke run
+    python bench/bench_vla.py --config small paper --out bench.json
+
+For each config:
+  * ``sample_actions`` latency, jitted, one observation, the config's chunk (100 steps), for each
+    ``--flow-steps`` (4 and 10) and each ``--dtypes`` (float32; bfloat16 with parameters stored
+    in bfloat16), the history cache carried from call to call as in a rollout;
+  * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
+    float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
+    counted analytically, top-1 MoE, over the card's dense bf16 peak);
+  * memory: XLA's own account of each compiled program (arguments + temporaries), and where the
+    device reports it, ``memory_stats()["peak_bytes_in_use"]`` read after inference and again
+    after training (a process-wide peak, so the training figure includes inference's).
+Results print as a table and, with ``--out``, as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hexjax.vla import HexConfig, HexPolicy, cast_params, get_config, param_breakdown, param_count
+from hexjax.vla.optim import OptimConfig, init_train_state, make_train_step
+
+# dense bf16 tensor-core peak (FLOP/s) by device kind substring
+PEAK_BF16 = {"H100": 989.4e12, "H200": 989.4e12, "A100": 312e12, "RTX 4090": 165.2e12}
+
+
+def peak_flops(device) -> float | None:
+    kind = getattr(device, "device_kind", "")
+    return next((v for k, v in PEAK_BF16.items() if k in kind), None)
+
+
+def peak_bytes(device) -> int | None:
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    return None if not stats else stats.get("peak_bytes_in_use")
+
+
+def program_bytes(compiled) -> int | None:
+    m = compiled.memory_analysis()
+    if m is None:
+        return None
+    return int(
+        m.argument_size_in_bytes
+        + m.temp_size_in_bytes
+        + m.output_size_in_bytes
+        - m.alias_size_in_bytes
+    )
+
+
+def timed(fn, iters: int) -> list[float]:
+    times = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def train_flops(cfg: HexConfig, params, batch: int) -> float:
+    """Model FLOPs of one training step: 6 x active parameters x tokens per component (forward
+    2, backward 4), top-1 MoE experts only, rematerialisation not counted (the MFU convention)."""
+    g = param_breakdown(params, depth=2)
+    v, u, a = cfg.vlm, cfg.upp, cfg.action
+    frames = batch * (cfg.history + 1)
+    patches = (v.image_size // v.patch_size) ** 2
+    lm_tokens = v.max_text_len + v.num_vision_tokens + v.num_query_tokens
+    upp_tokens = cfg.num_parts * u.time_slots
+    expert = 3 * u.width * u.moe.expert_mlp_dim
+    moe_active = 2 * (expert * (1 + u.moe.num_shared_experts) + u.width * u.moe.num_experts)
+    upp_dense = g["upp/blocks"] + moe_active
+    dit = (
+        g["action/blocks"]
+        + g["action/enc1"]
+        + g["action/enc2"]
+        + g["action/enc3"]
+        + g["action/proj_out"]
+        + g["action/dec1"]
+        + g["action/dec2"]
+    )
+    fwd = 2 * (
+        frames * (g["vlm/vision_blocks"] + g["vlm/patch_embed"]) * patches
+        + frames * g["vlm/merger"] * v.num_vision_tokens
+        + frames * g["vlm/lm_blocks"] * lm_tokens
+        + batch * upp_dense * upp_tokens
+        + batch * a.noise_repeats * dit * a.chunk_len
+    )
+    return 3.0 * fwd
+
+
+def _rollout(compiled, params, obs, cache):
+    """A call of the compiled sampler that carries the cache on, as a rollout does."""
+    state = {"cache": cache, "i": 0}
+
+    def call():
+        state["i"] += 1
+        out = compiled(params, obs, state["cache"], jax.random.key(state["i"]))
+        state["cache"] = out.cache
+        return out.actions
+
+    return call
+
+
+def bench_inference(cfg, params, dtype, flow_steps, iters):
+    policy = HexPolicy(dataclasses.replace(cfg, compute_dtype=dtype, remat=False))
+    p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
+    obs = cfg.fake_obs(1)
+    sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
+    rows = []
+    for steps in flow_steps:
+        lowered = sample.lower(p, obs, policy.init_cache(1), jax.random.key(0), num_steps=steps)
+        t0 = time.perf_counter()
+        compiled = lowered.compile()
+        compile_s = time.perf_counter() - t0
+        call = _rollout(compiled, p, obs, policy.init_cache(1))
+        timed(call, 3)  # warm-up
+        t = timed(call, iters)
+        rows.append(
+            {
+                "dtype": dtype,
+                "flow_steps": steps,
+                "compile_s": compile_s,
+                "latency_ms_median": 1e3 * statistics.median(t),
+                "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
+                "program_bytes": program_bytes(compiled),
+            }
+        )
+    return rows
+
+
+def bench_training(cfg, params, batch_size, iters, dtype):
+    policy = HexPolicy(dataclasses.replace(cfg, compute_dtype=dtype))
+    ocfg = OptimConfig(total_steps=1_000_000, upp_stage_steps=0)
+    step = make_train_step(policy, ocfg)
+    batch = cfg.fake_batch(batch_size)
+    flops = train_flops(cfg, params, batch_size)  # before the step donates the parameters
+    state = init_train_state(params, ocfg)
+    rng = jax.random.key(0)
+    t0 = time.perf_counter()
+    compiled = step.lower(state, batch, rng).compile()
+    compile_s = time.perf_counter() - t0
+    holder = {"state": state}
+
+    def call():
+        holder["state"], metrics = compiled(holder["state"], batch, rng)
+        return metrics["loss/total"]
+
+    timed(call, 2)
+    t = timed(call, iters)
+    step_s = statistics.median(t)
+    peak = peak_flops(jax.local_devices()[0])
+    return {
+        "batch": batch_size,
+        "dtype": dtype,
+        "compile_s": compile_s,
+        "step_s": step_s,
+        "samples_per_s": batch_size / step_s,
+        "model_tflop_per_step": flops / 1e12,
+        "mfu": None if peak is None else flops / step_s / peak,
+        "program_bytes": program_bytes(compiled),
+        "loss": float(jax.device_get(call())),
+    }
+
+
+def run(name, args):
+    cfg = get_config(name)
+    device = jax.local_devices()[0]
+    on_accelerator = device.platform != "cpu"
+    policy = HexPolicy(cfg)
+    t0 = time.perf_counter()
+    params = jax.block_until_ready(policy.init(jax.random.key(0), jit=on_accelerator))
+    result = {
+        "config": name,
+        "device": device.device_kind,
+        "params": param_count(params),
+        "init_s": time.perf_counter() - t0,
+        "inference": [],
+        "training": None,
+    }
+    if not args.skip_inference:
+        for dtype in args.dtypes:
+            result["inference"] += bench_inference(cfg, params, dtype, args.flow_steps, args.iters)
+        result["peak_bytes_after_inference"] = peak_bytes(device)
+    if not args.skip_training:
+        batch = args.batch or (2 if name == "tiny" else 16)
+        result["training"] = bench_training(
+            cfg, params, batch, max(2, args.iters // 5), args.train_dtype
+        )
+        result["peak_bytes_after_training"] = peak_bytes(device)
+    return result
+
+
+def _gib(x):
+    return "-" if x is None else f"{x / 2**30:.2f}"
+
+
+def print_table(results):
+    for r in results:
+        print(
+            f"\n== {r['config']} on {r['device']}: {r['params'] / 1e6:,.1f}M parameters, "
+            f"init {r['init_s']:.1f} s"
+        )
+        for row in r["inference"]:
+            print(
+                f"  sample_actions {row['dtype']:9s} {row['flow_steps']:2d} steps: "
+                f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90), "
+                f"program {_gib(row['program_bytes'])} GiB, compile {row['compile_s']:.0f} s"
+            )
+        if r["inference"]:
+            print(
+                f"  peak device memory after inference: "
+                f"{_gib(r.get('peak_bytes_after_inference'))} GiB"
+            )
+        tr = r["training"]
+        if tr:
+            mfu = "-" if tr["mfu"] is None else f"{100 * tr['mfu']:.1f}%"
+            print(
+                f"  train step batch {tr['batch']} ({tr['dtype']}): {tr['step_s'] * 1e3:.1f} ms, "
+                f"{tr['samples_per_s']:.1f} samples/s, {tr['model_tflop_per_step']:.2f} "
+                f"TFLOP/step, MFU {mfu}, program {_gib(tr['program_bytes'])} GiB, "
+                f"compile {tr['compile_s']:.0f} s, loss {tr['loss']:.3f}"
+            )
+            print(
+                f"  peak device memory after training: "
+                f"{_gib(r.get('peak_bytes_after_training'))} GiB"
+            )
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--config", nargs="+", default=["tiny"])
+    parser.add_argument("--flow-steps", nargs="+", type=int, default=[4, 10])
+    parser.add_argument(
+        "--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"]
+    )
+    parser.add_argument("--train-dtype", default="bfloat16", choices=["float32", "bfloat16"])
+    parser.add_argument("--batch", type=int, default=None, help="training batch (16; tiny 2)")
+    parser.add_argument("--iters", type=int, default=20)
+    parser.add_argument("--skip-inference", action="store_true")
+    parser.add_argument("--skip-training", action="store_true")
+    parser.add_argument("--out", default=None, help="write the results as JSON here")
+    args = parser.parse_args(argv)
+    results = []
+    for name in args.config:
+        results.append(run(name, args))
+        if args.out:  # after each config, so a later failure keeps what was measured
+            with open(args.out, "w") as f:
+                json.dump(results, f, indent=2)
+    print_table(results)
+    return results
+
+
+if __name__ == "__main__":
+    main()

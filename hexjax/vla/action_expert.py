@@ -1,0 +1,134 @@
+"""The HEX action expert (Sec. 3.4): a DiT that predicts the flow-matching velocity of an action
+chunk under dual conditioning on the VL memory and the UPP tokens.
+
+Each block (AdaLN on the diffusion time):
+    x^ = AdaLN(x, t)
+    h_vl = Attn_vl(x^, H_vl),  h_p = Attn_p(x^, H_p)          (two parallel cross-attentions)
+    g = sigmoid(W_g [h_vl; h_p; x^])                            (``gate``, see below)
+    x = x + h_vl + g * h_p                                      (additive, as paper eq. and code)
+    x = x + SelfAttn(LN(x));  x = x + FFN(LN(x))
+
+``config.action.gate``: "paper" (default) is a per-channel gate W_g: 3w -> w; "official" is the
+release's scalar gate per token, W_g: 3w -> 1, multiplied by the ramp linspace(0, 1, T) over the
+chunk (so the first action step ignores the state branch).
+
+Actions enter and leave through per-embodiment banks (GR00T's 3-layer encoder with the time
+features concatenated; a 2-layer ReLU decoder of width ``output_dim``) over the flattened,
+padded (P * Da) action vector.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+from jaxtyping import Array, Bool, Float, Int
+
+from hexjax.vla.config import HexConfig
+from hexjax.vla.layers import (
+    Attention,
+    BankLinear,
+    GeluMLP,
+    LayerNorm,
+    dropout,
+    linear,
+    param,
+    scan_blocks,
+    sinusoidal,
+    stack_blocks,
+    sub_key,
+)
+
+_TIME_FEATURES = 256
+
+
+class DiTBlock(nnx.Module):
+    def __init__(self, cfg: HexConfig, *, dtype, rngs: nnx.Rngs):
+        a, w = cfg.action, cfg.action.width
+        heads = dict(
+            num_heads=a.num_heads, head_dim=a.head_dim, qkv_bias=True, dtype=dtype, rngs=rngs
+        )
+        self.rate, self.ramp = a.dropout, a.gate == "official"
+        self.ada = linear(w, 2 * w, dtype=dtype, rngs=rngs)
+        self.norm_attn = LayerNorm(w, affine=False)
+        self.attn_vl = Attention(w, kv_dim=cfg.vlm.width, **heads)
+        self.attn_state = Attention(w, kv_dim=cfg.upp.width, **heads)
+        self.gate = linear(3 * w, 1 if self.ramp else w, dtype=dtype, rngs=rngs)
+        self.norm_self = LayerNorm(w)
+        self.self_attn = Attention(w, **heads)
+        self.norm_ff = LayerNorm(w, affine=False)
+        self.ff = GeluMLP(w, a.mlp_dim, dtype=dtype, rngs=rngs)
+
+    def fuse(
+        self, h_vl: Float[Array, "B T w"], h_p: Float[Array, "B T w"], xn: Float[Array, "B T w"]
+    ) -> tuple[jax.Array, jax.Array]:
+        """F = h_vl + g * h_p and the gate g ((B, T, w) paper, (B, T, 1) official)."""
+        g = jax.nn.sigmoid(self.gate(jnp.concatenate([h_vl, h_p, xn], axis=-1)))
+        if self.ramp:  # (B, T, 1) * (1, T, 1)
+            g = g * jnp.linspace(0.0, 1.0, xn.shape[1], dtype=g.dtype)[None, :, None]
+        return h_vl + g * h_p, g
+
+    def __call__(self, x, temb, vl, vl_mask, state, key):
+        scale, shift = jnp.split(self.ada(jax.nn.silu(temb)), 2, axis=-1)  # (B, w) each
+        xn = self.norm_attn(x) * (1 + scale[:, None]) + shift[:, None]
+        h_vl = dropout(self.attn_vl(xn, vl, key_mask=vl_mask), self.rate, sub_key(key, 0))
+        h_p = dropout(self.attn_state(xn, state), self.rate, sub_key(key, 1))
+        x = x + self.fuse(h_vl, h_p, xn)[0]
+        x = x + dropout(self.self_attn(self.norm_self(x)), self.rate, sub_key(key, 2))
+        return x + self.ff(self.norm_ff(x), sub_key(key, 3), self.rate)
+
+
+class ActionExpert(nnx.Module):
+    def __init__(self, cfg: HexConfig, *, dtype=jnp.float32, remat: bool = False, rngs: nnx.Rngs):
+        a, w, e = cfg.action, cfg.action.width, cfg.num_embodiments
+        flat = cfg.num_parts * cfg.action_dim
+        self.cfg, self.dtype, self.remat = cfg, dtype, remat
+        bank = dict(dtype=dtype, rngs=rngs)
+        self.enc1 = BankLinear(e, flat, w, **bank)
+        self.enc2 = BankLinear(e, 2 * w, w, **bank)
+        self.enc3 = BankLinear(e, w, w, **bank)
+        self.pos_embed = param(rngs, (a.chunk_len, w))
+        self.time_in = linear(_TIME_FEATURES, w, dtype=dtype, rngs=rngs)
+        self.time_out = linear(w, w, dtype=dtype, rngs=rngs)
+        self.blocks = stack_blocks(lambda r: DiTBlock(cfg, dtype=dtype, rngs=r), a.num_blocks, rngs)
+        self.out_ada = linear(w, 2 * w, dtype=dtype, rngs=rngs)
+        self.norm_out = LayerNorm(w, affine=False, eps=1e-6)
+        self.proj_out = linear(w, a.output_dim, dtype=dtype, rngs=rngs)
+        self.dec1 = BankLinear(e, a.output_dim, a.output_dim, **bank)
+        self.dec2 = BankLinear(e, a.output_dim, flat, **bank)
+
+    def time_step(self, lam: Float[Array, " B"]) -> jax.Array:
+        """Diffusion time as the release feeds it: the bucket index floor(lambda * buckets)."""
+        return jnp.floor(lam * self.cfg.action.time_buckets)
+
+    def __call__(
+        self,
+        x_t: Float[Array, "B T A"],
+        lam: Float[Array, " B"],
+        embodiment_id: Int[Array, " B"],
+        vl: Float[Array, "B M D"],
+        vl_mask: Bool[Array, "B M"],
+        state: Float[Array, "B N d"],
+        key: jax.Array | None = None,
+    ) -> Float[Array, "B T A"]:
+        """Velocity prediction v(x_t, lambda) for the flattened, padded action chunk."""
+        w, t_len = self.cfg.action.width, x_t.shape[1]
+        step = self.time_step(lam)  # (B,)
+        temb = self.time_out(
+            jax.nn.silu(self.time_in(sinusoidal(step, _TIME_FEATURES).astype(self.dtype)))
+        )  # (B, w)
+        tau = jnp.broadcast_to(sinusoidal(step, w)[:, None], (x_t.shape[0], t_len, w))
+        h = self.enc1(x_t, embodiment_id)  # (B, T, w)
+        h = jax.nn.swish(self.enc2(jnp.concatenate([h, tau.astype(h.dtype)], -1), embodiment_id))
+        h = self.enc3(h, embodiment_id) + self.pos_embed[...][:t_len].astype(self.dtype)
+        vl, state = vl.astype(self.dtype), state.astype(self.dtype)
+
+        def body(block, x, k):
+            return block(x, temb, vl, vl_mask, state, k)
+
+        h = scan_blocks(self.blocks, body, h, self.cfg.action.num_blocks, key, remat=self.remat)
+        shift, scale = jnp.split(self.out_ada(jax.nn.silu(temb)), 2, axis=-1)
+        h = self.norm_out(h) * (1 + scale[:, None]) + shift[:, None]
+        h = self.proj_out(h)  # (B, T, output_dim)
+        v = self.dec2(jax.nn.relu(self.dec1(h, embodiment_id)), embodiment_id)
+        return v.astype(jnp.float32)

@@ -1,0 +1,286 @@
+"""Building blocks shared by the VLM, the UPP and the action expert.
+
+Every learned layer computes in ``dtype`` (float32 or bfloat16) from float32 parameters; norms and
+softmax run in float32. Dropout is functional: a layer given ``key=None`` is deterministic.
+
+Initialisation: every random parameter comes from ``normal_init``. Built outside any trace (the
+default ``HexPolicy.init``) it draws with NumPy on the host, seeded from the JAX key, because on a
+CPU compiling one XLA random kernel per parameter costs far more than the model's whole test
+suite; inside ``jit`` (``HexPolicy.init(key, jit=True)``, for big models on an accelerator) or
+``eval_shape`` it draws with ``jax.random``. Both are deterministic in the key; they differ from
+each other.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+from jaxtyping import Array, Bool, Float, Int
+
+
+def normal_init(std: float | None = None) -> Callable:
+    """Normal(0, std^2) initialiser; ``std=None`` scales by fan-in, 1 / sqrt(shape[-2]) (LeCun),
+    which suits every kernel here: (in, out), stacked (E, [P,] in, out) and experts (E, in, out)."""
+
+    def init(key: jax.Array, shape, dtype=jnp.float32) -> jax.Array:
+        scale = std if std is not None else 1.0 / math.sqrt(shape[-2])
+        if isinstance(key, jax.core.Tracer):
+            return (scale * jax.random.normal(key, shape)).astype(dtype)
+        seed = np.asarray(jax.random.key_data(key)).ravel()
+        sample = np.random.default_rng(seed).standard_normal(shape, dtype=np.float32)
+        return jnp.asarray(sample * np.float32(scale), dtype)
+
+    return init
+
+
+def param(rngs: nnx.Rngs, shape: tuple[int, ...], std: float | None = 0.02) -> nnx.Param:
+    """A randomly initialised parameter (embeddings, learned tokens: std 0.02)."""
+    return nnx.Param(normal_init(std)(rngs.params(), shape))
+
+
+def dropout(x: jax.Array, rate: float, key: jax.Array | None) -> jax.Array:
+    """Inverted dropout; the identity when ``key`` is None or ``rate`` is 0."""
+    if key is None or rate == 0.0:
+        return x
+    keep = jax.random.bernoulli(key, 1.0 - rate, x.shape)
+    return jnp.where(keep, x / (1.0 - rate), 0.0).astype(x.dtype)
+
+
+def sub_key(key: jax.Array | None, i: int) -> jax.Array | None:
+    """The ``i``-th independent key derived from ``key`` (None stays None)."""
+    return None if key is None else jax.random.fold_in(key, i)
+
+
+def sinusoidal(t: Float[Array, "*B"], dim: int, max_period: float = 10_000.0) -> jax.Array:
+    """[cos, sin] features of ``t`` at geometric frequencies, shape (*B, dim)."""
+    half = dim // 2
+    freqs = jnp.exp(-math.log(max_period) * jnp.arange(half, dtype=jnp.float32) / half)
+    angles = t.astype(jnp.float32)[..., None] * freqs  # (*B, half)
+    emb = jnp.concatenate([jnp.cos(angles), jnp.sin(angles)], axis=-1)
+    return jnp.pad(emb, [(0, 0)] * (emb.ndim - 1) + [(0, dim - 2 * half)])
+
+
+def apply_rope(
+    x: Float[Array, "B T N Dh"], positions: Int[Array, "B T"], theta: float
+) -> jax.Array:
+    """Rotary position embedding on the two halves of the head dimension."""
+    half = x.shape[-1] // 2
+    freqs = theta ** (-jnp.arange(half, dtype=jnp.float32) / half)
+    angles = positions.astype(jnp.float32)[..., None, None] * freqs  # (B, T, 1, half)
+    cos, sin = jnp.cos(angles), jnp.sin(angles)
+    x1, x2 = jnp.split(x.astype(jnp.float32), 2, axis=-1)
+    return jnp.concatenate([x1 * cos - x2 * sin, x2 * cos + x1 * sin], -1).astype(x.dtype)
+
+
+class LayerNorm(nnx.Module):
+    """LayerNorm in float32; ``affine=False`` gives the parameter-free norm AdaLN modulates."""
+
+    def __init__(self, dim: int, *, affine: bool = True, eps: float = 1e-5):
+        self.eps = eps
+        self.scale = nnx.Param(jnp.ones((dim,))) if affine else None
+        self.bias = nnx.Param(jnp.zeros((dim,))) if affine else None
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        y = x.astype(jnp.float32)
+        y = (y - y.mean(-1, keepdims=True)) * jax.lax.rsqrt(y.var(-1, keepdims=True) + self.eps)
+        if self.scale is not None:
+            y = y * self.scale[...] + self.bias[...]
+        return y.astype(x.dtype)
+
+
+class RMSNorm(nnx.Module):
+    def __init__(self, dim: int, *, eps: float = 1e-6):
+        self.eps = eps
+        self.scale = nnx.Param(jnp.ones((dim,)))
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        y = x.astype(jnp.float32)
+        y = y * jax.lax.rsqrt(jnp.mean(y * y, -1, keepdims=True) + self.eps)
+        return (y * self.scale[...]).astype(x.dtype)
+
+
+def linear(din: int, dout: int, *, dtype, rngs: nnx.Rngs, bias: bool = True) -> nnx.Linear:
+    return nnx.Linear(din, dout, use_bias=bias, dtype=dtype, kernel_init=normal_init(), rngs=rngs)
+
+
+class Attention(nnx.Module):
+    """Multi-head attention, self (``context=None``) or cross, with optional GQA, RoPE, QK-norm.
+
+    ``key_mask`` (B, S) marks the context positions a query may attend to; ``causal`` adds the
+    lower-triangular constraint (self-attention only).
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        *,
+        num_heads: int,
+        head_dim: int,
+        kv_dim: int | None = None,
+        num_kv_heads: int | None = None,
+        qkv_bias: bool = False,
+        qk_norm: bool = False,
+        dtype,
+        rngs: nnx.Rngs,
+    ):
+        kv_dim = dim if kv_dim is None else kv_dim
+        self.num_heads, self.head_dim = num_heads, head_dim
+        self.num_kv_heads = num_kv_heads or num_heads
+        self.q = linear(dim, num_heads * head_dim, bias=qkv_bias, dtype=dtype, rngs=rngs)
+        self.k = linear(kv_dim, self.num_kv_heads * head_dim, bias=qkv_bias, dtype=dtype, rngs=rngs)
+        self.v = linear(kv_dim, self.num_kv_heads * head_dim, bias=qkv_bias, dtype=dtype, rngs=rngs)
+        self.o = linear(num_heads * head_dim, dim, dtype=dtype, rngs=rngs)
+        self.q_norm = RMSNorm(head_dim) if qk_norm else None
+        self.k_norm = RMSNorm(head_dim) if qk_norm else None
+
+    def __call__(
+        self,
+        x: Float[Array, "B T C"],
+        context: Float[Array, "B S Ck"] | None = None,
+        *,
+        key_mask: Bool[Array, "B S"] | None = None,
+        causal: bool = False,
+        positions: Int[Array, "B T"] | None = None,
+        rope_theta: float = 10_000.0,
+    ) -> Float[Array, "B T C"]:
+        ctx = x if context is None else context
+        b, t, _ = x.shape
+        s = ctx.shape[1]
+        q = self.q(x).reshape(b, t, self.num_heads, self.head_dim)
+        k = self.k(ctx).reshape(b, s, self.num_kv_heads, self.head_dim)
+        v = self.v(ctx).reshape(b, s, self.num_kv_heads, self.head_dim)
+        if self.q_norm is not None:
+            q, k = self.q_norm(q), self.k_norm(k)
+        if positions is not None:  # self-attention: queries and keys share positions
+            q, k = apply_rope(q, positions, rope_theta), apply_rope(k, positions, rope_theta)
+        mask = None
+        if key_mask is not None:
+            mask = key_mask[:, None, None, :]  # (B, 1, 1, S)
+        if causal:
+            tri = jnp.tril(jnp.ones((t, s), bool))[None, None]
+            mask = tri if mask is None else mask & tri
+        out = jax.nn.dot_product_attention(q, k, v.astype(q.dtype), mask=mask)  # (B, T, N, Dh)
+        return self.o(out.reshape(b, t, self.num_heads * self.head_dim))
+
+
+class SwiGLU(nnx.Module):
+    def __init__(self, dim: int, hidden: int, *, dtype, rngs: nnx.Rngs):
+        self.gate = linear(dim, hidden, bias=False, dtype=dtype, rngs=rngs)
+        self.up = linear(dim, hidden, bias=False, dtype=dtype, rngs=rngs)
+        self.down = linear(hidden, dim, bias=False, dtype=dtype, rngs=rngs)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return self.down(jax.nn.silu(self.gate(x)) * self.up(x))
+
+
+class GEGLU(nnx.Module):
+    """GELU-gated feed-forward (the UPP's, as diffusers' ``FeedForward(activation_fn="geglu")``)."""
+
+    def __init__(self, dim: int, hidden: int, *, dtype, rngs: nnx.Rngs):
+        self.proj = linear(dim, 2 * hidden, dtype=dtype, rngs=rngs)
+        self.out = linear(hidden, dim, dtype=dtype, rngs=rngs)
+
+    def __call__(self, x: jax.Array, key: jax.Array | None = None, rate: float = 0.0):
+        value, gate = jnp.split(self.proj(x), 2, axis=-1)
+        return self.out(dropout(value * jax.nn.gelu(gate), rate, key))
+
+
+class GeluMLP(nnx.Module):
+    def __init__(self, dim: int, hidden: int, *, dtype, rngs: nnx.Rngs, dout: int | None = None):
+        self.fc1 = linear(dim, hidden, dtype=dtype, rngs=rngs)
+        self.fc2 = linear(hidden, dout or dim, dtype=dtype, rngs=rngs)
+
+    def __call__(self, x: jax.Array, key: jax.Array | None = None, rate: float = 0.0):
+        return self.fc2(dropout(jax.nn.gelu(self.fc1(x), approximate=True), rate, key))
+
+
+class BankLinear(nnx.Module):
+    """One Linear per embodiment (and per part if ``parts``), stacked; ``embodiment_id`` gathers.
+
+    Kernel (E, [P,] din, dout). Input (B, [P,] ..., din) -> (B, [P,] ..., dout): a batch that mixes
+    embodiments is one gather and one einsum, with no Python branching.
+    """
+
+    def __init__(
+        self,
+        num_embodiments: int,
+        din: int,
+        dout: int,
+        *,
+        parts: int | None = None,
+        dtype,
+        rngs: nnx.Rngs,
+    ):
+        lead = (num_embodiments,) if parts is None else (num_embodiments, parts)
+        self.kernel = param(rngs, (*lead, din, dout), std=None)
+        self.bias = nnx.Param(jnp.zeros((*lead, dout)))
+        self.parts, self.dtype = parts, dtype
+
+    def __call__(self, x: jax.Array, embodiment_id: Int[Array, " B"]) -> jax.Array:
+        w = self.kernel[...][embodiment_id].astype(self.dtype)  # (B, [P,] din, dout)
+        bias = self.bias[...][embodiment_id].astype(self.dtype)  # (B, [P,] dout)
+        x = x.astype(self.dtype)
+        if self.parts is None:
+            y = jnp.einsum("b...i,bio->b...o", x, w)
+            return y + bias.reshape(bias.shape[:1] + (1,) * (x.ndim - 2) + bias.shape[1:])
+        y = jnp.einsum("bp...i,bpio->bp...o", x, w)
+        return y + bias.reshape(bias.shape[:2] + (1,) * (x.ndim - 3) + bias.shape[2:])
+
+
+def stack_blocks(make: Callable[[nnx.Rngs], nnx.Module], n: int, rngs: nnx.Rngs) -> nnx.Module:
+    """``n`` copies of ``make(rngs)`` with parameters stacked on a leading axis (for ``scan``).
+
+    Under a trace the copies are made by one ``nnx.vmap``; outside, one by one (host draws).
+    """
+    if isinstance(rngs.params.key[...], jax.core.Tracer):
+
+        @nnx.split_rngs(splits=n)
+        @nnx.vmap(in_axes=(0,), out_axes=0)
+        def create(r: nnx.Rngs):
+            return make(r)
+
+        return create(rngs)
+    graphdef, first = nnx.split(make(rngs))
+    states = [first] + [nnx.split(make(rngs))[1] for _ in range(n - 1)]
+    return nnx.merge(graphdef, jax.tree.map(lambda *xs: jnp.stack(xs), *states))
+
+
+def scan_blocks(
+    blocks: nnx.Module,
+    body: Callable,
+    x: jax.Array,
+    n: int,
+    key: jax.Array | None,
+    *,
+    remat: bool = False,
+) -> jax.Array:
+    """Apply stacked ``blocks`` in sequence: ``x = body(block, x, key_i)`` for each layer i.
+
+    One compiled layer whatever the depth; ``remat`` recomputes activations in the backward pass.
+    Written with ``jax.lax.scan`` over the split state (not ``nnx.scan``) so that it also runs
+    inside plain ``jax.vmap`` / ``jax.grad`` of a merged model.
+    """
+    graphdef, state = nnx.split(blocks)
+
+    def step(h, xs):
+        layer_state, k = xs
+        return body(nnx.merge(graphdef, layer_state), h, k), None
+
+    if remat:
+        step = jax.checkpoint(step)
+    keys = None if key is None else jax.random.split(key, n)
+    out, _ = jax.lax.scan(step, x, (state, keys))
+    return out
+
+
+def call_module(module: nnx.Module, *args, remat: bool = False):
+    """``module(*args)``, rematerialised in the backward pass if ``remat``."""
+    if not remat:
+        return module(*args)
+    graphdef, state = nnx.split(module)
+    return jax.checkpoint(lambda st, *a: nnx.merge(graphdef, st)(*a))(state, *args)

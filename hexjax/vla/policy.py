@@ -1,0 +1,203 @@
+"""The functional HEX policy: ``init``, ``loss``, ``sample_actions``, ``init_cache``.
+
+    policy = HexPolicy(get_config("tiny"))
+    params = policy.init(jax.random.key(0))                   # nnx.State of parameters
+    loss, metrics = policy.loss(params, batch, key)           # pure; jax.grad over params
+    cache = policy.init_cache(batch_size=1)
+    out = policy.sample_actions(params, obs, cache, key)      # PolicyOutput
+    cache = out.cache                                          # carry to the next step
+
+Every method is a pure function of arrays (the module structure is a static graphdef kept by the
+policy), so it can be wrapped in ``jax.jit`` / ``jax.vmap`` / ``jax.grad`` freely. A policy built
+from ``dataclasses.replace(config, compute_dtype="bfloat16")`` uses the same parameters and runs
+in bfloat16.
+
+Training loss (Sec. 3.5): ``L = L_a + alpha L_s + w_moe (balance_in + balance_out)``.
+``stage="upp_warmup"`` drops ``L_a`` (the staged schedule's warm-up of the UPP on ``L_s``).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from hexjax.vla.batch import Batch, HistoryCache, Observation, PolicyOutput
+from hexjax.vla.config import HexConfig
+from hexjax.vla.flow import euler_sample, interpolate, sample_time, target_velocity
+from hexjax.vla.layers import sub_key
+from hexjax.vla.model import HexModel, VLMFactory
+from hexjax.vla.vlm import VLMOutput
+
+Stage = Literal["joint", "upp_warmup"]
+
+
+def masked_mse(pred: jax.Array, target: jax.Array, mask: jax.Array) -> jax.Array:
+    """Mean squared error over the True entries of ``mask`` (0 when there are none)."""
+    mask = mask.astype(jnp.float32)
+    return jnp.sum(jnp.square(pred - target) * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+class HexPolicy:
+    def __init__(self, config: HexConfig, *, vlm_factory: VLMFactory | None = None):
+        self.config = config
+        self._vlm_factory = vlm_factory
+
+    def _build(self, key: jax.Array) -> HexModel:
+        return HexModel(self.config, rngs=nnx.Rngs(key), vlm_factory=self._vlm_factory)
+
+    @functools.cached_property
+    def _abstract(self) -> tuple[nnx.GraphDef, nnx.State]:
+        return nnx.split(nnx.eval_shape(lambda: self._build(jax.random.key(0))))
+
+    @property
+    def graphdef(self) -> nnx.GraphDef:
+        return self._abstract[0]
+
+    def abstract_params(self) -> nnx.State:
+        """Parameter shapes and dtypes (``jax.ShapeDtypeStruct``), no memory allocated."""
+        return self._abstract[1]
+
+    def init(self, key: jax.Array, *, jit: bool = False) -> nnx.State:
+        """Freshly initialised float32 parameters: drawn on the host (NumPy, seeded from ``key``),
+        or with ``jit=True`` by ``jax.random`` in one compiled program on the default device
+        (faster for big models on an accelerator; other values). See ``hexjax.vla.layers``."""
+        if jit:
+            return jax.jit(lambda k: nnx.split(self._build(k))[1])(key)
+        return nnx.split(self._build(key))[1]
+
+    def model(self, params: nnx.State) -> HexModel:
+        return nnx.merge(self.graphdef, params)
+
+    def init_cache(self, batch_size: int) -> HistoryCache:
+        """An empty history cache: every slot invalid, as at the start of an episode."""
+        v = self.config.vlm
+        return HistoryCache.empty(batch_size, self.config.cache_slots, v.num_query_tokens, v.width)
+
+    # ----- training -------------------------------------------------------------------------
+
+    def _encode_with_history(self, model: HexModel, batch: Batch) -> tuple[VLMOutput, HistoryCache]:
+        """One VLM pass over the current and the K history frames (as the release trains); only
+        the history frames' query features are kept from them."""
+        obs, k = batch.obs, self.config.history
+        b = obs.batch_size
+        frames = jnp.concatenate([batch.history_image, obs.image[:, None]], axis=1)  # (B,K+1,..)
+        frames = frames.reshape((b * (k + 1),) + obs.image.shape[1:])
+        tokens = jnp.repeat(obs.tokens, k + 1, axis=0)
+        token_mask = jnp.repeat(obs.token_mask, k + 1, axis=0)
+        out = model.vlm(frames, tokens, token_mask)
+        current = jax.tree.map(lambda x: x.reshape((b, k + 1) + x.shape[1:])[:, -1], out)
+        queries = out.queries.reshape((b, k + 1) + out.queries.shape[1:])  # (B, K+1, Nq, D)
+        valid = jnp.concatenate([batch.history_valid, jnp.ones((b, 1), bool)], axis=1)
+        return current, HistoryCache(queries=queries.astype(jnp.float32), valid=valid)
+
+    def _action_loss(
+        self, model, batch, memory, memory_mask, state_tokens, key_noise, key_time, key_drop
+    ) -> jax.Array:
+        """Flow-matching L_a, averaged over ``noise_repeats`` fresh (noise, lambda) draws."""
+        cfg, obs = self.config, batch.obs
+        b, t = batch.actions.shape[:2]
+        r, flat = cfg.action.noise_repeats, cfg.num_parts * cfg.action_dim
+        dim_mask = obs.action_dim_mask.reshape(b, 1, flat)
+        data = jnp.where(dim_mask, batch.actions.reshape(b, t, flat), 0.0)  # (B, T, A)
+        noise = jax.random.normal(key_noise, (r, b, t, flat)) * dim_mask
+        lam = sample_time(key_time, (r, b), cfg.action.time_sampling)  # (R, B)
+        x_t = interpolate(noise, data[None], lam)  # (R, B, T, A)
+        keys = None if key_drop is None else jax.random.split(key_drop, r)
+
+        def velocity(x, la, k):
+            return model.action(x, la, obs.embodiment_id, memory, memory_mask, state_tokens, k)
+
+        # The VL and UPP memories are shared by the repeats: vmap keeps them unbatched.
+        v = jax.vmap(velocity, in_axes=(0, 0, None if keys is None else 0))(x_t, lam, keys)
+        mask = jnp.broadcast_to(batch.action_mask.reshape(b, t, flat)[None], v.shape)
+        return masked_mse(v, target_velocity(noise, data[None]), mask)
+
+    def loss(
+        self,
+        params: nnx.State,
+        batch: Batch,
+        rng: jax.Array,
+        *,
+        stage: Stage = "joint",
+        deterministic: bool = False,
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """Scalar training loss and its terms. ``deterministic`` turns dropout off."""
+        cfg, obs = self.config, batch.obs
+        model = self.model(params)
+        key_drop, key_noise, key_time = jax.random.split(rng, 3)
+        key_drop = None if deterministic else key_drop
+        vl, cache = self._encode_with_history(model, batch)
+        memory, memory_mask = model.memory(vl, cache)
+        upp = model.upp(
+            obs.state,
+            obs.state_mask,
+            obs.part_present,
+            obs.embodiment_id,
+            memory,
+            memory_mask,
+            key=sub_key(key_drop, 0),
+        )
+        n = cfg.upp.predicted_steps  # the release's convention supervises one step fewer
+        state_loss = masked_mse(
+            upp.future_states, batch.future_state[:, :n], batch.future_mask[:, :n]
+        )
+        total = cfg.state_loss_weight * state_loss + cfg.upp.moe.aux_weight * upp.aux_loss
+        metrics = {"loss/state": state_loss, "loss/moe_balance": upp.aux_loss}
+        if stage == "joint":
+            action_loss = self._action_loss(
+                model,
+                batch,
+                memory,
+                memory_mask,
+                upp.tokens,
+                key_noise,
+                key_time,
+                sub_key(key_drop, 1),
+            )
+            total = total + action_loss
+            metrics["loss/action"] = action_loss
+        elif stage != "upp_warmup":
+            raise ValueError(f"unknown stage {stage!r}; valid: 'joint', 'upp_warmup'")
+        metrics["loss/total"] = total
+        return total, metrics
+
+    # ----- inference ------------------------------------------------------------------------
+
+    def sample_actions(
+        self,
+        params: nnx.State,
+        obs: Observation,
+        cache: HistoryCache,
+        rng: jax.Array,
+        *,
+        num_steps: int | None = None,
+    ) -> PolicyOutput:
+        """One control step: encode the frame once, update the cache, denoise an action chunk
+        with ``num_steps`` Euler steps (``config.action.flow_steps`` by default)."""
+        cfg = self.config
+        model = self.model(params)
+        b, t, flat = obs.batch_size, cfg.action.chunk_len, cfg.num_parts * cfg.action_dim
+        vl = model.vlm(obs.image, obs.tokens, obs.token_mask)
+        cache = cache.push(vl.queries)
+        memory, memory_mask = model.memory(vl, cache)
+        upp = model.upp(
+            obs.state, obs.state_mask, obs.part_present, obs.embodiment_id, memory, memory_mask
+        )
+        dim_mask = obs.action_dim_mask.reshape(b, 1, flat)
+
+        def velocity(x, lam):
+            v = model.action(x, lam, obs.embodiment_id, memory, memory_mask, upp.tokens)
+            return v * dim_mask  # padded dims stay exactly zero
+
+        x0 = jax.random.normal(rng, (b, t, flat)) * dim_mask
+        actions = euler_sample(velocity, x0, num_steps or cfg.action.flow_steps)
+        return PolicyOutput(
+            actions=actions.reshape(b, t, cfg.num_parts, cfg.action_dim),
+            future_states=upp.future_states,
+            routing=upp.routing,
+            cache=cache,
+        )
