@@ -18,6 +18,8 @@ import importlib
 import os
 from pathlib import Path
 
+import mujoco
+
 from hexjax.embodiment import real
 from hexjax.embodiment.robot import Embodiment
 from hexjax.errors import RobotModelError, UnknownNameError
@@ -79,17 +81,26 @@ def find_model_file(name: str, path: str | os.PathLike | None = None) -> Path:
     )
 
 
+def robot_spec(name: str, path: str | os.PathLike | None = None) -> mujoco.MjSpec:
+    """A fresh, editable MJX-ready scene spec of a registered robot (tasks add props to it)."""
+    if name not in names():
+        raise UnknownNameError("robot", name, names())
+    builtins = _builtins()
+    if name in builtins:
+        return builtins[name].build_spec()
+    return real.build_spec(real.REAL_ROBOTS[name], find_model_file(name, path))
+
+
 @functools.cache
 def _load_cached(name: str, path: str | None) -> Embodiment:
     builtins = _builtins()
     if name in builtins:
         module = builtins[name]
-        spec = module.build_spec()
         return Embodiment(
             name=name,
             source="builtin",
             description=module.DESCRIPTION,
-            mj_model=spec.compile(),
+            mj_model=robot_spec(name).compile(),
             parts=module.PARTS,
             sites=module.SITES,
             base_joints=tuple(getattr(module, "BASE_JOINTS", ())),
@@ -97,15 +108,13 @@ def _load_cached(name: str, path: str | None) -> Embodiment:
             ctrl_dt=module.CTRL_DT,
         )
     robot = real.REAL_ROBOTS[name]
-    xml = find_model_file(name, path)
-    spec = real.build_spec(robot, xml)
     sites = {s: s for s in ("left_hand", "right_hand", "left_foot", "right_foot", "torso", "imu")}
     sites["head_camera"] = "head_camera"
     return Embodiment(
         name=name,
-        source=str(xml),
+        source=str(find_model_file(name, path)),
         description=robot.description,
-        mj_model=spec.compile(),
+        mj_model=robot_spec(name, path).compile(),
         parts=robot.parts,
         sites=sites,
     )

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from brax.envs.base import Env, State
 from flax import struct
@@ -94,10 +95,12 @@ class HumanoidEnv(Env):
         # Joint-position noise only on actuated hinge/slide joints (never the free joint).
         self._noise_adr = jnp.asarray(embodiment.qpos_adr(embodiment.joint_names))
         self._torso = embodiment.site_id("torso")
-        data = mjx.make_data(self.sys)
-        data = mjx.forward(self.sys, data.replace(qpos=self._default_qpos))
-        self._stand_height = float(np.asarray(data.site_xpos[self._torso, 2]))
-        self._obs_index = np.flatnonzero(part_state.read_data(self.layout, data).mask.reshape(-1))
+        # Set-up facts come from C MuJoCo: an un-jitted MJX forward costs minutes on a CPU.
+        data = mujoco.MjData(m)
+        data.qpos[:] = embodiment.default_qpos
+        mujoco.mj_forward(m, data)
+        self._stand_height = float(data.site_xpos[self._torso, 2])
+        self._obs_index = np.flatnonzero(self.layout.state_index.reshape(-1) >= 0)
 
     # --- brax Env interface --------------------------------------------------------------------
     @property

@@ -194,24 +194,8 @@ class TaskEnv(HumanoidEnv):
         self.task = task
         self.task_config = config
         emb = task.scene.embodiment
-        # HumanoidEnv.__init__ measures the stand height with an un-jitted MJX forward (minutes on
-        # a loaded CPU); the same set-up is done here with C MuJoCo.
-        self.embodiment, self.config = emb, config.env
-        self.sys = mjx.put_model(emb.mj_model)
-        self.layout = part_state.layout(emb)
+        super().__init__(emb, config.env)
         m = emb.mj_model
-        self._n_substeps = emb.n_substeps
-        self._default_qpos = jnp.asarray(emb.default_qpos, jnp.float32)
-        self._default_ctrl = jnp.asarray(emb.default_ctrl, jnp.float32)
-        self._ctrl_lo = jnp.asarray(m.actuator_ctrlrange[:, 0], jnp.float32)
-        self._ctrl_hi = jnp.asarray(m.actuator_ctrlrange[:, 1], jnp.float32)
-        self._noise_adr = jnp.asarray(emb.qpos_adr(emb.joint_names))
-        self._torso = emb.site_id("torso")
-        d = mujoco.MjData(m)
-        d.qpos[:] = emb.default_qpos
-        mujoco.mj_forward(m, d)
-        self._stand_height = float(d.site_xpos[self._torso, 2])
-        self._obs_index = np.flatnonzero(np.asarray(part_state.read_data(self.layout, d).mask))
         self.locomotion = locomotion.Locomotion(emb, config.kinematic_base, emb.ctrl_dt)
         self.grasp_spec = _grasp_spec(task, emb, config.grasp)
         self._camera = None if config.camera is None else camera.camera_id(m, emb.camera)

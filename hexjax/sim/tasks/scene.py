@@ -24,14 +24,14 @@ Prop geoms are in group 0 (rendered by the head camera), never group 3 (the robo
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from hexjax.embodiment import real
-from hexjax.embodiment.builtin import NAMES as BUILTIN_NAMES
+from hexjax.embodiment.registry import robot_spec
 from hexjax.embodiment.robot import Embodiment
 from hexjax.errors import RobotModelError
 
@@ -46,19 +46,6 @@ SKIN_RGBA = (0.85, 0.68, 0.55, 1.0)
 SHIRT_RGBA = (0.20, 0.55, 0.45, 1.0)
 TROUSERS_RGBA = (0.20, 0.22, 0.35, 1.0)
 TABLE_RGBA = (0.55, 0.40, 0.25, 1.0)
-
-
-def robot_spec(name: str) -> mujoco.MjSpec:
-    """A fresh scene spec of a registered robot (built-in or real), ready for task props."""
-    if name in BUILTIN_NAMES:
-        from hexjax.embodiment.builtin import BUILTINS
-
-        return BUILTINS[name].build_spec()
-    from hexjax.embodiment import registry
-
-    if name not in real.REAL_ROBOTS:
-        raise RobotModelError(f"unknown robot {name!r}; robots are {registry.names()}")
-    return real.build_spec(real.REAL_ROBOTS[name], registry.find_model_file(name))
 
 
 def base_embodiment(name: str) -> Embodiment:
@@ -251,19 +238,8 @@ def compose(robot: str, add: Callable[[mujoco.MjSpec], None], tag: str) -> Scene
     qpos[:nq] = robot_qpos
     spec.add_key(name="stand", qpos=qpos, ctrl=robot_ctrl)
     spec.modelname = f"{spec.modelname}_{tag}"
-    # Same construction as hexjax.embodiment.registry._load_cached, on the composite model.
-    emb = Embodiment(
-        name=base.name,
-        source=f"{base.source}+task:{tag}",
-        description=base.description,
-        mj_model=spec.compile(),
-        parts=base.parts,
-        sites=base.sites,
-        base_joints=base.base_joints,
-        tactile=base.tactile,
-        camera=base.camera,
-        ctrl_dt=base.ctrl_dt,
-    )
+    # The robot's own description (parts, sites, sensors) on the composite model.
+    emb = dataclasses.replace(base, source=f"{base.source}+task:{tag}", mj_model=spec.compile())
     return Scene(embodiment=emb, robot=robot, has_anchor=has_anchor)
 
 
