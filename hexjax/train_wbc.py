@@ -74,15 +74,9 @@ def _scalars(metrics: dict) -> dict[str, float]:
 
 
 def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, history):
-    from brax.training.agents.ppo import train as brax_ppo
-
-    from hexjax.compat import ensure_device_put_replicated
     from hexjax.sim.randomize import domain_randomizer
     from hexjax.wbc import checkpoint
-    from hexjax.wbc.ppo import ppo_train_kwargs
-
-    remaining = cfg.ppo.num_timesteps - start
-    kwargs = ppo_train_kwargs(dataclasses.replace(cfg.ppo, num_timesteps=remaining))
+    from hexjax.wbc.ppo import train_ppo
 
     def on_progress(step: int, metrics) -> None:
         record = {"step": float(start + step), **_scalars(metrics)}
@@ -94,16 +88,13 @@ def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, 
             checkpoint.save(run, start + step, params)
             progress.update(start + step, {})
 
-    # hexjax.wbc.ppo.train_ppo takes no extra brax arguments yet (randomisation, restore,
-    # checkpoint callback), so the same boundary is called here with them.
-    ensure_device_put_replicated()
-    _, params, _ = brax_ppo.train(
-        environment=env,
-        progress_fn=on_progress,
+    _, params, _ = train_ppo(
+        env,
+        dataclasses.replace(cfg.ppo, num_timesteps=cfg.ppo.num_timesteps - start),
+        on_progress,
         policy_params_fn=on_params,
         randomization_fn=domain_randomizer(cfg.randomize) if cfg.domain_randomization else None,
         restore_params=restore,
-        **kwargs,
     )
     return params
 

@@ -137,18 +137,28 @@ def ppo_train_kwargs(cfg: PPOConfig) -> dict[str, Any]:
 
 
 def train_ppo(
-    env: envs.Env, cfg: PPOConfig, progress_fn: ProgressFn | None = None
+    env: envs.Env,
+    cfg: PPOConfig,
+    progress_fn: ProgressFn | None = None,
+    **brax_kwargs: Any,
 ) -> tuple[Callable[..., Any], Any, Mapping[str, Any]]:
     """Train ``env`` with brax PPO. Returns brax's ``(make_policy, params, final_metrics)``.
 
     ``env`` is a single (unbatched) brax ``Env``; brax adds the vmap, episode and auto-reset
-    wrappers. ``progress_fn(step, metrics)`` is called after each evaluation.
+    wrappers. ``progress_fn(step, metrics)`` is called after each evaluation. ``brax_kwargs`` are
+    the arguments that are not hyper-parameters (``randomization_fn``, ``restore_params``,
+    ``policy_params_fn``, ...) and go to ``brax.training.agents.ppo.train`` unchanged.
     """
     from brax.training.agents.ppo import train as brax_ppo  # heavy; import on use
 
+    kwargs = ppo_train_kwargs(cfg)
+    clash = sorted(set(kwargs) & set(brax_kwargs))
+    if clash:
+        raise ConfigError(f"{clash} are PPOConfig fields: set them in the config, not as arguments")
     ensure_device_put_replicated()
     return brax_ppo.train(
         environment=env,
         progress_fn=progress_fn or (lambda step, metrics: None),
-        **ppo_train_kwargs(cfg),
+        **kwargs,
+        **brax_kwargs,
     )
