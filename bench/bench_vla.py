@@ -171,7 +171,7 @@ def bench_training(cfg, params, batch_size, iters, dtype):
     }
 
 
-def run(name, args):
+def run(name, args, save=lambda partial: None):
     cfg = get_config(name)
     device = jax.local_devices()[0]
     on_accelerator = device.platform != "cpu"
@@ -190,11 +190,17 @@ def run(name, args):
         for dtype in args.dtypes:
             result["inference"] += bench_inference(cfg, params, dtype, args.flow_steps, args.iters)
         result["peak_bytes_after_inference"] = peak_bytes(device)
+        save(result)
+        print_table([result])  # progress, in case a later phase runs out of time
     if not args.skip_training:
         batch = args.batch or (2 if name == "tiny" else 16)
-        result["training"] = bench_training(
-            cfg, params, batch, max(2, args.iters // 5), args.train_dtype
-        )
+        try:
+            result["training"] = bench_training(
+                cfg, params, batch, max(2, args.iters // 5), args.train_dtype
+            )
+        except Exception as e:  # e.g. out of device memory: keep the inference numbers
+            result["training_error"] = f"{type(e).__name__}: {str(e)[:500]}"
+            print(result["training_error"])
         result["peak_bytes_after_training"] = peak_bytes(device)
     return result
 
@@ -252,11 +258,15 @@ def main(argv=None):
     parser.add_argument("--out", default=None, help="write the results as JSON here")
     args = parser.parse_args(argv)
     results = []
-    for name in args.config:
-        results.append(run(name, args))
-        if args.out:  # after each config, so a later failure keeps what was measured
+
+    def save(partial=None):  # after each phase, so a later failure keeps what was measured
+        if args.out:
             with open(args.out, "w") as f:
-                json.dump(results, f, indent=2)
+                json.dump(results + ([partial] if partial else []), f, indent=2)
+
+    for name in args.config:
+        results.append(run(name, args, save))
+        save()
     print_table(results)
     return results
 
