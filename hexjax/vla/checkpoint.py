@@ -1,0 +1,356 @@
+"""VLA run folders: orbax checkpoints, a JSON sidecar, and ``load_policy(path)``.
+
+A run folder written by ``python -m hexjax.train_vla`` holds::
+
+    run.json              the sidecar: model and optimiser configs, data paths, the embodiment
+                          table (id order), the statistics' source, git commit, device kind, wall
+                          time, latest step and metrics: everything needed to rebuild the policy
+    norm_stats.json       the q01/q99 statistics the run normalised with (its embodiment table)
+    checkpoints/<step>/   orbax, one folder per saved step, items ``params`` and ``opt_state``
+                          (the AdamW state plus the step counter), each a flat mapping
+                          ``"path/of/leaf" -> array``
+    metrics.json          the loss history (train and held-out eval), curves.png its plot
+
+Leaves are stored by their path name, so a checkpoint reads back into any sharding (restored
+straight onto the mesh, or onto one device by ``load_policy``). Nothing is pickled. Every
+failure to read a run raises ``hexjax.errors.CheckpointError`` naming the file and the fix.
+
+    policy = load_policy("runs/x")
+    out = policy(obs, policy.init_cache(batch_size=1), jax.random.key(0))   # PolicyOutput
+    commands = policy.stats.unnormalize_actions(out.actions, mask, obs.embodiment_id)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import subprocess
+import typing
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from hexjax.data import NormStats
+from hexjax.errors import CheckpointError, ConfigError, HexjaxError
+from hexjax.vla.batch import HistoryCache, Observation, PolicyOutput
+from hexjax.vla.config import HexConfig
+from hexjax.vla.optim import OptimConfig, TrainState
+from hexjax.vla.policy import HexPolicy
+
+FORMAT = "hexjax.vla_run/1"
+SIDECAR = "run.json"
+CHECKPOINTS = "checkpoints"
+STATS = "norm_stats.json"
+METRICS = "metrics.json"
+CURVES = "curves.png"
+
+
+# --- run folders --------------------------------------------------------------------------------
+def prepare_run(out: str | Path, overwrite: bool, resume: bool) -> Path:
+    """Create (or, resuming, reuse) a run folder; refuse to replace one unless ``overwrite``."""
+    out = Path(out).absolute()
+    if overwrite and resume:
+        raise ConfigError("--overwrite and --resume exclude each other: pick one")
+    if resume:
+        if not (out / SIDECAR).is_file():
+            raise CheckpointError(
+                f"cannot resume: {out / SIDECAR} does not exist; train without --resume first"
+            )
+        return out
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise ConfigError(
+                f"run folder {out} already exists; pass --overwrite to replace it, --resume to "
+                "continue it, or choose another --out"
+            )
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def device_kind() -> str:
+    return f"{jax.device_count()} x {jax.devices()[0].device_kind}"
+
+
+# --- configs <-> JSON ---------------------------------------------------------------------------
+def config_from_dict(cls: type, data: Mapping[str, Any]) -> Any:
+    """Rebuild a nested frozen dataclass from ``dataclasses.asdict`` output (unknown keys are
+    an error: the run was written by another hexjax version)."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise CheckpointError(f"{cls.__name__} has no fields {unknown}: a newer hexjax wrote it")
+    kwargs = {}
+    for name, value in data.items():
+        hint = hints[name]
+        kwargs[name] = config_from_dict(hint, value) if dataclasses.is_dataclass(hint) else value
+    return cls(**kwargs)
+
+
+def config_diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """``field: a -> b`` for every leaf field where two configs differ."""
+    da = a if isinstance(a, dict) else dataclasses.asdict(a)
+    db = b if isinstance(b, dict) else dataclasses.asdict(b)
+    out = []
+    for key in sorted(set(da) | set(db)):
+        va, vb = da.get(key), db.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += config_diff(va, vb, f"{prefix}{key}.")
+        elif va != vb:
+            out.append(f"{prefix}{key}: {va!r} -> {vb!r}")
+    return out
+
+
+# --- sidecar ------------------------------------------------------------------------------------
+def read_sidecar(run: str | Path) -> dict:
+    path = Path(run) / SIDECAR
+    if not path.is_file():
+        raise CheckpointError(
+            f"{path} not found: {run} is not a hexjax VLA run folder; pass the --out folder "
+            "that python -m hexjax.train_vla wrote"
+        )
+    try:
+        sidecar = json.loads(path.read_text())
+        if sidecar.get("format") != FORMAT:
+            raise ValueError(f"format {sidecar.get('format')!r}, expected {FORMAT!r}")
+        sidecar["model"], sidecar["optim"], sidecar["embodiments"]  # noqa: B018
+    except (json.JSONDecodeError, ValueError, KeyError, TypeError) as err:
+        raise CheckpointError(
+            f"{path} is corrupt ({err}); retrain with python -m hexjax.train_vla --overwrite"
+        ) from err
+    return sidecar
+
+
+def write_sidecar(run: str | Path, sidecar: Mapping[str, Any]) -> None:
+    path = Path(run) / SIDECAR
+    tmp = path.with_name(f".{SIDECAR}.partial")
+    tmp.write_text(json.dumps(dict(sidecar, format=FORMAT), indent=2, sort_keys=True))
+    tmp.replace(path)
+
+
+def model_config(sidecar: Mapping[str, Any]) -> HexConfig:
+    return config_from_dict(HexConfig, sidecar["model"])
+
+
+def optim_config(sidecar: Mapping[str, Any]) -> OptimConfig:
+    return config_from_dict(OptimConfig, sidecar["optim"])
+
+
+def check_model(sidecar: Mapping[str, Any], config: HexConfig, run: Path, flag: str) -> None:
+    """Refuse a checkpoint whose parameters do not fit ``config`` (``flag`` names the CLI use)."""
+    saved = model_config(sidecar)
+    shapes = HexPolicy(saved).abstract_params(), HexPolicy(config).abstract_params()
+    same = jax.tree.structure(shapes[0]) == jax.tree.structure(shapes[1]) and all(
+        a.shape == b.shape for a, b in zip(*map(jax.tree.leaves, shapes), strict=True)
+    )
+    if not same:
+        diff = "; ".join(config_diff(saved, config)[:6])
+        raise CheckpointError(
+            f"{flag} {run}: that checkpoint was trained with config {saved.name!r} and its "
+            f"parameters do not fit this model ({diff}); pass --config {saved.name} (and the "
+            f"same --model.* flags) or a checkpoint of config {config.name!r}"
+        )
+
+
+# --- orbax --------------------------------------------------------------------------------------
+def flatten(tree: Any) -> dict[str, Any]:
+    """``{"a/b/c": leaf}`` by the leaves' tree paths."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(p, simple=True, separator="/"): x for p, x in leaves}
+
+
+def unflatten(template: Any, flat: Mapping[str, Any]) -> Any:
+    names = list(flatten(template))
+    return jax.tree.unflatten(jax.tree.structure(template), [flat[n] for n in names])
+
+
+def _manager(run: Path, keep: int | None = None, create: bool = True):
+    import orbax.checkpoint as ocp
+
+    options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create)
+    return ocp.CheckpointManager(
+        Path(run).absolute() / CHECKPOINTS, options=options, item_names=("params", "opt_state")
+    )
+
+
+def save(run: Path, state: TrainState, keep: int | None = 3) -> int:
+    """Save ``state`` at its step (params and optimiser state as two items); returns the step."""
+    import orbax.checkpoint as ocp
+
+    step = int(jax.device_get(state.step))
+    manager = _manager(run, keep)
+    try:
+        manager.save(
+            step,
+            args=ocp.args.Composite(
+                params=ocp.args.StandardSave(flatten(state.params)),
+                opt_state=ocp.args.StandardSave(
+                    {"step": state.step, **flatten({"opt": state.opt_state})}
+                ),
+            ),
+            force=True,
+        )
+        manager.wait_until_finished()
+    finally:
+        manager.close()
+    return step
+
+
+def latest_step(run: Path) -> int | None:
+    if not (Path(run) / CHECKPOINTS).is_dir():
+        return None
+    manager = _manager(run, create=False)
+    try:
+        return manager.latest_step()
+    finally:
+        manager.close()
+
+
+def _restore(run: Path, step: int | None, items: dict[str, Any]) -> tuple[int, dict]:
+    """Restore ``items`` (name -> abstract flat target with shardings) at ``step``."""
+    import orbax.checkpoint as ocp
+
+    folder = Path(run) / CHECKPOINTS
+    step = latest_step(run) if step is None else step
+    if step is None:
+        raise CheckpointError(
+            f"no checkpoint under {folder}; the run never saved one: retrain with --overwrite"
+        )
+    manager = _manager(run, create=False)
+    try:
+        args = {k: ocp.args.StandardRestore(v) for k, v in items.items()}
+        restored = manager.restore(step, args=ocp.args.Composite(**args))
+        return step, {k: dict(restored[k]) for k in items}
+    except Exception as err:  # orbax raises many kinds on a damaged folder
+        raise CheckpointError(
+            f"checkpoint {folder / str(step)} is corrupt or incomplete ({type(err).__name__}: "
+            f"{str(err)[:300]}); delete that step folder to fall back to an earlier one, or "
+            "retrain with --overwrite"
+        ) from err
+    finally:
+        manager.close()
+
+
+def _targets(abstract: Any, shardings: Any) -> dict[str, jax.ShapeDtypeStruct]:
+    return flatten(
+        jax.tree.map(
+            lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), abstract, shardings
+        )
+    )
+
+
+def restore_state(
+    run: Path, abstract: TrainState, shardings: TrainState, step: int | None = None
+) -> TrainState:
+    """The whole train state of ``step`` (default: the latest), placed in ``shardings``."""
+    opt = _targets({"opt": abstract.opt_state}, {"opt": shardings.opt_state})
+    opt["step"] = jax.ShapeDtypeStruct((), abstract.step.dtype, sharding=shardings.step)
+    items = {"params": _targets(abstract.params, shardings.params), "opt_state": opt}
+    _, got = _restore(run, step, items)
+    return TrainState(
+        step=got["opt_state"]["step"],
+        params=unflatten(abstract.params, got["params"]),
+        opt_state=unflatten({"opt": abstract.opt_state}, got["opt_state"])["opt"],
+    )
+
+
+def restore_params(
+    run: Path, abstract: Any, shardings: Any, step: int | None = None
+) -> tuple[int, Any]:
+    """``(step, params)`` of a checkpoint (default: the latest), placed in ``shardings``."""
+    step, got = _restore(run, step, {"params": _targets(abstract, shardings)})
+    return step, unflatten(abstract, got["params"])
+
+
+def load_stats(run: Path) -> NormStats:
+    path = Path(run) / STATS
+    if not path.is_file():
+        raise CheckpointError(f"{path} is missing; retrain with python -m hexjax.train_vla")
+    try:
+        return NormStats.load(path)
+    except HexjaxError as err:
+        raise CheckpointError(f"{err} (the run's copy: retrain with --overwrite)") from err
+
+
+# --- policies -----------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class LoadedPolicy:
+    """A trained HEX policy, ready for the rollout.
+
+    ``policy(obs, cache, rng) -> PolicyOutput`` is ``HexPolicy.sample_actions`` with the params
+    bound, jitted: actions ``(B, T, P, Da)`` in the normalised space, zero outside
+    ``obs.action_dim_mask``; ``stats.unnormalize_actions`` maps them to robot commands (and
+    ``stats.normalize_state`` the proprioception in). ``obs.embodiment_id`` indexes
+    ``embodiments``.
+    """
+
+    run: Path
+    step: int
+    config: HexConfig
+    policy: HexPolicy
+    params: Any
+    stats: NormStats
+    embodiments: tuple[str, ...]
+    sidecar: dict
+    sample_actions: Callable[[Observation, HistoryCache, jax.Array], PolicyOutput]
+
+    def __call__(self, obs: Observation, cache: HistoryCache, rng: jax.Array) -> PolicyOutput:
+        return self.sample_actions(obs, cache, rng)
+
+    def init_cache(self, batch_size: int) -> HistoryCache:
+        return self.policy.init_cache(batch_size)
+
+
+def load_policy(
+    path: str | Path, step: int | None = None, *, num_steps: int | None = None
+) -> LoadedPolicy:
+    """Load a run's latest (or ``step``'s) parameters onto the default device.
+
+    ``num_steps`` overrides the config's Euler steps of the flow sampler.
+    """
+    run = Path(path).absolute()
+    sidecar = read_sidecar(run)
+    config = model_config(sidecar)
+    policy = HexPolicy(config)
+    abstract = policy.abstract_params()
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    step, params = restore_params(run, abstract, jax.tree.map(lambda _: device, abstract), step)
+    stats = load_stats(run)
+    if tuple(stats.embodiments) != tuple(sidecar["embodiments"]):
+        raise CheckpointError(
+            f"{run / STATS} lists embodiments {stats.embodiments} but {run / SIDECAR} "
+            f"{tuple(sidecar['embodiments'])}; the run folder was edited: retrain"
+        )
+
+    @jax.jit
+    def sample(obs: Observation, cache: HistoryCache, rng: jax.Array) -> PolicyOutput:
+        return policy.sample_actions(params, obs, cache, rng, num_steps=num_steps)
+
+    return LoadedPolicy(
+        run=run,
+        step=step,
+        config=config,
+        policy=policy,
+        params=params,
+        stats=stats,
+        embodiments=tuple(sidecar["embodiments"]),
+        sidecar=sidecar,
+        sample_actions=sample,
+    )
