@@ -128,16 +128,7 @@ class HumanoidEnv(Env):
         )
         data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=self._default_ctrl)
         data = mjx.forward(self.sys, data)
-        zeros = jnp.zeros(self.action_size)
-        info = EnvInfo(
-            rng=key_next,
-            step=jnp.zeros((), jnp.int32),
-            last_action=zeros,
-            action_queue=jnp.zeros((self.config.max_latency_steps + 1, self.action_size)),
-            latency=jax.random.randint(key_latency, (), 0, self.config.max_latency_steps + 1),
-            next_push=self._draw_push_step(key_push, jnp.zeros((), jnp.int32)),
-            nonfinite=jnp.zeros((), bool),
-        )
+        info = EnvInfo(**self._initial_env_fields(key_latency, key_push, key_next))
         metrics = {f"reward/{k}": jnp.zeros(()) for k in self._reward_names()}
         return State(
             pipeline_state=data,
@@ -186,6 +177,26 @@ class HumanoidEnv(Env):
         )
 
     # --- pieces --------------------------------------------------------------------------------
+    def _initial_env_fields(
+        self, key_latency: jax.Array, key_push: jax.Array | None, key_next: jax.Array
+    ) -> dict[str, jax.Array]:
+        """The ``EnvInfo`` fields at reset; subclasses with a larger carry add their own.
+
+        ``key_push=None`` schedules no push (for envs that never push).
+        """
+        n, max_latency = self.action_size, self.config.max_latency_steps
+        zero = jnp.zeros((), jnp.int32)
+        no_push = jnp.full((), jnp.iinfo(jnp.int32).max, jnp.int32)
+        return dict(
+            rng=key_next,
+            step=zero,
+            last_action=jnp.zeros(n),
+            action_queue=jnp.zeros((max_latency + 1, n)),
+            latency=jax.random.randint(key_latency, (), 0, max_latency + 1),
+            next_push=no_push if key_push is None else self._draw_push_step(key_push, zero),
+            nonfinite=jnp.zeros((), bool),
+        )
+
     def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
         """Actions in [-1, 1] -> PD targets around the standing pose, inside the ctrl range."""
         target = self._default_ctrl + self.config.action_scale * action

@@ -223,16 +223,7 @@ class TaskEnv(HumanoidEnv):
         d, carry = self.task.init(key_task, d)
         base = self.locomotion.initial_pose(d)
         d = mjx.forward(self.sys, self.locomotion.activate(d, base))
-        n = self.action_size
-        env_info = EnvInfo(
-            rng=key_next,
-            step=jnp.zeros((), jnp.int32),
-            last_action=jnp.zeros(n),
-            action_queue=jnp.zeros((self.config.max_latency_steps + 1, n)),
-            latency=jax.random.randint(key_latency, (), 0, self.config.max_latency_steps + 1),
-            next_push=jnp.full((), jnp.iinfo(jnp.int32).max, jnp.int32),
-            nonfinite=jnp.zeros((), bool),
-        )
+        env_info = EnvInfo(**self._initial_env_fields(key_latency, None, key_next))
         info = TaskInfo(
             carry=carry,
             grasp=grasp.initial(self.grasp_spec),

@@ -367,15 +367,8 @@ class SkillEnv(HumanoidEnv):
         qpos, qvel = self._initial_state(key_state, carry)
         data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel, ctrl=self._default_ctrl)
         data = mjx.forward(self.sys, data)
-        zeros = jnp.zeros(self.action_size)
         info = SkillInfo(
-            rng=key_next,
-            step=jnp.zeros((), jnp.int32),
-            last_action=zeros,
-            action_queue=jnp.zeros((self.config.max_latency_steps + 1, self.action_size)),
-            latency=jax.random.randint(key_latency, (), 0, self.config.max_latency_steps + 1),
-            next_push=self._draw_push_step(key_push, jnp.zeros((), jnp.int32)),
-            nonfinite=jnp.zeros((), bool),
+            **self._initial_env_fields(key_latency, key_push, key_next),
             skill=carry,
             first=carry,
         )

@@ -51,20 +51,7 @@ from hexjax.wbc.skills.command import (
 )
 
 TRACKED_SITES: tuple[str, ...] = ("left_foot", "right_foot")
-TRACKING_TERMS: tuple[str, ...] = (
-    "pose",
-    "velocity",
-    "end_effector",
-    "com",
-    "command_velocity",
-    "upper_body",
-    "action_rate",
-    "torque",
-    "joint_limit",
-    "feet_slip",
-    "orientation",
-    "base_height",
-)
+TRACKING_TERMS: tuple[str, ...] = rewards.TERM_NAMES  # every term, in the rewards module order
 
 # The paper's DeepMimic weights and scales (RewardConfig's defaults), plus command tracking and
 # the regularisers a deployable policy needs.
