@@ -28,6 +28,7 @@ from hexjax.vla.from_data import (
 LAYOUTS = {
     "alpha": {"left_arm": (8, 7), "right_arm": (8, 7), "waist": (3, 3), "others": (6, 0)},
     "beta": {"left_arm": (5, 4), "right_arm": (5, 4), "head": (2, 2)},
+    "gamma": {"left_arm": (7, 6), "right_arm": (7, 6), "left_leg": (6, 6), "right_leg": (6, 6)},
 }
 
 
@@ -52,7 +53,7 @@ def synthetic_episode(rng, length: int, robot: str, image: int = 96) -> Episode:
     )
 
 
-def write_dataset(folder: Path, robots=("alpha", "beta"), per_robot=2, length=24, seed=0):
+def write_dataset(folder: Path, robots=("alpha", "beta"), per_robot=2, length=24, seed=0) -> Path:
     """``per_robot`` episodes of each robot under ``folder`` (one sub-folder per robot)."""
     rng = np.random.default_rng(seed)
     for robot in robots:
