@@ -49,25 +49,30 @@ CURVES = "curves.png"
 
 
 # --- run folders --------------------------------------------------------------------------------
-def prepare_run(out: str | Path, overwrite: bool, resume: bool) -> Path:
-    """Create (or, resuming, reuse) a run folder; refuse to replace one unless ``overwrite``."""
+def check_run_folder(out: str | Path, overwrite: bool, resume: bool) -> None:
+    """Raise unless ``out`` may be used as asked; touches nothing."""
     out = Path(out).absolute()
     if overwrite and resume:
         raise ConfigError("--overwrite and --resume exclude each other: pick one")
-    if resume:
-        if not (out / SIDECAR).is_file():
-            raise CheckpointError(
-                f"cannot resume: {out / SIDECAR} does not exist; train without --resume first"
-            )
-        return out
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise ConfigError(
-                f"run folder {out} already exists; pass --overwrite to replace it, --resume to "
-                "continue it, or choose another --out"
-            )
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if resume and not (out / SIDECAR).is_file():
+        raise CheckpointError(
+            f"cannot resume: {out / SIDECAR} does not exist; train without --resume first"
+        )
+    if not (resume or overwrite) and out.exists() and any(out.iterdir()):
+        raise ConfigError(
+            f"run folder {out} already exists; pass --overwrite to replace it, --resume to "
+            "continue it, or choose another --out"
+        )
+
+
+def prepare_run(out: str | Path, overwrite: bool, resume: bool) -> Path:
+    """Create (or, resuming, reuse) a run folder; refuse to replace one unless ``overwrite``."""
+    check_run_folder(out, overwrite, resume)
+    out = Path(out).absolute()
+    if not resume:
+        if out.exists():
+            shutil.rmtree(out)
+        out.mkdir(parents=True)
     return out
 
 

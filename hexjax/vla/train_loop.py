@@ -171,8 +171,11 @@ def _plot(history: list[dict], path: Path, title: str) -> None:
 
 
 def _mean(metrics: list[dict]) -> dict[str, float]:
+    """Per-key means; a key missing from some steps (``loss/action`` during the UPP warm-up)
+    is averaged over the steps that have it."""
     host = jax.device_get(metrics)
-    return {k: float(np.mean([m[k] for m in host])) for k in host[0]}
+    keys = sorted({k for m in host for k in m})
+    return {k: float(np.mean([m[k] for m in host if k in m])) for k in keys}
 
 
 def _datasets(cfg: TrainConfig, stats: NormStats, files, mesh) -> tuple[Dataset, Dataset | None]:
@@ -202,6 +205,8 @@ def _datasets(cfg: TrainConfig, stats: NormStats, files, mesh) -> tuple[Dataset,
 def _check_against(cfg: TrainConfig, previous: dict | None) -> None:
     if cfg.init is not None and cfg.resume:
         raise ConfigError("--init starts a new run, --resume continues --out: pick one")
+    if cfg.init is not None and Path(cfg.init).absolute() == Path(cfg.out).absolute():
+        raise ConfigError("--init and --out are the same folder; fine-tune into a new --out")
     if cfg.init is not None:
         ckpt.check_model(ckpt.read_sidecar(cfg.init), cfg.model, Path(cfg.init), "--init")
     if previous is not None:
@@ -258,19 +263,20 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.distributed:
         sharding.initialize_distributed()
     files = split_files(cfg.data, cfg.eval_fraction)
-    resumable = cfg.resume and (Path(cfg.out) / ckpt.SIDECAR).is_file()
-    previous = ckpt.read_sidecar(cfg.out) if resumable else None
+    ckpt.check_run_folder(cfg.out, cfg.overwrite, cfg.resume)
+    previous = ckpt.read_sidecar(cfg.out) if cfg.resume else None
     _check_against(cfg, previous)
-    run = ckpt.prepare_run(cfg.out, cfg.overwrite, cfg.resume)
-    lead = jax.process_index() == 0
     model, optim = cfg.model, cfg.optim
     policy = HexPolicy(model)
-    stats, origin = _resolve_stats(cfg, run, previous)
+    stats, origin = _resolve_stats(cfg, Path(cfg.out).absolute(), previous)
     check_embodiments(model, stats.embodiments)
-    if lead and previous is None:
-        stats.save(run / ckpt.STATS, overwrite=True)
     mesh = sharding.make_mesh(cfg.fsdp)
     train_ds, eval_ds = _datasets(cfg, stats, files, mesh)
+    # Every input is checked: only now is an existing folder replaced.
+    run = ckpt.prepare_run(cfg.out, cfg.overwrite, cfg.resume)
+    lead = jax.process_index() == 0
+    if lead and previous is None:
+        stats.save(run / ckpt.STATS, overwrite=True)
     shardings = sharding.state_shardings(policy, optim, mesh, cfg.fsdp_min_size)
     root = jax.random.key(cfg.seed)
     key_init, key_train, key_eval = (jax.random.fold_in(root, i) for i in range(3))

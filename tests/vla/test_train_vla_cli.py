@@ -31,6 +31,7 @@ FLAGS = (
     "--optim.upp-lr 1e-3 --optim.action-lr 1e-3 --eval-fraction 0.3 --eval-every 2 "
     "--eval-batches 1 --log-every 1 --save-every 2 --fast-compile --no-progress"
 ).split()
+MIX = ("--weights", "alpha", "3", "beta", "1")  # mixture weights per embodiment
 
 
 def cli(*args, cache: Path, check: bool = True) -> subprocess.CompletedProcess:
@@ -55,12 +56,13 @@ def runs(tmp_path_factory):
     data = write_dataset(root / "data", per_robot=3)
     cache = root / "jax_cache"
     first = root / "first"
-    cli("--data", data / "alpha", data / "beta", "--out", first, "--steps", 2, *FLAGS, cache=cache)
+    cli("--data", data / "alpha", data / "beta", "--out", first, "--steps", 2, *MIX, *FLAGS,
+        cache=cache)  # fmt: skip
     resumed = root / "resumed"
     shutil.copytree(first, resumed)
     cli(
         "--data", data / "alpha", data / "beta", "--out", resumed, "--steps", 4, "--resume",
-        *FLAGS, cache=cache,
+        *MIX, *FLAGS, cache=cache,
     )  # fmt: skip
     return {"root": root, "data": data, "cache": cache, "first": first, "resumed": resumed}
 
@@ -75,6 +77,7 @@ def test_first_run_writes_checkpoint_sidecar_metrics_and_curves(runs):
     side = read_sidecar(run)
     assert side["step"] == 2 and side["config"] == "tiny" and side["model"]["name"] == "tiny"
     assert side["embodiments"] == ["alpha", "beta"]  # sorted robot names fix the ids
+    assert side["train"]["weights"] == {"alpha": 3.0, "beta": 1.0}
     assert side["optim"]["total_steps"] == 8 and side["mesh"] == {"data": 1, "fsdp": 1}
     assert side["wall_time_s"] > 0 and side["device_kind"].startswith("1 x ")
     assert len(side["eval_files"]) == 2 and side["train_files"] == 4  # 1 of 3 per robot held out
@@ -108,7 +111,7 @@ def test_a_resumed_run_equals_an_uninterrupted_one(runs):
     """Batch i is drawn from (seed, i) and the step key is fold_in(key, i): stopping at step 2
     and resuming gives the losses of a run that never stopped."""
     data, straight = runs["data"], runs["root"] / "straight"
-    cli("--data", data / "alpha", data / "beta", "--out", straight, "--steps", 4, *FLAGS,
+    cli("--data", data / "alpha", data / "beta", "--out", straight, "--steps", 4, *MIX, *FLAGS,
         cache=runs["cache"])  # fmt: skip
     resumed = json.loads((runs["resumed"] / "metrics.json").read_text())
     history = json.loads((straight / "metrics.json").read_text())
@@ -175,6 +178,11 @@ def test_bad_inputs_name_the_fix(runs, tmp_path, capsys):
     assert not (tmp_path / "b").exists()
     code = train_vla.main(["--data", str(data), "--out", str(tmp_path / "c"), "--resume"])
     assert code == 2 and "train without --resume first" in capsys.readouterr().err
+    args = ["--data", str(data / "alpha"), "--out", str(tmp_path / "d"), "--weights", "zeta", "1"]
+    code = train_vla.main([*args, *FLAGS])
+    err = capsys.readouterr().err
+    assert code == 2 and "'zeta'" in err and "alpha" in err  # the valid names are listed
+    assert not (tmp_path / "d").exists()  # nothing written before every input is checked
 
 
 def test_finetune_keeps_the_embodiment_ids_and_appends_new_robots(runs):
