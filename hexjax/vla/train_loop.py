@@ -9,6 +9,9 @@
   the stream is a pure function of ``(seed, i)`` (``Dataset.sample``) and the step key is
   ``fold_in(key, step)``, so a resumed run sees the data and noise it would have seen.
 
+Normalisation: q01/q99 over every episode of ``data`` (``norm_stats.json`` beside the data,
+computed once), copied into the run folder, which ``load_policy`` reads for the rollout.
+
 Held-out evaluation: the last ``eval_fraction`` of each data path's episode files (sorted by
 name) never enter training; every ``eval_every`` steps the loss without dropout is averaged over
 the same ``eval_batches`` batches of them, so the curve is comparable across steps and resumes.
