@@ -3,6 +3,7 @@
     python -m hexjax.view replay episodes/ep_0000.mcap       # or a folder of episodes
     python -m hexjax.view live --robot g1 --num-envs 8       # base env, holds the stand pose
     python -m hexjax.view live --ckpt runs/wbc/walk          # a trained skill, driven by the GUI
+    python -m hexjax.view live --task pour --variant distractors   # a simulated task, GUI-driven
 
 Then open the printed address. The server binds 127.0.0.1; ``--host 0.0.0.0`` exposes it to the
 network (with a warning: the viewer has no authentication). Library code: ``hexjax.viewer``.
@@ -35,6 +36,8 @@ class Live:
     robot: str | None = None  # registry name; default: the checkpoint's robot, else "compact"
     ckpt: Path | None = None  # a WBC skill run (python -m hexjax.train_wbc); None: hold stand
     num_envs: int = 4  # envs stepped together; a selector picks the one shown
+    task: str | None = None  # a task of hexjax.sim.tasks.registry (not with --ckpt yet)
+    variant: str = "default"  # the task's variant (needs --task)
     host: str = app.DEFAULT_HOST
     port: int = app.DEFAULT_PORT
 
@@ -49,7 +52,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         from hexjax.viewer import live
 
         robot = cmd.robot or (None if cmd.ckpt else "compact")
-        live.serve(robot, cmd.ckpt, cmd.num_envs, host=cmd.host, port=cmd.port)
+        live.serve(
+            robot,
+            cmd.ckpt,
+            cmd.num_envs,
+            host=cmd.host,
+            port=cmd.port,
+            task=cmd.task,
+            variant=cmd.variant,
+        )
 
 
 if __name__ == "__main__":

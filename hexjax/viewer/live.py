@@ -8,6 +8,11 @@ Two drivers share one loop (``LiveSim``):
 * a trained skill (``--ckpt RUN``, loaded by ``hexjax.wbc.checkpoint.load_policy``): the skill env
   is rebuilt from the run's sidecar and the GUI command (mode, base velocity, arm targets) is
   written into its carry every step (``with_command``), in place of the training schedule.
+* a simulated task (``--task NAME [--variant V]``, from ``hexjax.sim.tasks.registry``): the task's
+  ``TaskEnv`` (props, tables, mannequins in the scene) stepped through ``step_targets``: the arms
+  hold the stand pose or the gizmo targets, and the GUI mode and velocity become the
+  ``LegCommand`` of the task's (kinematic) locomotion. The panel shows the task's instruction,
+  current stage and success. A skill checkpoint cannot drive a task env yet (refused).
 
 The VLA checkpoint will plug in the same way (a policy over the batch's observations).
 """
@@ -34,6 +39,18 @@ from hexjax.viewer import app, overlays
 Policy = Callable[[Float[Array, "B O"]], Float[Array, "B A"]]
 ARM_SIDES = (("left_hand", "left_arm"), ("right_hand", "right_arm"))
 _NEVER = np.iinfo(np.int32).max  # a resample step that never comes
+KNEEL_DROP = 0.35  # task envs: kneel mode lowers the torso by this fraction of standing height
+
+
+def task_text(instruction: str, stage: str, success: bool) -> str:
+    """The panel's markdown for a task: its instruction, current stage and success."""
+    done = "**yes**" if success else "not yet"
+    return f"**task:** {instruction}\n\n**stage:** {stage}\n\n**success:** {done}"
+
+
+def stage_name(stages: tuple[str, ...] | list[str], index: int) -> str:
+    """``stages[index]``, or the bare index when the task reports one it does not name."""
+    return stages[index] if 0 <= index < len(stages) else f"stage {index}"
 
 
 def arm_ik(
@@ -117,7 +134,15 @@ class LiveSim:
         self.env, self.num_envs, self.seed = env, num_envs, seed
         self.emb = env.embodiment
         self.skill = hasattr(env, "command_obs")  # a SkillEnv takes a Command
+        self.task = getattr(env, "task", None)  # a TaskEnv runs a hexjax.sim.tasks Task
+        if self.task is not None and policy is not None:
+            raise ConfigError(
+                "a task env takes no policy in live mode yet (a skill checkpoint is not "
+                "applicable to --task)"
+            )
         self.arm_actions = np.zeros(env.action_size, np.float32)  # base env: arm targets
+        self.targets = np.asarray(self.emb.default_ctrl, np.float32).copy()  # task: absolute
+        self.leg = (0, (0.0, 0.0, 0.0))  # task: (mode index, velocity) of the LegCommand
         if policy is None:
             policy = self._hold_stand
         self._reset = jax.jit(jax.vmap(env.reset))
@@ -126,7 +151,13 @@ class LiveSim:
             action = policy(state.obs) + extra  # (B, A)
             return jax.vmap(env.step)(state, action)
 
-        self._step = jax.jit(step)
+        def step_task(state, targets, leg):
+            from hexjax.sim.tasks.base import TaskAction
+
+            act = TaskAction(targets, leg)
+            return jax.vmap(env.step_targets, in_axes=(0, None))(state, act)
+
+        self._step = jax.jit(step_task if self.task is not None else step)
         self.reset()
 
     def _hold_stand(self, obs: Float[Array, "B O"]) -> Float[Array, "B A"]:
@@ -135,8 +166,19 @@ class LiveSim:
     def reset(self) -> None:
         self.state = self._reset(jax.random.split(jax.random.PRNGKey(self.seed), self.num_envs))
 
+    def leg_command(self):
+        """The task env's ``LegCommand`` from ``self.leg`` (kneel lowers the torso)."""
+        from hexjax.sim.tasks import locomotion
+
+        mode, velocity = self.leg
+        height = self.env._stand_height * (1.0 - KNEEL_DROP * (mode == 2))
+        return locomotion.command(mode, jnp.asarray(velocity, jnp.float32), height)
+
     def step(self, command=None) -> None:
         state = self.state
+        if self.task is not None:
+            self.state = self._step(state, jnp.asarray(self.targets), self.leg_command())
+            return
         if self.skill and command is not None:
             batched = jax.tree.map(
                 lambda x: jnp.broadcast_to(x, (self.num_envs, *x.shape)), command
@@ -155,7 +197,11 @@ class LiveSim:
         return np.asarray(data.xpos[i]), np.asarray(data.xquat[i])
 
     def set_arm_targets(self, side: str, angles: np.ndarray) -> None:
-        """Base env: arm joint targets (rad) become the arm entries of every env's action."""
+        """Arm joint targets (rad) of every env: base env actions, task env absolute targets."""
+        if self.task is not None:
+            ids = self.emb.actuator_ids(self.emb.parts[side])
+            self.targets[ids] = angles
+            return
         ids, actions = arm_actions(self.emb, self.env.config.action_scale, side, angles)
         self.arm_actions[ids] = actions
 
@@ -172,6 +218,31 @@ def load_skill(path: str | Path, robot: str | None = None):
     return registry.make_env(emb, cfg, motions), policy.apply
 
 
+def load_task(task: str, robot: str = "compact", variant: str = "default"):
+    """The ``TaskEnv`` of a registered task; unknown names raise the registry's errors."""
+    from hexjax.errors import UnknownNameError
+    from hexjax.sim.tasks import registry
+    from hexjax.sim.tasks.base import TaskConfig
+
+    registry.check(task, robot)  # unknown task / robot, or a robot that cannot do it
+    valid = registry.variants(task)
+    if variant not in valid:
+        raise UnknownNameError(f"variant of {task}", variant, valid)
+    return registry.make_env(task, robot, TaskConfig(variant=variant))
+
+
+def check_args(ckpt, task: str | None, variant: str) -> None:
+    """Refuse option combinations live mode cannot run (before anything is built)."""
+    if task is not None and ckpt is not None:
+        raise ConfigError(
+            "--task with --ckpt is not supported yet: a skill checkpoint is not applicable to a "
+            "task env (the task runs with the arms on the GUI targets and kinematic legs); "
+            "drop --ckpt to run the task, or --task to drive the skill"
+        )
+    if task is None and variant != "default":
+        raise ConfigError(f"--variant {variant!r} needs --task (variants belong to a task)")
+
+
 class LivePanel:
     """The browser controls of live mode and the loop that steps and draws the shown env."""
 
@@ -186,6 +257,7 @@ class LivePanel:
                 "env", [str(i) for i in range(sim.num_envs)], initial_value="0"
             )
             self.status = gui.add_markdown("")
+            self.task_md = gui.add_markdown("") if sim.task is not None else None
             buttons = gui.add_button_group("sim", ["pause", "reset"])
         with gui.add_folder("Command"):
             self.mode = gui.add_dropdown("mode", ("stand", "walk", "kneel"), initial_value="stand")
@@ -230,7 +302,14 @@ class LivePanel:
             self.sim.set_arm_targets(side, self.upper[side])
 
     def command(self):
-        """The GUI's command as a ``Command`` (skill envs only)."""
+        """The GUI's command as a ``Command`` (skill envs); task envs: sets the leg command."""
+        if self.sim.task is not None:
+            from hexjax.sim.tasks.locomotion import MODES
+
+            mode = MODES.index(self.mode.value)
+            velocity = (self.vx.value, self.vy.value, self.yaw.value) if mode == 1 else (0,) * 3
+            self.sim.leg = (mode, tuple(float(v) for v in velocity))
+            return None
         if not self.sim.skill:
             return None
         from hexjax.wbc.skills.command import make_command
@@ -246,8 +325,19 @@ class LivePanel:
             self.sim.step(self.command())
         i = int(self.env.value)
         self.robot.set_pose(*self.sim.body_pose(i))
-        driver = "skill checkpoint" if self.sim.skill else "base env, holding the stand pose"
-        note = "" if self.sim.skill else "; mode and velocity need a controller checkpoint (--ckpt)"
+        task = self.sim.task
+        if task is not None:
+            driver = f"task {task.name} ({task.variant}), arms on the GUI targets"
+            note = "; mode and velocity drive the kinematic legs"
+            info = self.sim.state.info["task"]
+            stage = stage_name(task.stages, int(np.asarray(info.stage[i])))
+            success = bool(np.asarray(info.success[i]))
+            self.task_md.content = task_text(task.instruction, stage, success)
+        elif self.sim.skill:
+            driver, note = "skill checkpoint", ""
+        else:
+            driver = "base env, holding the stand pose"
+            note = "; mode and velocity need a controller checkpoint (--ckpt)"
         done = bool(np.asarray(self.sim.state.done[i]) > 0)
         self.status.content = f"{self.emb.name}: {driver}{note}" + (" - **fell**" if done else "")
 
@@ -265,9 +355,18 @@ def serve(
     host: str = app.DEFAULT_HOST,
     port: int = app.DEFAULT_PORT,
     stop: threading.Event | None = None,
+    task: str | None = None,
+    variant: str = "default",
 ) -> None:
-    """Run live mode and block until ``stop`` is set (or Ctrl-C)."""
-    if ckpt is not None:
+    """Run live mode and block until ``stop`` is set (or Ctrl-C).
+
+    With ``task`` the registry's task env runs (``robot`` default "compact"); bad names and the
+    refused ``task`` + ``ckpt`` combination raise before the server starts.
+    """
+    check_args(ckpt, task, variant)
+    if task is not None:
+        env, policy = load_task(task, robot or "compact", variant), None
+    elif ckpt is not None:
         env, policy = load_skill(ckpt, robot=robot)
     else:
         env, policy = HumanoidEnv(hemb.load(robot or "compact")), None

@@ -105,3 +105,103 @@ def test_live_panel_steps_the_batch_and_poses_the_arm(compact):
         np.testing.assert_allclose(panel.robot.frames[1].position, sim.body_pose(1)[0][1])
     finally:
         server.stop()
+
+
+# --- --task: a simulated task of hexjax.sim.tasks.registry in live mode ------------------------
+
+
+@pytest.fixture
+def no_server(monkeypatch):
+    """Fail the test if anything tries to start a viewer server or load a checkpoint."""
+    from hexjax.viewer import app
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a server started (or a checkpoint loaded) before the error")
+
+    monkeypatch.setattr(app, "start_server", refuse)
+    monkeypatch.setattr(live, "load_skill", refuse)
+
+
+def test_cli_parses_task_and_variant(monkeypatch):
+    from hexjax import view
+
+    calls = []
+    monkeypatch.setattr(live, "serve", lambda *a, **kw: calls.append((a, kw)))
+    view.main(["live", "--task", "pour", "--variant", "distractors", "--num-envs", "2"])
+    ((args, kwargs),) = calls
+    assert args == ("compact", None, 2)
+    assert kwargs["task"] == "pour" and kwargs["variant"] == "distractors"
+    view.main(["live"])
+    assert calls[1][1]["task"] is None and calls[1][1]["variant"] == "default"
+
+
+def test_unknown_task_gives_the_registry_error_before_a_server_starts(no_server):
+    from hexjax import view
+    from hexjax.errors import UnknownNameError
+
+    with pytest.raises(UnknownNameError, match="mirror_pose") as err:
+        view.main(["live", "--task", "fly"])
+    assert "pour" in str(err.value)
+
+
+def test_unsupported_robot_gives_the_registry_error_before_a_server_starts(no_server):
+    from hexjax import view
+    from hexjax.errors import ConfigError, UnknownNameError
+
+    with pytest.raises(ConfigError, match="Robots that can: compact, wheeled"):
+        view.main(["live", "--task", "pour", "--robot", "g1"])
+    with pytest.raises(UnknownNameError, match="valid robots"):
+        view.main(["live", "--task", "pour", "--robot", "r2d2"])
+    with pytest.raises(ConfigError, match="not implemented yet"):
+        view.main(["live", "--task", "walk_stop"])
+
+
+def test_unknown_variant_lists_the_tasks_variants(no_server):
+    from hexjax.errors import UnknownNameError
+
+    with pytest.raises(UnknownNameError, match="distractors"):
+        live.serve("compact", task="pour", variant="upside_down")
+
+
+def test_task_with_ckpt_is_refused(no_server, tmp_path):
+    from hexjax import view
+    from hexjax.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="not applicable"):
+        view.main(["live", "--task", "pour", "--ckpt", str(tmp_path / "run")])
+    with pytest.raises(ConfigError, match="needs --task"):
+        view.main(["live", "--variant", "distractors"])
+
+
+def test_task_text_shows_instruction_stage_and_success():
+    text = live.task_text("pour water into the cup", "tilt", False)
+    assert "pour water into the cup" in text and "tilt" in text and "not yet" in text
+    assert "**yes**" in live.task_text("pour water into the cup", "done", True)
+    assert live.task_text("a", "b", True) != live.task_text("a", "b", False)
+    assert live.stage_name(("reach", "grasp"), 1) == "grasp"
+    assert live.stage_name(("reach",), 3) == "stage 3"
+
+
+@pytest.mark.slow
+def test_live_panel_runs_a_task_and_shows_its_status():
+    from hexjax.viewer import app
+
+    env = live.load_task("mirror_pose", "compact")
+    sim = live.LiveSim(env, None, num_envs=2)
+    server = app.start_server(port=0)
+    try:
+        panel = live.LivePanel(server, sim)
+        assert len(panel.robot.frames) == env.embodiment.mj_model.nbody  # props, mannequin too
+        panel.mode.value, panel.vx.value = "walk", 0.5
+        x0 = sim.qpos(0)[0]
+        for _ in range(10):
+            panel.tick()
+        assert env.task.instruction in panel.task_md.content
+        assert "stage" in panel.task_md.content and "success" in panel.task_md.content
+        assert sim.qpos(0)[0] > x0 + 0.02  # the kinematic legs follow the GUI velocity
+        panel.arms.value = True
+        panel._on_gizmo("left_hand", "left_arm")
+        ids = sim.emb.actuator_ids(sim.emb.parts["left_arm"])
+        np.testing.assert_allclose(sim.targets[ids], panel.upper["left_arm"], atol=1e-6)
+    finally:
+        server.stop()
