@@ -23,9 +23,6 @@ failure to read a run raises ``hexjax.errors.CheckpointError`` naming the file a
 from __future__ import annotations
 
 import dataclasses
-import json
-import shutil
-import subprocess
 import typing
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -33,8 +30,9 @@ from typing import Any
 
 import jax
 
+from hexjax import runs
 from hexjax.data import NormStats
-from hexjax.errors import CheckpointError, ConfigError, HexjaxError
+from hexjax.errors import CheckpointError, HexjaxError
 from hexjax.vla.batch import HistoryCache, Observation, PolicyOutput
 from hexjax.vla.config import HexConfig
 from hexjax.vla.optim import OptimConfig, TrainState
@@ -48,49 +46,23 @@ METRICS = "metrics.json"
 CURVES = "curves.png"
 
 
-# --- run folders --------------------------------------------------------------------------------
+# --- run folders (the policy lives in hexjax.runs) ---------------------------------------------
 def check_run_folder(out: str | Path, overwrite: bool, resume: bool) -> None:
     """Raise unless ``out`` may be used as asked; touches nothing."""
-    out = Path(out).absolute()
-    if overwrite and resume:
-        raise ConfigError("--overwrite and --resume exclude each other: pick one")
-    if resume and not (out / SIDECAR).is_file():
-        raise CheckpointError(
-            f"cannot resume: {out / SIDECAR} does not exist; train without --resume first"
-        )
-    if not (resume or overwrite) and out.exists() and any(out.iterdir()):
-        raise ConfigError(
-            f"run folder {out} already exists; pass --overwrite to replace it, --resume to "
-            "continue it, or choose another --out"
-        )
+    runs.check_run_folder(out, overwrite, resume, SIDECAR)
 
 
 def prepare_run(out: str | Path, overwrite: bool, resume: bool) -> Path:
     """Create (or, resuming, reuse) a run folder; refuse to replace one unless ``overwrite``."""
-    check_run_folder(out, overwrite, resume)
-    out = Path(out).absolute()
-    if not resume:
-        if out.exists():
-            shutil.rmtree(out)
-        out.mkdir(parents=True)
-    return out
+    return runs.prepare_run(out, overwrite, resume, SIDECAR)
 
 
-def git_commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+git_commit = runs.git_commit  # HEAD of hexjax's checkout, or "unknown"
 
 
 def device_kind() -> str:
-    return f"{jax.device_count()} x {jax.devices()[0].device_kind}"
+    """``"<count> x <kind>"`` of the devices the run trains on."""
+    return runs.device_kind(count=True)
 
 
 # --- configs <-> JSON ---------------------------------------------------------------------------
@@ -124,30 +96,24 @@ def config_diff(a: Any, b: Any, prefix: str = "") -> list[str]:
 
 
 # --- sidecar ------------------------------------------------------------------------------------
+def _check_format(sidecar: dict) -> None:
+    if sidecar.get("format") != FORMAT:
+        raise ValueError(f"format {sidecar.get('format')!r}, expected {FORMAT!r}")
+
+
 def read_sidecar(run: str | Path) -> dict:
-    path = Path(run) / SIDECAR
-    if not path.is_file():
-        raise CheckpointError(
-            f"{path} not found: {run} is not a hexjax VLA run folder; pass the --out folder "
-            "that python -m hexjax.train_vla wrote"
-        )
-    try:
-        sidecar = json.loads(path.read_text())
-        if sidecar.get("format") != FORMAT:
-            raise ValueError(f"format {sidecar.get('format')!r}, expected {FORMAT!r}")
-        sidecar["model"], sidecar["optim"], sidecar["embodiments"]  # noqa: B018
-    except (json.JSONDecodeError, ValueError, KeyError, TypeError) as err:
-        raise CheckpointError(
-            f"{path} is corrupt ({err}); retrain with python -m hexjax.train_vla --overwrite"
-        ) from err
-    return sidecar
+    return runs.read_sidecar(
+        run,
+        what="VLA",
+        script="hexjax.train_vla",
+        required=("model", "optim", "embodiments"),
+        check=_check_format,
+        name=SIDECAR,
+    )
 
 
 def write_sidecar(run: str | Path, sidecar: Mapping[str, Any]) -> None:
-    path = Path(run) / SIDECAR
-    tmp = path.with_name(f".{SIDECAR}.partial")
-    tmp.write_text(json.dumps(dict(sidecar, format=FORMAT), indent=2, sort_keys=True))
-    tmp.replace(path)
+    runs.write_sidecar(run, dict(sidecar, format=FORMAT), SIDECAR)
 
 
 def model_config(sidecar: Mapping[str, Any]) -> HexConfig:

@@ -16,9 +16,6 @@ names the file and the fix.
 from __future__ import annotations
 
 import dataclasses
-import json
-import shutil
-import subprocess
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -33,48 +30,26 @@ from brax.training.agents.ppo import networks as ppo_networks
 from flax import serialization
 from jaxtyping import Array, Float
 
-from hexjax.errors import CheckpointError, ConfigError
+from hexjax import runs
+from hexjax.errors import CheckpointError
 
 SIDECAR = "run.json"
 CHECKPOINTS = "checkpoints"
 FORMAT_VERSION = 1
 
 
-# --- run folders ---
-def prepare_run(out: Path, overwrite: bool, resume: bool) -> Path:
+# --- run folders (the policy lives in hexjax.runs) ---
+def prepare_run(out: str | Path, overwrite: bool, resume: bool) -> Path:
     """Create (or reuse, when resuming) a run folder. Refuses to overwrite without being asked."""
-    out = Path(out).absolute()
-    if overwrite and resume:
-        raise ConfigError("--overwrite and --resume exclude each other: pick one")
-    if resume:
-        if not (out / SIDECAR).is_file():
-            raise CheckpointError(
-                f"cannot resume: {out / SIDECAR} does not exist; train without --resume first"
-            )
-        return out
-    if out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise ConfigError(
-                f"run folder {out} already exists; pass --overwrite to replace it, --resume to "
-                "continue it, or choose another --out"
-            )
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    return runs.prepare_run(out, overwrite, resume, SIDECAR)
 
 
-def git_commit() -> str:
-    try:
-        here = Path(__file__).resolve().parent
-        return subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+git_commit = runs.git_commit  # HEAD of hexjax's checkout, or "unknown"
 
 
 def device_kind() -> str:
-    return jax.devices()[0].device_kind
+    """The first device's kind, e.g. ``"NVIDIA H100 80GB HBM3"``."""
+    return runs.device_kind()
 
 
 # --- configs to and from JSON ---
@@ -124,27 +99,17 @@ def _convert(hint: Any, value: Any) -> Any:
 
 # --- sidecar ---
 def read_sidecar(run: Path) -> dict:
-    path = Path(run) / SIDECAR
-    if not path.is_file():
-        raise CheckpointError(
-            f"{path} not found: {run} is not a hexjax WBC run folder; pass the --out folder "
-            "that python -m hexjax.train_wbc wrote"
-        )
-    try:
-        sidecar = json.loads(path.read_text())
-        sidecar["robot"], sidecar["skill"], sidecar["config"]  # noqa: B018
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise CheckpointError(
-            f"{path} is corrupt ({err}); retrain with python -m hexjax.train_wbc --overwrite"
-        ) from err
-    return sidecar
+    return runs.read_sidecar(
+        run,
+        what="WBC",
+        script="hexjax.train_wbc",
+        required=("robot", "skill", "config"),
+        name=SIDECAR,
+    )
 
 
 def write_sidecar(run: Path, sidecar: Mapping[str, Any]) -> None:
-    path = Path(run) / SIDECAR
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(to_jsonable(dict(sidecar)), indent=2, sort_keys=True))
-    tmp.replace(path)
+    runs.write_sidecar(run, to_jsonable(dict(sidecar)), SIDECAR)
 
 
 def check_run(sidecar: Mapping[str, Any], run: Path, robot: str | None, skill: str | None) -> None:

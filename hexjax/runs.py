@@ -1,0 +1,165 @@
+"""Run folders shared by the WBC and VLA trainers (``hexjax.wbc.checkpoint``,
+``hexjax.vla.checkpoint``): the overwrite/resume policy, the provenance facts a sidecar records
+(git commit, device kind) and JSON sidecars written atomically.
+
+The policy for ``--out``: a missing or empty folder is created; an existing non-empty one is
+refused unless ``--overwrite`` (then it is replaced) or ``--resume`` (then it is reused, and must
+hold a sidecar); the two flags exclude each other. :func:`check_run_folder` decides without
+touching anything, so a trainer can check every input before :func:`prepare_run` replaces a run.
+
+This module sits above the subpackages: it imports neither ``hexjax.wbc`` nor ``hexjax.vla``
+(nor jax, until :func:`device_kind` is called).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from hexjax.errors import CheckpointError, ConfigError
+
+SIDECAR = "run.json"
+
+
+# --- run folders --------------------------------------------------------------------------------
+def check_run_folder(
+    out: str | Path, overwrite: bool, resume: bool, sidecar: str = SIDECAR
+) -> Path:
+    """Raise unless ``out`` may be used as asked; touches nothing. Returns ``out`` absolute.
+
+    :class:`ConfigError` for both flags at once or an existing run without either;
+    :class:`CheckpointError` for ``resume`` of a folder without ``sidecar``.
+    """
+    out = Path(out).absolute()
+    if overwrite and resume:
+        raise ConfigError("--overwrite and --resume exclude each other: pick one")
+    if resume:
+        if not (out / sidecar).is_file():
+            raise CheckpointError(
+                f"cannot resume: {out / sidecar} does not exist; train without --resume first"
+            )
+        return out
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a folder; choose another --out")
+    if not overwrite and out.exists() and any(out.iterdir()):
+        raise ConfigError(
+            f"run folder {out} already exists; pass --overwrite to replace it, --resume to "
+            "continue it, or choose another --out"
+        )
+    return out
+
+
+def prepare_run(out: str | Path, overwrite: bool, resume: bool, sidecar: str = SIDECAR) -> Path:
+    """Create (or, resuming, reuse) a run folder; replace an existing one only if ``overwrite``.
+
+    Returns the folder's absolute path; raises as :func:`check_run_folder` does.
+    """
+    out = check_run_folder(out, overwrite, resume, sidecar)
+    if not resume:
+        if out.exists():
+            shutil.rmtree(out)
+        out.mkdir(parents=True)
+    return out
+
+
+# --- provenance ---------------------------------------------------------------------------------
+def git_commit(cwd: str | Path | None = None) -> str:
+    """``HEAD``'s commit hash of the git checkout holding ``cwd`` (default: this package's
+    source), or ``"unknown"`` where there is none (no git, not a checkout, no commit yet)."""
+    where = Path(__file__).resolve().parent if cwd is None else Path(cwd)
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=where,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=30,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def device_kind(count: bool = False) -> str:
+    """The default backend's first device kind (e.g. ``"NVIDIA H100 80GB HBM3"``, ``"cpu"``);
+    with ``count``, prefixed by the number of devices: ``"8 x NVIDIA H100 80GB HBM3"``."""
+    import jax
+
+    kind = jax.devices()[0].device_kind
+    return f"{jax.device_count()} x {kind}" if count else kind
+
+
+# --- JSON sidecars ------------------------------------------------------------------------------
+def write_json(path: str | Path, data: Any, *, indent: int = 2, sort_keys: bool = True) -> Path:
+    """Write ``data`` as JSON to ``path`` atomically: readers see the old file or the new one,
+    never a partial one. The text is serialised before anything is written, and the hidden
+    temporary file beside ``path`` is removed if writing fails."""
+    path = Path(path)
+    text = json.dumps(data, indent=indent, sort_keys=sort_keys)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_sidecar(run: str | Path, sidecar: Mapping[str, Any], name: str = SIDECAR) -> Path:
+    """Write a run's sidecar ``run/name`` atomically (see :func:`write_json`)."""
+    return write_json(Path(run) / name, dict(sidecar))
+
+
+def read_sidecar(
+    run: str | Path,
+    *,
+    what: str,
+    script: str,
+    required: Iterable[str] = (),
+    check: Callable[[dict], None] | None = None,
+    name: str = SIDECAR,
+) -> dict:
+    """A run's sidecar ``run/name`` as a dict, or a :class:`CheckpointError` naming the fix.
+
+    ``what`` names the kind of run (``"WBC"``) and ``script`` the module that writes it
+    (``"hexjax.train_wbc"``), for the messages. The sidecar must be a JSON object holding the
+    ``required`` keys; ``check`` may refuse it further by raising ``ValueError``, ``KeyError`` or
+    ``TypeError``.
+    """
+    path = Path(run) / name
+    if not path.is_file():
+        raise CheckpointError(
+            f"{path} not found: {run} is not a hexjax {what} run folder; pass the --out folder "
+            f"that python -m {script} wrote"
+        )
+    try:
+        sidecar = json.loads(path.read_text())
+        if not isinstance(sidecar, dict):
+            raise TypeError(f"a JSON {type(sidecar).__name__}, not an object")
+        if check is not None:
+            check(sidecar)
+        for key in required:
+            sidecar[key]  # noqa: B018
+    except (ValueError, KeyError, TypeError) as err:  # JSONDecodeError, UnicodeDecodeError
+        raise CheckpointError(
+            f"{path} is corrupt ({err}); retrain with python -m {script} --overwrite"
+        ) from err
+    return sidecar
+
+
+__all__ = [
+    "SIDECAR",
+    "check_run_folder",
+    "device_kind",
+    "git_commit",
+    "prepare_run",
+    "read_sidecar",
+    "write_json",
+    "write_sidecar",
+]
