@@ -1,7 +1,7 @@
 """Benchmark of the HEX policy: inference latency, training throughput, MFU, peak memory.
 
     python bench/bench_vla.py --config tiny                     # CPU smoke run
-    python bench/bench_vla.py --config small paper --out bench.json
+    python bench/bench_vla.py --config small paper --json bench.json
 
 For each config:
   * ``sample_actions`` latency, jitted, one observation, the config's chunk (100 steps), for each
@@ -13,20 +13,21 @@ For each config:
   * memory: XLA's own account of each compiled program (arguments + temporaries), and where the
     device reports it, ``memory_stats()["peak_bytes_in_use"]`` read after inference and again
     after training (a process-wide peak, so the training figure includes inference's).
-Results print as a table and, with ``--out``, as JSON.
+Results print as a table and, with ``--json PATH``, as JSON.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import statistics
 import time
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tyro
 
 from hexjax.vla import HexConfig, HexPolicy, cast_params, get_config, param_breakdown, param_count
 from hexjax.vla.optim import OptimConfig, init_train_state, make_train_step
@@ -241,27 +242,27 @@ def print_table(results):
             )
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("--config", nargs="+", default=["tiny"])
-    parser.add_argument("--flow-steps", nargs="+", type=int, default=[4, 10])
-    parser.add_argument(
-        "--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"]
-    )
-    parser.add_argument("--train-dtype", default="bfloat16", choices=["float32", "bfloat16"])
-    parser.add_argument("--batch", type=int, default=None, help="training batch (16; tiny 2)")
-    parser.add_argument("--iters", type=int, default=20)
-    parser.add_argument("--skip-inference", action="store_true")
-    parser.add_argument("--skip-training", action="store_true")
-    parser.add_argument("--out", default=None, help="write the results as JSON here")
-    args = parser.parse_args(argv)
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """Benchmark of the HEX policy (see the module docstring)."""
+
+    config: tuple[str, ...] = ("tiny",)  # presets: tiny, small, paper
+    flow_steps: tuple[int, ...] = (4, 10)
+    dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
+    train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
+    batch: int | None = None  # training batch; default 16 (tiny: 2)
+    iters: int = 20  # timed calls per inference variant (training: a fifth, at least 2)
+    skip_inference: bool = False
+    skip_training: bool = False
+    json: str | None = None  # write the results here (after each phase)
+
+
+def main(args: Args) -> list[dict]:
     results = []
 
     def save(partial=None):  # after each phase, so a later failure keeps what was measured
-        if args.out:
-            with open(args.out, "w") as f:
+        if args.json:
+            with open(args.json, "w") as f:
                 json.dump(results + ([partial] if partial else []), f, indent=2)
 
     for name in args.config:
@@ -272,4 +273,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    main(tyro.cli(Args))

@@ -52,8 +52,11 @@ class DiTBlock(nnx.Module):
         self.ada = linear(w, 2 * w, dtype=dtype, rngs=rngs)
         self.norm_attn = LayerNorm(w, affine=False)
         self.attn_vl = Attention(w, kv_dim=cfg.vlm.width, **heads)
-        self.attn_state = Attention(w, kv_dim=cfg.upp.width, **heads)
-        self.gate = linear(3 * w, 1 if self.ramp else w, dtype=dtype, rngs=rngs)
+        # the no-UPP ablation has no state branch: x = x + h_vl
+        self.attn_state = Attention(w, kv_dim=cfg.upp.width, **heads) if cfg.use_upp else None
+        self.gate = (
+            linear(3 * w, 1 if self.ramp else w, dtype=dtype, rngs=rngs) if cfg.use_upp else None
+        )
         self.norm_self = LayerNorm(w)
         self.self_attn = Attention(w, **heads)
         self.norm_ff = LayerNorm(w, affine=False)
@@ -72,8 +75,11 @@ class DiTBlock(nnx.Module):
         scale, shift = jnp.split(self.ada(jax.nn.silu(temb)), 2, axis=-1)  # (B, w) each
         xn = self.norm_attn(x) * (1 + scale[:, None]) + shift[:, None]
         h_vl = dropout(self.attn_vl(xn, vl, key_mask=vl_mask), self.rate, sub_key(key, 0))
-        h_p = dropout(self.attn_state(xn, state), self.rate, sub_key(key, 1))
-        x = x + self.fuse(h_vl, h_p, xn)[0]
+        if self.attn_state is None:
+            x = x + h_vl
+        else:
+            h_p = dropout(self.attn_state(xn, state), self.rate, sub_key(key, 1))
+            x = x + self.fuse(h_vl, h_p, xn)[0]
         x = x + dropout(self.self_attn(self.norm_self(x)), self.rate, sub_key(key, 2))
         return x + self.ff(self.norm_ff(x), sub_key(key, 3), self.rate)
 
@@ -121,7 +127,8 @@ class ActionExpert(nnx.Module):
         h = self.enc1(x_t, embodiment_id)  # (B, T, w)
         h = jax.nn.swish(self.enc2(jnp.concatenate([h, tau.astype(h.dtype)], -1), embodiment_id))
         h = self.enc3(h, embodiment_id) + self.pos_embed[...][:t_len].astype(self.dtype)
-        vl, state = vl.astype(self.dtype), state.astype(self.dtype)
+        vl = vl.astype(self.dtype)
+        state = None if state is None else state.astype(self.dtype)
 
         def body(block, x, k):
             return block(x, temb, vl, vl_mask, state, k)

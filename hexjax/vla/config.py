@@ -193,6 +193,11 @@ class HexConfig:
     state_loss_weight: float = 1.0  # alpha in L = L_a + alpha L_s (release; paper leaves open)
     compute_dtype: DType = "float32"  # "bfloat16" for mixed-precision training or inference
     remat: bool = False  # rematerialise each transformer block in the backward pass
+    # Ablations of the paper's Table 4 (all on = full HEX):
+    use_history: bool = True  # False: only the current frame's queries join the VL memory
+    use_upp: bool = True  # False: no UPP and no L_s; the action expert sees the VL memory only
+    use_moe: bool = True  # False: a dense SwiGLU, as wide as one routed plus the shared experts,
+    #                       in place of each MoE layer of the UPP
 
     def __post_init__(self):
         _check(self.num_embodiments >= 1, "num_embodiments must be >= 1")

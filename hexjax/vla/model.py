@@ -40,15 +40,18 @@ class HexModel(nnx.Module):
             )
         # The release projects the cached query features before they join the memory.
         self.query_proj = linear(cfg.vlm.width, cfg.vlm.width, dtype=dtype, rngs=rngs)
-        self.upp = UPP(cfg, dtype=dtype, remat=cfg.remat, rngs=rngs)
+        self.use_history = cfg.use_history
+        self.upp = UPP(cfg, dtype=dtype, remat=cfg.remat, rngs=rngs) if cfg.use_upp else None
         self.action = ActionExpert(cfg, dtype=dtype, remat=cfg.remat, rngs=rngs)
 
     def memory(
         self, vl: VLMOutput, cache: HistoryCache
     ) -> tuple[Float[Array, "B M D"], Bool[Array, "B M"]]:
-        """H_vl = [L'; V'; M_vl] and its key mask; invalid cache slots are masked out."""
+        """H_vl = [L'; V'; M_vl] and its key mask; invalid cache slots are masked out (and, in
+        the no-history ablation, every slot but the newest)."""
         b, s, nq, d = cache.queries.shape
         hist = self.query_proj(cache.queries.reshape(b, s * nq, d))  # (B, S*Nq, D)
-        hist_mask = jnp.repeat(cache.valid, nq, axis=1)  # (B, S*Nq)
+        valid = cache.valid if self.use_history else cache.valid & (jnp.arange(s) == s - 1)
+        hist_mask = jnp.repeat(valid, nq, axis=1)  # (B, S*Nq)
         memory = jnp.concatenate([vl.features, hist.astype(vl.features.dtype)], axis=1)
         return memory, jnp.concatenate([vl.mask, hist_mask], axis=1)

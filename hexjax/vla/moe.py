@@ -91,3 +91,22 @@ class MorphologyMoE(nnx.Module):
             weight=weight,
             aux_loss=balance_loss(probs, expert),
         )
+
+
+class DenseFFN(nnx.Module):
+    """The no-MoE ablation: one SwiGLU with the active width of the MoE (a routed expert plus the
+    shared ones); its "routing" sends every token to expert 0 with weight 1."""
+
+    def __init__(self, dim: int, cfg: MoEConfig, *, dtype, rngs: nnx.Rngs):
+        width = cfg.expert_mlp_dim * (1 + cfg.num_shared_experts)
+        self.ffn = SwiGLU(dim, width, dtype=dtype, rngs=rngs)
+        self.dtype = dtype
+
+    def __call__(self, x: Float[Array, "B S D"]) -> MoEOutput:
+        b, s, _ = x.shape
+        return MoEOutput(
+            y=self.ffn(x.astype(self.dtype)),
+            expert=jnp.zeros((b, s), jnp.int32),
+            weight=jnp.ones((b, s)),
+            aux_loss=jnp.zeros(()),
+        )

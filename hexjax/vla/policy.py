@@ -14,6 +14,8 @@ in bfloat16.
 
 Training loss (Sec. 3.5): ``L = L_a + alpha L_s + w_moe (balance_in + balance_out)``.
 ``stage="upp_warmup"`` drops ``L_a`` (the staged schedule's warm-up of the UPP on ``L_s``).
+The ablations (``config.use_history / use_upp / use_moe``) keep every shape of the contract: the
+cache still has K + 1 slots, and without the UPP the forecast and the routing are zeros.
 """
 
 from __future__ import annotations
@@ -25,11 +27,13 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from hexjax.errors import ConfigError
 from hexjax.vla.batch import Batch, HistoryCache, Observation, PolicyOutput
 from hexjax.vla.config import HexConfig
 from hexjax.vla.flow import euler_sample, interpolate, sample_time, target_velocity
 from hexjax.vla.layers import sub_key
 from hexjax.vla.model import HexModel, VLMFactory
+from hexjax.vla.upp import UPPOutput, no_upp_output
 from hexjax.vla.vlm import VLMOutput
 
 Stage = Literal["joint", "upp_warmup"]
@@ -81,18 +85,38 @@ class HexPolicy:
 
     def _encode_with_history(self, model: HexModel, batch: Batch) -> tuple[VLMOutput, HistoryCache]:
         """One VLM pass over the current and the K history frames (as the release trains); only
-        the history frames' query features are kept from them."""
-        obs, k = batch.obs, self.config.history
+        the history frames' query features are kept from them. The no-history ablation encodes
+        the current frame alone and leaves the past slots empty."""
+        obs, slots = batch.obs, self.config.cache_slots
         b = obs.batch_size
-        frames = jnp.concatenate([batch.history_image, obs.image[:, None]], axis=1)  # (B,K+1,..)
+        k = self.config.history if self.config.use_history else 0
+        history = batch.history_image[:, self.config.history - k :]  # (B, k, Hi, Wi, 3)
+        frames = jnp.concatenate([history, obs.image[:, None]], axis=1)  # (B, k+1, Hi, Wi, 3)
         frames = frames.reshape((b * (k + 1),) + obs.image.shape[1:])
         tokens = jnp.repeat(obs.tokens, k + 1, axis=0)
         token_mask = jnp.repeat(obs.token_mask, k + 1, axis=0)
         out = model.vlm(frames, tokens, token_mask)
         current = jax.tree.map(lambda x: x.reshape((b, k + 1) + x.shape[1:])[:, -1], out)
-        queries = out.queries.reshape((b, k + 1) + out.queries.shape[1:])  # (B, K+1, Nq, D)
-        valid = jnp.concatenate([batch.history_valid, jnp.ones((b, 1), bool)], axis=1)
+        queries = out.queries.reshape((b, k + 1) + out.queries.shape[1:])  # (B, k+1, Nq, D)
+        queries = jnp.pad(queries, [(0, 0), (slots - k - 1, 0), (0, 0), (0, 0)])
+        valid = jnp.concatenate(
+            [batch.history_valid[:, self.config.history - k :], jnp.ones((b, 1), bool)], axis=1
+        )
+        valid = jnp.pad(valid, [(0, 0), (slots - k - 1, 0)])  # empty slots are invalid
         return current, HistoryCache(queries=queries.astype(jnp.float32), valid=valid)
+
+    def _upp(self, model: HexModel, obs: Observation, memory, memory_mask, key) -> UPPOutput:
+        if model.upp is None:  # the no-UPP ablation
+            return no_upp_output(self.config, obs.batch_size)
+        return model.upp(
+            obs.state,
+            obs.state_mask,
+            obs.part_present,
+            obs.embodiment_id,
+            memory,
+            memory_mask,
+            key=key,
+        )
 
     def _action_loss(
         self, model, batch, memory, memory_mask, state_tokens, key_noise, key_time, key_drop
@@ -102,7 +126,10 @@ class HexPolicy:
         b, t = batch.actions.shape[:2]
         r, flat = cfg.action.noise_repeats, cfg.num_parts * cfg.action_dim
         dim_mask = obs.action_dim_mask.reshape(b, 1, flat)
-        data = jnp.where(dim_mask, batch.actions.reshape(b, t, flat), 0.0)  # (B, T, A)
+        valid = batch.action_mask.reshape(b, t, flat)
+        # entries outside the mask (undriven dims, steps past the episode end) never reach the
+        # model: they are zero in the data, pure noise in x_t, and out of the loss
+        data = jnp.where(valid, batch.actions.reshape(b, t, flat), 0.0)  # (B, T, A)
         noise = jax.random.normal(key_noise, (r, b, t, flat)) * dim_mask
         lam = sample_time(key_time, (r, b), cfg.action.time_sampling)  # (R, B)
         x_t = interpolate(noise, data[None], lam)  # (R, B, T, A)
@@ -113,7 +140,7 @@ class HexPolicy:
 
         # The VL and UPP memories are shared by the repeats: vmap keeps them unbatched.
         v = jax.vmap(velocity, in_axes=(0, 0, None if keys is None else 0))(x_t, lam, keys)
-        mask = jnp.broadcast_to(batch.action_mask.reshape(b, t, flat)[None], v.shape)
+        mask = jnp.broadcast_to(valid[None], v.shape)
         return masked_mse(v, target_velocity(noise, data[None]), mask)
 
     def loss(
@@ -132,21 +159,17 @@ class HexPolicy:
         key_drop = None if deterministic else key_drop
         vl, cache = self._encode_with_history(model, batch)
         memory, memory_mask = model.memory(vl, cache)
-        upp = model.upp(
-            obs.state,
-            obs.state_mask,
-            obs.part_present,
-            obs.embodiment_id,
-            memory,
-            memory_mask,
-            key=sub_key(key_drop, 0),
-        )
-        n = cfg.upp.predicted_steps  # the release's convention supervises one step fewer
-        state_loss = masked_mse(
-            upp.future_states, batch.future_state[:, :n], batch.future_mask[:, :n]
-        )
-        total = cfg.state_loss_weight * state_loss + cfg.upp.moe.aux_weight * upp.aux_loss
-        metrics = {"loss/state": state_loss, "loss/moe_balance": upp.aux_loss}
+        upp = self._upp(model, obs, memory, memory_mask, sub_key(key_drop, 0))
+        total, metrics = jnp.zeros(()), {}
+        if cfg.use_upp:
+            n = cfg.upp.predicted_steps  # the release's convention supervises one step fewer
+            state_loss = masked_mse(
+                upp.future_states, batch.future_state[:, :n], batch.future_mask[:, :n]
+            )
+            total = cfg.state_loss_weight * state_loss + cfg.upp.moe.aux_weight * upp.aux_loss
+            metrics = {"loss/state": state_loss, "loss/moe_balance": upp.aux_loss}
+        elif stage == "upp_warmup":
+            raise ConfigError("stage 'upp_warmup' needs the UPP (config.use_upp is False)")
         if stage == "joint":
             action_loss = self._action_loss(
                 model,
@@ -184,9 +207,7 @@ class HexPolicy:
         vl = model.vlm(obs.image, obs.tokens, obs.token_mask)
         cache = cache.push(vl.queries)
         memory, memory_mask = model.memory(vl, cache)
-        upp = model.upp(
-            obs.state, obs.state_mask, obs.part_present, obs.embodiment_id, memory, memory_mask
-        )
+        upp = self._upp(model, obs, memory, memory_mask, None)
         dim_mask = obs.action_dim_mask.reshape(b, 1, flat)
 
         def velocity(x, lam):

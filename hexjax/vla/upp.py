@@ -31,12 +31,12 @@ from hexjax.vla.layers import (
     param,
     sub_key,
 )
-from hexjax.vla.moe import MorphologyMoE
+from hexjax.vla.moe import DenseFFN, MorphologyMoE
 
 
 @struct.dataclass
 class UPPOutput:
-    tokens: Float[Array, "B N d"]  # H^p, N = P * S
+    tokens: Float[Array, "B N d"] | None  # H^p, N = P * S (None in the no-UPP ablation)
     future_states: Float[Array, "B H P Ds"]  # D_s(P'_{t+1 .. t+H'}), zero on padded dims
     routing: Routing
     aux_loss: Float[Array, ""]  # balance loss of both MoE layers, summed (unweighted)
@@ -81,14 +81,15 @@ class UPP(nnx.Module):
         self.future_queries = param(rngs, (p, s - 1, u.width))
         self.time_pos = param(rngs, (s, u.width))
         self.part_pos = param(rngs, (p, u.width))
-        self.moe_in = MorphologyMoE(u.width, u.moe, dtype=dtype, rngs=rngs)
+        mixture = MorphologyMoE if cfg.use_moe else DenseFFN
+        self.moe_in = mixture(u.width, u.moe, dtype=dtype, rngs=rngs)
         self.blocks = nnx.List(
             [
                 UPPBlock(cfg, cfg.vlm.width if i % 2 == 0 else None, dtype=dtype, rngs=rngs)
                 for i in range(u.depth)
             ]
         )
-        self.moe_out = MorphologyMoE(u.width, u.moe, dtype=dtype, rngs=rngs)
+        self.moe_out = mixture(u.width, u.moe, dtype=dtype, rngs=rngs)
 
     def part_latents(
         self,
@@ -144,3 +145,20 @@ class UPP(nnx.Module):
             routing=routing,
             aux_loss=moe_in.aux_loss + moe_out.aux_loss,
         )
+
+
+def no_upp_output(cfg: HexConfig, batch_size: int) -> UPPOutput:
+    """What the no-UPP ablation reports in the UPP's place: no tokens, zero forecasts."""
+    p, s = cfg.num_parts, cfg.upp.time_slots
+    zeros = jnp.zeros((batch_size, p, s))
+    return UPPOutput(
+        tokens=None,
+        future_states=jnp.zeros((batch_size, cfg.upp.predicted_steps, p, cfg.state_dim)),
+        routing=Routing(
+            moe_in_expert=zeros.astype(jnp.int32),
+            moe_in_weight=zeros,
+            moe_out_expert=zeros.astype(jnp.int32),
+            moe_out_weight=zeros,
+        ),
+        aux_loss=jnp.zeros(()),
+    )

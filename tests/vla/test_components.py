@@ -34,9 +34,9 @@ def test_absent_parts_get_the_missing_part_token():
     absent = ~obs.part_present
     assert absent.any()
     latents = upp.part_latents(obs.state, obs.state_mask, obs.part_present, obs.embodiment_id)
-    np.testing.assert_allclose(
-        latents[absent], jnp.broadcast_to(upp.missing_part[...], latents[absent].shape)
-    )
+    missing = upp.missing_part[...]
+    np.testing.assert_allclose(latents[absent], jnp.broadcast_to(missing, latents[absent].shape))
+    assert not np.isclose(latents[~absent], missing, atol=1e-6).all(axis=-1).any()
     # whatever an absent part's (or a padded dim's) state holds changes nothing
     noisy = dataclasses.replace(obs, state=jnp.where(obs.state_mask, obs.state, 9.0))
     np.testing.assert_allclose(

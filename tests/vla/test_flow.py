@@ -31,18 +31,25 @@ def test_euler_is_exact_on_a_straight_path():
     np.testing.assert_allclose(out, data, rtol=1e-6)
 
 
-def test_sampler_reaches_a_known_gaussian():
-    """Oracle: for data ~ N(mu, s^2) and noise ~ N(0, 1) the exact velocity of the path is
-    v(x, l) = mu + (l s^2 - (1 - l)) / V (x - l mu), V = (1 - l)^2 + l^2 s^2; integrating it from
-    noise must give samples of N(mu, s^2)."""
-    mu, s = 2.0, 0.5
+def test_sampler_recovers_a_gaussian_mixture():
+    """Oracle: for data from a mixture of N(mu_k, s_k^2) and noise N(0, 1) the exact velocity of
+    the path is the posterior-weighted sum over components of
+    mu_k + (l s_k^2 - (1 - l)) / V_k (x - l mu_k), V_k = (1 - l)^2 + l^2 s_k^2, with weights
+    w_k ~ pi_k N(x; l mu_k, V_k). Integrating it from noise must give the mixture's modes and
+    moments (not their average)."""
+    pi, mu, s = jnp.array([0.3, 0.7]), jnp.array([-2.0, 1.5]), jnp.array([0.3, 0.5])
 
     def velocity(x, lam):
-        lam = lam[:, None]
+        lam = lam[:, None]  # (N, 1) against components (1, K)
         var = (1 - lam) ** 2 + lam**2 * s**2
-        return mu + (lam * s**2 - (1 - lam)) / var * (x - lam * mu)
+        log_w = jnp.log(pi) - 0.5 * jnp.log(var) - 0.5 * (x - lam * mu) ** 2 / var
+        w = jax.nn.softmax(log_w, axis=-1)
+        v = mu + (lam * s**2 - (1 - lam)) / var * (x - lam * mu)
+        return jnp.sum(w * v, axis=-1, keepdims=True)
 
-    x0 = jax.random.normal(jax.random.key(0), (20000, 1))
-    x1 = euler_sample(velocity, x0, 200)
-    assert abs(float(x1.mean()) - mu) < 0.02
-    assert abs(float(x1.std()) - s) < 0.02
+    x1 = euler_sample(velocity, jax.random.normal(jax.random.key(0), (20000, 1)), 200)[:, 0]
+    left = x1 < 0
+    assert abs(float(left.mean()) - 0.3) < 0.02  # mode weights
+    assert abs(float(x1[left].mean()) + 2.0) < 0.05 and abs(float(x1[~left].mean()) - 1.5) < 0.05
+    assert abs(float(x1[left].std()) - 0.3) < 0.05 and abs(float(x1[~left].std()) - 0.5) < 0.05
+    assert float(jnp.mean(jnp.abs(x1) < 0.5)) < 0.02  # nothing at the average

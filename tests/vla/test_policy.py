@@ -109,15 +109,50 @@ def test_loss_terms_and_stages(tiny_policy, tiny_params, tiny_cfg):
     np.testing.assert_allclose(warm, total - m["loss/action"], rtol=1e-5)
 
 
-def test_paper_model_runs_abstractly():
-    """The 2.4B model's inference and loss trace with the contract's shapes (no compute)."""
-    cfg = get_config("paper")
+def test_masked_entries_contribute_nothing_to_loss_or_gradient(tiny_policy, tiny_params, tiny_cfg):
+    """Absent parts, padded dims and steps past the episode end: neither their values change the
+    loss nor does the loss have a gradient with respect to them."""
+    batch = tiny_cfg.fake_batch(2)
+
+    def loss_of(state, future, actions):
+        obs = dataclasses.replace(batch.obs, state=state)
+        b = dataclasses.replace(batch, obs=obs, future_state=future, actions=actions)
+        return tiny_policy.loss(tiny_params, b, jax.random.key(0), deterministic=True)[0]
+
+    value_and_grad = jit(jax.value_and_grad(loss_of, argnums=(0, 1, 2)))
+    arrays = (batch.obs.state, batch.future_state, batch.actions)
+    masks = (batch.obs.state_mask, batch.future_mask, batch.action_mask)
+    base, grads = value_and_grad(*arrays)
+    for g, mask in zip(grads, masks, strict=True):
+        assert not np.asarray(g)[~np.asarray(mask)].any()
+        assert np.abs(np.asarray(g)[np.asarray(mask)]).max() > 0
+    poisoned = [jnp.where(mask, x, 77.0) for x, mask in zip(arrays, masks, strict=True)]
+    np.testing.assert_allclose(value_and_grad(*poisoned)[0], base, rtol=1e-6)
+
+
+def test_same_seed_same_output(tiny_policy, tiny_params, sample, obs, out):
+    again = tiny_policy.init(jax.random.key(0))
+    assert all(
+        np.array_equal(a, b)
+        for a, b in zip(jax.tree.leaves(tiny_params), jax.tree.leaves(again), strict=True)
+    )
+    twice = sample(again, obs, tiny_policy.init_cache(2), jax.random.key(1))
+    np.testing.assert_array_equal(twice.actions, out.actions)
+    other = sample(again, obs, tiny_policy.init_cache(2), jax.random.key(2))
+    assert not np.allclose(other.actions, out.actions)
+
+
+@pytest.mark.parametrize("name", ["small", "paper"])
+def test_larger_presets_run_abstractly(name):
+    """small and the 2.4B paper model trace inference with the contract's shapes (no compute)."""
+    cfg = get_config(name)
     policy = HexPolicy(cfg)
     params = policy.abstract_params()
-    obs = cfg.fake_obs(1)
     out = jax.eval_shape(
-        policy.sample_actions, params, obs, policy.init_cache(1), jax.random.key(0)
+        policy.sample_actions, params, cfg.fake_obs(1), policy.init_cache(1), jax.random.key(0)
     )
     assert out.actions.shape == (1, 100, cfg.num_parts, cfg.action_dim)
+    assert out.actions.dtype == jnp.float32
     assert out.future_states.shape == (1, 50, cfg.num_parts, cfg.state_dim)
-    assert out.cache.queries.shape == (1, 3, 8, 2048)
+    assert out.cache.queries.shape == (1, 3, 8, cfg.vlm.width)
+    assert out.routing.moe_out_expert.shape == (1, cfg.num_parts, 51)
