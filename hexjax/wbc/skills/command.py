@@ -212,6 +212,12 @@ class SkillEnv(HumanoidEnv):
         self._stand_upper = self._default_qpos[self._upper_qadr]
         self._upper_lo = self._ctrl_lo[self._upper_act]
         self._upper_hi = self._ctrl_hi[self._upper_act]
+        # Every joint's position and control range, for the joint-limit regulariser.
+        self._imu = embodiment.site_id("imu")
+        joints = embodiment.joint_names
+        self._act_qadr = jnp.asarray(embodiment.qpos_adr(joints))
+        act = embodiment.actuator_ids(joints)
+        self._act_lo, self._act_hi = self._ctrl_lo[act], self._ctrl_hi[act]
         free = int(np.flatnonzero(m.jnt_type == mujoco.mjtJoint.mjJNT_FREE)[0])
         self.root_qadr = int(m.jnt_qposadr[free])
         self.root_dadr = int(m.jnt_dofadr[free])

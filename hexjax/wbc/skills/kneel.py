@@ -123,11 +123,6 @@ class KneelEnv(SkillEnv):
         self._leg_qadr = jnp.asarray(embodiment.qpos_adr(legs))
         self._leg_dadr = jnp.asarray(embodiment.dof_adr(legs))
         self._feet = jnp.asarray([embodiment.site_id(s) for s in FEET])
-        self._imu = embodiment.site_id("imu")
-        joints = embodiment.joint_names
-        self._act_qadr = jnp.asarray(embodiment.qpos_adr(joints))
-        act = embodiment.actuator_ids(joints)
-        self._act_lo, self._act_hi = self._ctrl_lo[act], self._ctrl_hi[act]
 
         frames = [_resample(c, embodiment) for c in clips]
         self.clips = frames

@@ -178,11 +178,6 @@ class TrackingEnv(SkillEnv):
         self._track_qadr = jnp.asarray(embodiment.qpos_adr(tracked))
         self._track_dadr = jnp.asarray(embodiment.dof_adr(tracked))
         self._sites = jnp.asarray([embodiment.site_id(s) for s in TRACKED_SITES])
-        self._imu = embodiment.site_id("imu")
-        joints = embodiment.joint_names
-        self._act_qadr = jnp.asarray(embodiment.qpos_adr(joints))
-        act = embodiment.actuator_ids(joints)
-        self._act_lo, self._act_hi = self._ctrl_lo[act], self._ctrl_hi[act]
         self.by_velocity = mode == WALK
         self._cmd_lo = jnp.min(self.ref.commands, axis=0)
         self._cmd_hi = jnp.max(self.ref.commands, axis=0)
