@@ -14,9 +14,7 @@ class UnknownNameError(HexjaxError, KeyError):
 
     def __init__(self, kind: str, name: str, valid: Iterable[str]):
         self.kind, self.name, self.valid = kind, name, sorted(valid)
-        super().__init__(
-            f"unknown {kind} {name!r}; valid {kind}s are: {', '.join(self.valid)}"
-        )
+        super().__init__(f"unknown {kind} {name!r}; valid {kind}s are: {', '.join(self.valid)}")
 
     def __str__(self) -> str:  # KeyError would quote the message otherwise
         return self.args[0]
