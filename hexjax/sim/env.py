@@ -166,7 +166,8 @@ class HumanoidEnv(Env):
         terms = self._reward_terms(state.pipeline_state, data, applied, info)
         reward = sum(terms.values(), jnp.zeros(()))
         done = (self._fallen(data) | ~finite | self._terminated(data, info)).astype(jnp.float32)
-        metrics = {f"reward/{k}": v for k, v in terms.items()}
+        # Keep keys other code added (brax's EpisodeWrapper adds "reward" at reset).
+        metrics = {**state.metrics, **{f"reward/{k}": v for k, v in terms.items()}}
         return state.replace(
             pipeline_state=data,
             obs=self._observation(data, info),

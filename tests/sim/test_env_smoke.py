@@ -21,7 +21,14 @@ STAND_STEPS = 100  # 2 s at ctrl_dt = 0.02
 @functools.cache
 def _compiled(name: str):
     env = HumanoidEnv(embodiment.load(name))
-    return env, jax.jit(env.reset), jax.jit(env.step)
+    jit_reset = jax.jit(env.reset)
+
+    def reset(rng):
+        # brax's EvalWrapper adds a "reward" metric at reset; step must carry it through.
+        state = jit_reset(rng)
+        return state.replace(metrics={**state.metrics, "reward": state.reward})
+
+    return env, reset, jax.jit(env.step)
 
 
 @pytest.mark.parametrize("name", embodiment.names())
@@ -41,7 +48,7 @@ def test_reset_step_and_stand_for_two_seconds(name):
     assert np.all(np.isfinite(np.asarray(state.pipeline_state.qpos)))
     assert min(heights) > 0.8 * h0
     assert float(state.reward) > 1.5  # alive (1) + upright (~1)
-    assert set(state.metrics) == {"reward/alive", "reward/upright"}
+    assert set(state.metrics) == {"reward/alive", "reward/upright", "reward"}
 
 
 def test_non_finite_physics_terminates_without_nan():
