@@ -141,10 +141,10 @@ class HumanoidEnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         info: EnvInfo = state.info["env"]
-        key_push, key_next = jax.random.split(info.rng)
+        key_kick, key_wait, key_next = jax.random.split(info.rng, 3)
         action = jnp.clip(action, -1.0, 1.0)
         queue, applied = delay_action(info.action_queue, action, info.latency)
-        data = self._maybe_push(state.pipeline_state, info, key_push)
+        data = self._maybe_push(state.pipeline_state, info, key_kick)
         data = self._physics(data, self._ctrl(applied))
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
         # Keep the last finite physics state: NaN must never reach the batch or the optimiser.
@@ -158,7 +158,7 @@ class HumanoidEnv(Env):
             action_queue=queue,
             next_push=jnp.where(
                 info.step + 1 >= info.next_push,
-                self._draw_push_step(key_push, info.step + 1),
+                self._draw_push_step(key_wait, info.step + 1),
                 info.next_push,
             ),
             nonfinite=~finite,
@@ -166,7 +166,7 @@ class HumanoidEnv(Env):
         terms = self._reward_terms(state.pipeline_state, data, applied, info)
         reward = sum(terms.values(), jnp.zeros(()))
         done = (self._fallen(data) | ~finite | self._terminated(data, info)).astype(jnp.float32)
-        # Keep keys other code added (brax's EpisodeWrapper adds "reward" at reset).
+        # Keep keys other code added (brax's EvalWrapper adds "reward" at reset).
         metrics = {**state.metrics, **{f"reward/{k}": v for k, v in terms.items()}}
         return state.replace(
             pipeline_state=data,
