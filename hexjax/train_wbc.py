@@ -82,6 +82,8 @@ def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, 
         record = {"step": float(start + step), **_scalars(metrics)}
         history.append(record)
         progress.update(start + step, record)
+        # Kept at every evaluation, so a run stopped from outside still has its curve.
+        (run / "metrics.json").write_text(json.dumps(history, indent=1))
 
     def on_params(step: int, make_policy, params) -> None:
         if step > 0:

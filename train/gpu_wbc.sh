@@ -10,6 +10,12 @@
 # <robot>_<skill>_curves.png per skill, plus summary.json (eval metrics, env steps/s, wall times):
 # at most 7 files, none in a folder. stand + walk + kneel in one call may pass ~9 minutes: split
 # them across calls if needed (`train/gpu_wbc.sh compact walk`, then `... compact stand kneel`).
+#
+# Environment: TRAIN_S=seconds stops each skill's training (and its closing evaluation) after that
+# long; the run keeps the checkpoints and metrics.json of its evaluations so far and can go on with
+# `--resume` in a later call. SIM2SIM=0 skips the C MuJoCo evaluation of walk (it also runs on a
+# CPU: `python -m hexjax.eval_wbc --ckpt RUN --backend mujoco`). Extra train_wbc flags go in
+# TRAIN_FLAGS, e.g. TRAIN_FLAGS="--ppo.num-timesteps 40000000 --ppo.num-evals 9".
 set -euo pipefail
 ROBOT=${1:?usage: train/gpu_wbc.sh ROBOT [SKILL ...]}
 shift
@@ -31,13 +37,15 @@ for SKILL in $SKILLS; do
   RUN=$RUNS/${ROBOT}_${SKILL}
   T0=$(date +%s)
   echo "=== $ROBOT $SKILL: training ==="
-  python3 "train/wbc_${SKILL}.py" --robot "$ROBOT" --out "$RUN" --overwrite
-  if [ "$SKILL" = walk ]; then
+  # shellcheck disable=SC2086  # TRAIN_FLAGS is a list of flags
+  timeout "${TRAIN_S:-0}" python3 "train/wbc_${SKILL}.py" --robot "$ROBOT" --out "$RUN" \
+    --overwrite ${TRAIN_FLAGS:-} || echo "$ROBOT $SKILL: training stopped (exit $?)"
+  if [ "$SKILL" = walk ] && [ "${SIM2SIM:-1}" = 1 ]; then
     echo "=== $ROBOT $SKILL: sim-to-sim (C MuJoCo) ==="
     python3 -m hexjax.eval_wbc --ckpt "$RUN" --backend mujoco --eval.episodes 8
   fi
   echo "$ROBOT $SKILL took $(( $(date +%s) - T0 )) s"
-  cp "$RUN/curves.png" "$OUT/${ROBOT}_${SKILL}_curves.png"
+  if [ -f "$RUN/curves.png" ]; then cp "$RUN/curves.png" "$OUT/${ROBOT}_${SKILL}_curves.png"; fi
   tar czf "$OUT/${ROBOT}_${SKILL}.tar.gz" -C "$RUNS" "${ROBOT}_${SKILL}"
 done
 
@@ -52,6 +60,10 @@ keys = ("step", "wall_time_s", "env_steps_per_s", "device_kind", "git_commit")
 for run in sorted(p for p in runs.iterdir() if p.is_dir()):
     sidecar = json.loads((run / "run.json").read_text())
     entry = {k: sidecar.get(k) for k in keys}
+    saved = [int(p.name) for p in (run / "checkpoints").glob("*") if p.name.isdigit()]
+    entry["latest_checkpoint"] = max(saved, default=None)
+    if (run / "metrics.json").is_file():
+        entry["last_metrics"] = json.loads((run / "metrics.json").read_text())[-1:]
     for name in ("eval.json", "eval_mujoco.json"):
         if (run / name).is_file():
             entry[name.removesuffix(".json")] = json.loads((run / name).read_text())
