@@ -24,6 +24,7 @@ of a high-level policy whose legs are commanded through the whole-body controlle
 from __future__ import annotations
 
 import abc
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -171,6 +172,11 @@ class Task(abc.ABC):
     def success(self, feats: Any, carry: Any) -> Bool[Array, ""]:
         """Has the task succeeded (given the latches in ``carry``)?"""
 
+    def camera_overrides(self) -> dict[str, Any]:
+        """``CameraConfig`` fields this variant changes (a lighting variant: ``light_dir``,
+        ``ambient``, ``background``); applied by ``TaskEnv`` on top of the config's camera."""
+        return {}
+
     def describe(self) -> dict:
         return dict(task=self.name, robot=self.robot, variant=self.variant,
                     instruction=self.instruction, stages=list(self.stages))  # fmt: skip
@@ -199,6 +205,11 @@ class TaskEnv(HumanoidEnv):
         self.locomotion = locomotion.Locomotion(emb, config.kinematic_base, emb.ctrl_dt)
         self.grasp_spec = _grasp_spec(task, emb, config.grasp)
         self._camera = None if config.camera is None else camera.camera_id(m, emb.camera)
+        self.camera_config = (
+            None
+            if config.camera is None
+            else dataclasses.replace(config.camera, **task.camera_overrides())
+        )
         length = task.episode_s if config.episode_s is None else config.episode_s
         self.episode_steps = int(round(length / emb.ctrl_dt))
         self.stand_command = locomotion.stand_command(self._stand_height)
@@ -277,7 +288,7 @@ class TaskEnv(HumanoidEnv):
     def _render(self, d: mjx.Data) -> jax.Array:
         if self._camera is None:
             return jnp.zeros((1, 1, 3), jnp.uint8)
-        frame = camera.render(self.sys, d, self._camera, self.task_config.camera)
+        frame = camera.render(self.sys, d, self._camera, self.camera_config)
         return camera.to_uint8(frame.rgb)
 
     # --- recording -------------------------------------------------------------------------------
