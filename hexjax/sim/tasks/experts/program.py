@@ -42,6 +42,7 @@ class Goal:
     velocity: Float[Array, " 3"]  # base command, heading frame
     height: Float[Array, ""]  # torso height target (m)
     done: Bool[Array, ""]
+    mode: Int[Array, ""] = 0  # leg skill, index into locomotion.MODES (2: kneel)
 
 
 @struct.dataclass
@@ -92,8 +93,9 @@ class View:
             done=jnp.zeros((), bool),
         )
         flags = ("hand_on", "rot_on", "done")
-        base.update({k: jnp.asarray(v, bool if k in flags else jnp.float32) for k, v in kw.items()})
-        return Goal(**base)
+        kinds = {k: bool for k in flags} | {"mode": jnp.int32}
+        base.update({k: jnp.asarray(v, kinds.get(k, jnp.float32)) for k, v in kw.items()})
+        return Goal(**{"mode": jnp.zeros((), jnp.int32), **base})
 
 
 @dataclass(frozen=True)
@@ -146,7 +148,7 @@ class ScriptedExpert:
             grip=goal.grip,
             memo=carry.memo,
         )
-        cmd = locomotion.command(0, goal.velocity, goal.height)
+        cmd = locomotion.command(goal.mode, goal.velocity, goal.height)
         return TaskAction(targets, cmd), carry
 
     def _targets(self, view: View, goal: Goal, targets: jax.Array) -> jax.Array:

@@ -1,0 +1,96 @@
+"""Kneel-pick expert: kneel and lean, then per block (right hand first, then left): from behind
+the block, in to it, close, lift, over the box, open, back; finally stand up.
+
+Goals read the blocks' live poses, so a block that jumps (dynamic variant) is followed: the hand
+keeps chasing it with the fingers closed until the assisted grasp takes it.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from hexjax.sim.tasks import locomotion
+from hexjax.sim.tasks.experts.program import Step, View
+
+LEAN = 0.4  # rad of waist pitch while kneeling (brings the shoulders over the stool)
+BEHIND = jnp.array([-0.07, 0.0, 0.03])  # pregrasp, relative to the block
+LIFT = 0.12  # m above the block's start
+ABOVE_BOX = 0.1  # m from the box floor to the hand when letting go
+KNEEL = locomotion.MODES.index("kneel")
+
+
+def program(env) -> tuple[Step, ...]:
+    task = env.task
+    legs = env.locomotion.legs
+    depth = 0.95 * 0.6 * (legs["l1"] + legs["l2"])  # the deepest squat locomotion bends into
+    low = env._stand_height - depth
+
+    def down(v: View, **kw):
+        return v.goal(height=low, lean=LEAN, mode=KNEEL, **kw)
+
+    def one(v: View, hand: int, goal, **kw):
+        on = jnp.arange(2) == hand
+        return down(v, hand=v.hands.at[hand].set(goal), hand_on=on, **kw)
+
+    def near(v: View, hand: int, goal, tol):
+        return jnp.linalg.norm(v.hands[hand] - goal) < tol
+
+    def kneel(v: View):
+        torso = v.d.site_xpos[env._torso, 2]
+        return down(v, grip=jnp.zeros(2), done=(torso < low + 0.02) & (v.carry.t_phase > 0.5))
+
+    def pick(i: int) -> tuple[Step, ...]:
+        hand = 1 - i  # block 0 lies on the right
+        side = -1.0 if hand == 1 else 1.0
+
+        def block(v):
+            return v.d.xpos[task._body[i]]
+
+        def grip(closed):
+            return jnp.zeros(2).at[hand].set(closed)
+
+        def pregrasp(v):
+            goal = block(v) + BEHIND
+            return one(v, hand, goal, grip=grip(0.0), done=near(v, hand, goal, 0.025))
+
+        def approach(v):
+            goal = block(v)
+            return one(v, hand, goal, done=near(v, hand, goal, 0.015))
+
+        def close(v):
+            held = v.info.grasp.holder[i] == hand
+            return one(v, hand, block(v), grip=grip(1.0), done=held & (v.carry.t_phase > 0.2))
+
+        def lift(v):
+            goal = block(v).at[2].set(v.info.carry.start[i, 2] + LIFT)
+            return one(v, hand, goal, done=near(v, hand, goal, 0.03))
+
+        def over_box(v):
+            goal = v.info.carry.box + jnp.array([0.0, side * 0.025, ABOVE_BOX])
+            return one(v, hand, goal, done=near(v, hand, goal, 0.02))
+
+        def release(v):
+            goal = v.info.carry.box + jnp.array([0.0, side * 0.025, ABOVE_BOX])
+            return one(v, hand, goal, grip=grip(0.0), done=v.carry.t_phase > 0.4)
+
+        def retract(v):
+            goal = v.info.carry.box + jnp.array([-0.12, side * 0.15, ABOVE_BOX + 0.05])
+            return one(v, hand, goal, done=near(v, hand, goal, 0.04))
+
+        return (
+            Step(f"pregrasp_{i}", pregrasp, 2.5),
+            Step(f"approach_{i}", approach, 1.5),
+            Step(f"close_{i}", close, 1.5),
+            Step(f"lift_{i}", lift, 1.5),
+            Step(f"over_box_{i}", over_box, 2.0),
+            Step(f"release_{i}", release, 1.0),
+            Step(f"retract_{i}", retract, 1.0),
+        )
+
+    def stand(v: View):
+        return v.goal(grip=jnp.zeros(2))
+
+    steps = [Step("kneel", kneel, 2.0)]
+    for i in range(len(task.grasp_objects)):
+        steps += pick(i)
+    return (*steps, Step("stand", stand, 1e6))
