@@ -36,11 +36,11 @@ class MakeDataConfig:
 
 def episodes_from_records(records: dict, env, index: int) -> dict:
     """Per-episode numpy arrays of batch column ``index`` of a rollout's (T, B, ...) records."""
-    from hexjax.embodiment import state as part_state
+    from hexjax.sim.tasks import actions
 
     col = {k: np.asarray(v[:, index]) for k, v in records.items()}
     t = col["state"].shape[0]
-    mask = part_state.action_mask(env.layout)
+    mask = actions.mask(env.layout)
     return dict(
         state=col["state"].astype(np.float32),
         state_mask=col["state_mask"].astype(bool),

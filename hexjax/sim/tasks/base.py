@@ -37,10 +37,9 @@ from flax import struct
 from jaxtyping import Array, Bool, Float, Int, UInt8
 from mujoco import mjx
 
-from hexjax.embodiment import state as part_state
 from hexjax.sim import camera
 from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv
-from hexjax.sim.tasks import grasp, locomotion
+from hexjax.sim.tasks import actions, grasp, locomotion
 from hexjax.sim.tasks.locomotion import BasePose, LegCommand
 from hexjax.sim.tasks.scene import Scene
 
@@ -68,6 +67,7 @@ class TaskInfo:
     success: Bool[Array, ""]  # latched: once the task succeeded it stays succeeded
     image: UInt8[Array, "H W 3"]  # head camera (1x1 when the config renders nothing)
     ctrl: Float[Array, " nu"]  # absolute actuator targets applied this step
+    command: LegCommand  # the lower-body command of this step
 
 
 @dataclass(frozen=True, eq=False)
@@ -243,6 +243,7 @@ class TaskEnv(HumanoidEnv):
             success=jnp.zeros((), bool),
             image=self._render(d),
             ctrl=self._default_ctrl,
+            command=self.stand_command,
         )
         feats = self.task.features(d, info, jnp.zeros(()))
         info = info.replace(stage=self.task.stage(feats, carry))
@@ -273,6 +274,7 @@ class TaskEnv(HumanoidEnv):
             base=base,
             grasp=grasp.update(self.grasp_spec, info.grasp, d, targets),
             ctrl=targets,
+            command=act.command,
         )
         feats = self.task.features(d, info, t + self.dt)
         carry = self.task.update(info.carry, feats)
@@ -300,7 +302,7 @@ class TaskEnv(HumanoidEnv):
             state=ps.values,
             state_mask=ps.mask,
             part_present=ps.present,
-            action=part_state.ctrl_to_actions(self.layout, info.ctrl),
+            action=actions.encode(self.layout, info.ctrl, info.command),
             image=info.image,
             stage=info.stage,
             success=info.success,

@@ -188,9 +188,7 @@ class Locomotion:
 
 
 def stand_command(height: float) -> LegCommand:
-    return LegCommand(
-        mode=jnp.zeros((), jnp.int32), velocity=jnp.zeros(3), height=jnp.asarray(height)
-    )
+    return command(0, jnp.zeros(3), height)
 
 
 def command(mode: int, velocity: jax.Array, height: jax.Array) -> LegCommand:

@@ -1,0 +1,77 @@
+"""The hierarchical rollout (VLA -> actions -> task env with camera) on the CPU, tiny sizes."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from hexjax import rollout
+from hexjax.data.normalize import NormStats
+from hexjax.embodiment.parts import MAX_PART_ACTION_DIM, MAX_PART_STATE_DIM, NUM_PARTS
+from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.sim.tasks import registry
+from hexjax.sim.tasks.base import TaskConfig
+from hexjax.vla import HexPolicy, get_config
+
+
+def _vla(robots=("compact",), **rollout_cfg):
+    cfg = get_config("tiny")
+    cfg = dataclasses.replace(
+        cfg,
+        vlm=dataclasses.replace(cfg.vlm, image_size=32),
+        action=dataclasses.replace(cfg.action, chunk_len=6),
+    )
+    policy = HexPolicy(cfg)
+    e = len(robots)
+    stats = NormStats(
+        embodiments=tuple(robots),
+        state_q01=-np.ones((e, NUM_PARTS, MAX_PART_STATE_DIM), np.float32),
+        state_q99=np.ones((e, NUM_PARTS, MAX_PART_STATE_DIM), np.float32),
+        action_q01=-np.ones((e, NUM_PARTS, MAX_PART_ACTION_DIM), np.float32),
+        action_q99=np.ones((e, NUM_PARTS, MAX_PART_ACTION_DIM), np.float32),
+        num_frames=(1,) * e,
+    )
+    config = rollout.RolloutConfig(**rollout_cfg)
+    return rollout.VLA(policy, policy.init(jax.random.key(0)), stats, config)
+
+
+def test_blend_ramps_arm_and_hand_targets_only():
+    env = registry.make_env("mirror_pose", "compact")
+    w = np.asarray(rollout.blend_weights(env, 4, 2))
+    arm = env.embodiment.actuator_ids(env.embodiment.parts["left_arm"])
+    head = env.embodiment.actuator_ids(env.embodiment.parts["head"])
+    np.testing.assert_allclose(w[:, arm[0]], [0.5, 1.0, 1.0, 1.0])
+    assert np.all(w[:, head] == 1.0)
+    assert np.all(np.asarray(rollout.blend_weights(env, 3, 0)) == 1.0)
+
+
+def test_bad_pairings_are_refused():
+    vla = _vla()
+    with pytest.raises(ConfigError, match="TaskConfig"):
+        vla.check(registry.make_env("mirror_pose", "compact"))  # no camera
+    with pytest.raises(UnknownNameError, match="compact"):
+        vla.check(registry.make_env("mirror_pose", "tall", TaskConfig(camera=vla.camera())))
+    with pytest.raises(ConfigError, match="replan_every"):
+        rollout.RolloutConfig(replan_every=0)
+
+
+@pytest.mark.slow
+def test_rollout_runs_policy_physics_and_camera_in_one_jit():
+    vla = _vla(replan_every=3, blend_steps=2)
+    env = registry.make_env("mirror_pose", "compact", TaskConfig(camera=vla.camera()))
+    run = jax.jit(lambda k: rollout.rollout(env, vla, k, n_envs=2, steps=5, record=True))
+    final, trace = run(jax.random.key(1))
+    trace = jax.device_get(trace)
+    assert trace["stage"].shape == (5, 2) and trace["image"].shape == (5, 2, 32, 32, 3)
+    assert np.all(np.isfinite(trace["qpos"]))
+    # the policy drives the arms: executed targets leave the stand pose
+    arm = env.embodiment.actuator_ids(env.embodiment.parts["left_arm"])
+    executed = trace["action"][:, :, 0, : len(arm)]  # (T, B, J) left-arm targets
+    stand = env.embodiment.default_ctrl[arm]
+    assert np.abs(executed - stand).max() > 1e-3
+    # the history cache filled one slot per chunk; same key, same episode
+    _, again = run(jax.random.key(1))
+    np.testing.assert_array_equal(jax.device_get(again)["qpos"], trace["qpos"])
+    summary = rollout.summarize(final, trace, env.task.stages)
+    assert summary["episodes"] == 2 and 0.0 <= summary["success_rate"] <= 1.0
