@@ -59,9 +59,9 @@ class Carry:
     start: Float[Array, "N 3"]  # where the blocks started (after jitter)
     box: Float[Array, " 3"]  # box floor centre (top face of the floor)
     knelt: Bool[Array, ""]
-    move_block: Int[Array, ""]  # dynamic variant: which block jumps
-    move_t: Float[Array, ""]  # and when
-    move_to: Float[Array, " 2"]  # to which (x, y)
+    move_block: Int[Array, ""]  # dynamic variant: the block that jumps if still untouched
+    move_t: Float[Array, ""]  # when a block jumps
+    move_step: Float[Array, " 2"]  # by how much (x, outwards y)
     moved: Bool[Array, ""]
 
 
@@ -141,10 +141,7 @@ class KneelPick(Task):
         which = jax.random.randint(key_which, (), 0, N_BLOCKS)
         angle = jax.random.uniform(key_dir, (), maxval=2 * jnp.pi)
         dist = jax.random.uniform(key_dist, (), minval=p.move_dist[0], maxval=p.move_dist[1])
-        # Keep the jump on the block's own side of the box: flip a step towards the centre line.
-        step = dist * jnp.array([jnp.cos(angle), jnp.sin(angle)])
-        outward = jnp.sign(start[which, 1])
-        step = step.at[1].set(outward * jnp.abs(step[1]))
+        step = dist * jnp.array([jnp.cos(angle), jnp.abs(jnp.sin(angle))])
         qpos = d.qpos
         for i in range(N_BLOCKS):
             qpos = qpos.at[self._qpos[i] : self._qpos[i] + 3].set(start[i])
@@ -154,25 +151,30 @@ class KneelPick(Task):
             knelt=jnp.zeros((), bool),
             move_block=which,
             move_t=jax.random.uniform(key_time, (), minval=p.move_s[0], maxval=p.move_s[1]),
-            move_to=start[which, :2] + step,
+            move_step=step,
             moved=jnp.zeros((), bool),
         )
         mocap = d.mocap_pos.at[self._box].set(box - jnp.array([0.0, 0.0, BOX_WALL]))
         return d.replace(qpos=qpos, mocap_pos=mocap), carry
 
     def script(self, carry: Carry, d: mjx.Data, t):
-        """Dynamic variant: the chosen block jumps once, if it still lies where it started."""
+        """Dynamic variant: at ``move_t`` one block still lying where it started (``move_block``
+        if it is, else another) jumps by ``move_step``, outwards: it stays on its side of the box.
+        """
         if not self.params.move:
             return d, carry
         qpos, qvel = d.qpos, d.qvel
         pos = jnp.stack([qpos[a : a + 3] for a in self._qpos])  # (N, 3)
-        here = pos[carry.move_block]
-        untouched = jnp.linalg.norm(here - carry.start[carry.move_block]) < 0.02
-        jump = (t >= carry.move_t) & ~carry.moved & untouched
+        untouched = jnp.linalg.norm(pos - carry.start, axis=-1) < 0.02  # (N,)
+        prefer = untouched * (1 + (jnp.arange(N_BLOCKS) == carry.move_block))
+        which = jnp.argmax(prefer)
+        jump = (t >= carry.move_t) & ~carry.moved & jnp.any(untouched)
         for i in range(N_BLOCKS):
             a, v = int(self._qpos[i]), int(self._dof[i])
-            hit = jump & (carry.move_block == i)
-            new = jnp.concatenate([carry.move_to, carry.start[i, 2:], jnp.array([1.0, 0, 0, 0])])
+            hit = jump & (which == i)
+            step = carry.move_step * jnp.array([1.0, jnp.sign(carry.start[i, 1])])
+            xy = carry.start[i, :2] + step
+            new = jnp.concatenate([xy, carry.start[i, 2:], jnp.array([1.0, 0, 0, 0])])
             qpos = qpos.at[a : a + 7].set(jnp.where(hit, new, qpos[a : a + 7]))
             qvel = qvel.at[v : v + 6].set(jnp.where(hit, 0.0, qvel[v : v + 6]))
         return d.replace(qpos=qpos, qvel=qvel), carry.replace(moved=carry.moved | jump)

@@ -1,0 +1,105 @@
+"""Box-convey expert: squat with the hands wide of the box, close them on its sides (the two-hand
+grasp takes it), lift, stand up, turn to the table, walk until the box is over it, squat, part
+the hands, stand up.
+
+While the robot rises, turns and walks the arms are not driven: their targets hold, so the hands
+(and the box between them) move with the torso.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from hexjax.sim.tasks import box_convey
+from hexjax.sim.tasks import geometry as geo
+from hexjax.sim.tasks.experts.program import Step, View
+
+WIDE = 0.07  # m outside the box's sides before closing in
+LIFT = 0.04  # m the hands raise the box before the robot stands up
+YAW_GAIN, MAX_YAW_RATE = 2.0, 1.2  # 1/s, rad/s
+WALK_GAIN, MAX_SPEED = 1.5, 0.6  # 1/s, m/s
+INSIDE = 0.08  # m from the table centre towards the robot where the box is put down
+WALK = box_convey.BoxConvey.stages.index("walk")
+
+
+def program(env) -> tuple[Step, ...]:
+    task = env.task
+    stand = env._stand_height
+    low = stand - box_convey.SQUAT_DROP * task.facts.base_height
+    _, half_w, half_z = task.layout()["box_half"]
+    both = jnp.ones(2, bool)
+
+    def sides(v: View, out: float):
+        """(2, 3) left/right hand goals on the box's +y / -y sides, ``out`` m outside them."""
+        y_axis = v.d.xmat[task._box].reshape(3, 3)[:, 1]
+        centre = v.d.xpos[task._box]
+        return jnp.stack([centre + (half_w + out) * y_axis, centre - (half_w + out) * y_axis])
+
+    def near(v: View, goal, tol):
+        return jnp.all(jnp.linalg.norm(v.hands - goal, axis=-1) < tol)
+
+    def torso_z(v: View):
+        return v.d.site_xpos[env._torso, 2]
+
+    def squat(v):
+        goal = sides(v, WIDE)
+        done = near(v, goal, 0.03) & (torso_z(v) < low + 0.02)
+        return v.goal(hand=goal, hand_on=both, height=low, done=done)
+
+    def close(v):
+        held = v.info.grasp.holder[0] == 2
+        return v.goal(hand=sides(v, 0.01), hand_on=both, height=low,
+                      done=held & (v.carry.t_phase > 0.3))  # fmt: skip
+
+    def lift(v):
+        goal = sides(v, 0.0).at[:, 2].set(v.info.carry.stand_top + half_z + LIFT)
+        return v.goal(hand=goal, hand_on=both, height=low, done=near(v, goal, 0.02))
+
+    def rise(v):
+        return v.goal(done=torso_z(v) > stand - 0.01)
+
+    def yaw_rate(v: View):
+        err = task.heading_error(task.features(v.d, v.info, v.t), v.info.carry)
+        return jnp.clip(YAW_GAIN * err, -MAX_YAW_RATE, MAX_YAW_RATE), err
+
+    def turn(v):
+        rate, err = yaw_rate(v)
+        return v.goal(velocity=jnp.array([0.0, 0.0, rate]), done=jnp.abs(err) < 0.04)
+
+    def walk(v):
+        """Heading-frame velocity that brings the box to a point just inside the table."""
+        table = v.info.carry.table[:2]
+        box = v.d.xpos[task._box, :2]
+        back = v.base_xy - table
+        goal = table + INSIDE * back / (jnp.linalg.norm(back) + 1e-6)
+        vel = geo.to_heading(v.base_yaw, WALK_GAIN * (goal - box))
+        vel = vel * jnp.minimum(1.0, MAX_SPEED / (jnp.linalg.norm(vel) + 1e-6))
+        rate, _ = yaw_rate(v)
+        done = jnp.linalg.norm(goal - box) < 0.02
+        return v.goal(velocity=jnp.concatenate([vel, rate[None]]), done=done)
+
+    def lower(v):
+        stopped = v.info.carry.stage_done[WALK]
+        return v.goal(height=low, done=stopped & (torso_z(v) < low + 0.01))
+
+    def release(v):
+        c, s = jnp.cos(v.base_yaw), jnp.sin(v.base_yaw)
+        lateral = jnp.array([-s, c, 0.0])  # the robot's left, in world axes
+        goal = v.hands + 0.1 * jnp.stack([lateral, -lateral])
+        done = (v.info.grasp.holder[0] < 0) & (v.carry.t_phase > 0.5)
+        return v.goal(hand=goal, hand_on=both, height=low, done=done)
+
+    def stand_up(v):
+        return v.goal()
+
+    return (
+        Step("squat", squat, 3.0),
+        Step("close", close, 1.5),
+        Step("lift", lift, 1.5),
+        Step("rise", rise, 2.0),
+        Step("turn", turn, 5.0),
+        Step("walk", walk, 8.0),
+        Step("lower", lower, 2.0),
+        Step("release", release, 1.5),
+        Step("stand", stand_up, 1e6),
+    )
