@@ -208,17 +208,13 @@ def rollout(
     return carry.state, trace
 
 
-def summarize(final: State, trace: dict[str, Any], stages: tuple[str, ...]) -> dict[str, Any]:
-    """Success rate, fall rate and the fraction of episodes that reached each stage (host)."""
-    success = np.asarray(final.info["task"].success)
-    stage = np.asarray(trace["stage"])  # (T, B)
-    reached = stage.max(axis=0)
+def outcomes(final: State, trace: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Per-episode results on the host: success, fell (ever done), highest stage reached."""
     return {
-        "episodes": int(success.size),
-        "success_rate": float(success.mean()),
-        "fall_rate": float(np.asarray(trace["done"]).max(axis=0).mean()),
-        "reached_stage": {name: float((reached >= i).mean()) for i, name in enumerate(stages)},
+        "success": np.asarray(final.info["task"].success),
+        "fell": np.asarray(trace["done"]).max(axis=0) > 0,
+        "reached": np.asarray(trace["stage"]).max(axis=0),
     }
 
 
-__all__ = ["Carry", "RolloutConfig", "VLA", "blend_weights", "observe", "rollout", "summarize"]
+__all__ = ["Carry", "RolloutConfig", "VLA", "blend_weights", "observe", "outcomes", "rollout"]

@@ -73,5 +73,6 @@ def test_rollout_runs_policy_physics_and_camera_in_one_jit():
     # the history cache filled one slot per chunk; same key, same episode
     _, again = run(jax.random.key(1))
     np.testing.assert_array_equal(jax.device_get(again)["qpos"], trace["qpos"])
-    summary = rollout.summarize(final, trace, env.task.stages)
-    assert summary["episodes"] == 2 and 0.0 <= summary["success_rate"] <= 1.0
+    result = rollout.outcomes(final, trace)
+    assert result["success"].shape == result["fell"].shape == result["reached"].shape == (2,)
+    assert np.array_equal(result["reached"], trace["stage"].max(axis=0))

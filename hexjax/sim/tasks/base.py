@@ -37,6 +37,7 @@ from flax import struct
 from jaxtyping import Array, Bool, Float, Int, UInt8
 from mujoco import mjx
 
+from hexjax.errors import ConfigError
 from hexjax.sim import camera
 from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv
 from hexjax.sim.tasks import actions, grasp, locomotion
@@ -68,6 +69,7 @@ class TaskInfo:
     image: UInt8[Array, "H W 3"]  # head camera (1x1 when the config renders nothing)
     ctrl: Float[Array, " nu"]  # absolute actuator targets applied this step
     command: LegCommand  # the lower-body command of this step
+    lower: Any  # the whole-body controller's state (None with the kinematic base)
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,12 +198,24 @@ jax.tree_util.register_dataclass(TaskAction, data_fields=["targets", "command"],
 class TaskEnv(HumanoidEnv):
     """A task running on its composite scene (brax ``Env``)."""
 
-    def __init__(self, task: Task, config: TaskConfig = TaskConfig()):
+    def __init__(self, task: Task, config: TaskConfig = TaskConfig(), lower=None):
+        """``lower``: a trained ``hexjax.wbc.controller.WholeBodyController`` for the legs and
+        balance (needs ``config.kinematic_base=False``); None keeps the kinematic base."""
         self.task = task
         self.task_config = config
         emb = task.scene.embodiment
         super().__init__(emb, config.env)
         m = emb.mj_model
+        self.lower = None
+        if lower is not None:
+            from hexjax.sim.tasks.lower import ControllerLegs
+
+            if config.kinematic_base:
+                raise ConfigError(
+                    "a whole-body controller drives the legs itself: build the task env with "
+                    "TaskConfig(kinematic_base=False)"
+                )
+            self.lower = ControllerLegs(lower, emb)
         self.locomotion = locomotion.Locomotion(emb, config.kinematic_base, emb.ctrl_dt)
         self.grasp_spec = _grasp_spec(task, emb, config.grasp)
         self._camera = None if config.camera is None else camera.camera_id(m, emb.camera)
@@ -224,7 +238,7 @@ class TaskEnv(HumanoidEnv):
 
     # --- brax interface --------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
-        key_task, key_latency, key_noise, key_next = jax.random.split(rng, 4)
+        key_task, key_latency, key_noise, key_next, key_lower = jax.random.split(rng, 5)
         del rng
         qpos = self._default_qpos.at[self._noise_adr].add(
             jax.random.uniform(key_noise, self._noise_adr.shape, minval=-1.0, maxval=1.0)
@@ -244,6 +258,9 @@ class TaskEnv(HumanoidEnv):
             image=self._render(d),
             ctrl=self._default_ctrl,
             command=self.stand_command,
+            lower=None
+            if self.lower is None
+            else self.lower.init(key_lower, self.stand_command, self._default_ctrl),
         )
         feats = self.task.features(d, info, jnp.zeros(()))
         info = info.replace(stage=self.task.stage(feats, carry))
@@ -265,6 +282,9 @@ class TaskEnv(HumanoidEnv):
         t = state.info["env"].step.astype(jnp.float32) * self.dt
         d, carry = self.task.script(info.carry, state.pipeline_state, t)
         d, base, targets = self.locomotion.apply(d, info.base, act.command, act.targets)
+        lower = info.lower
+        if self.lower is not None:
+            targets, lower = self.lower.apply(lower, d, act.command, targets)
         targets = jnp.clip(targets, self._ctrl_lo, self._ctrl_hi)
         d = grasp.attach(self.grasp_spec, info.grasp, d)
         state = super().step(state.replace(pipeline_state=d), self.targets_to_action(targets))
@@ -275,6 +295,7 @@ class TaskEnv(HumanoidEnv):
             grasp=grasp.update(self.grasp_spec, info.grasp, d, targets),
             ctrl=targets,
             command=act.command,
+            lower=lower,
         )
         feats = self.task.features(d, info, t + self.dt)
         carry = self.task.update(info.carry, feats)

@@ -115,9 +115,10 @@ def make(task: str, robot: str = "compact", variant: str = "default"):
     return task_class(task)(robot, variant)
 
 
-def make_env(task: str, robot: str = "compact", config=None):
-    """A ``TaskEnv`` for ``task`` on ``robot`` (variant from the config)."""
+def make_env(task: str, robot: str = "compact", config=None, lower=None):
+    """A ``TaskEnv`` for ``task`` on ``robot`` (variant from the config); ``lower`` is a trained
+    whole-body controller for the legs (``TaskEnv``)."""
     from hexjax.sim.tasks.base import TaskConfig, TaskEnv
 
     config = config or TaskConfig()
-    return TaskEnv(make(task, robot, config.variant), config)
+    return TaskEnv(make(task, robot, config.variant), config, lower)

@@ -1,0 +1,136 @@
+"""Evaluate a trained HEX policy on a simulated task: batched, one jitted hierarchical rollout.
+
+    python -m hexjax.eval_vla --ckpt runs/vla_small --task pour --robot compact --episodes 256
+
+Each batch of ``--batch`` episodes is one call of ``hexjax.rollout.rollout`` (policy, lower
+level, MJX physics and the head camera in one compiled program). Prints and writes (``--out``)
+the success rate, the fall rate and the fraction of episodes that reached each of the task's
+stages; ``--save-episodes N`` also writes the first N episodes as MCAP files for
+``python -m hexjax.view``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hexjax.errors import HexjaxError
+
+
+@dataclass(frozen=True)
+class EvalVLAConfig:
+    ckpt: Path  # a python -m hexjax.train_vla run folder
+    task: str = "mirror_pose"
+    robot: str = "compact"
+    variant: str = "default"
+    episodes: int = 64
+    batch: int = 64  # envs per jitted rollout
+    seed: int = 0
+    step: int | None = None  # checkpoint step (None: the latest)
+    replan_every: int | None = None  # None: the run's history stride
+    blend_steps: int = 5  # arm/hand interpolation into each new chunk (0: off)
+    flow_steps: int | None = None  # Euler steps (None: the model config's)
+    episode_s: float | None = None  # None: the task's length
+    out: Path | None = None  # folder for eval.json and saved episodes
+    save_episodes: int = 0  # record the first N episodes to MCAP (needs --out)
+
+
+def run(cfg: EvalVLAConfig) -> dict:
+    import jax
+    from tqdm import tqdm
+
+    from hexjax import rollout
+    from hexjax.errors import ConfigError
+    from hexjax.sim.tasks import registry
+    from hexjax.sim.tasks.base import TaskConfig
+
+    if cfg.episodes < 1 or cfg.batch < 1:
+        raise ConfigError(f"--episodes and --batch must be >= 1, got {cfg.episodes}, {cfg.batch}")
+    if cfg.save_episodes and cfg.out is None:
+        raise ConfigError("--save-episodes needs --out (the folder the MCAP files go to)")
+    overrides = {"blend_steps": cfg.blend_steps, "flow_steps": cfg.flow_steps}
+    if cfg.replan_every is not None:
+        overrides["replan_every"] = cfg.replan_every
+    vla = rollout.VLA.from_checkpoint(cfg.ckpt, cfg.step, **overrides)
+    task_cfg = TaskConfig(variant=cfg.variant, camera=vla.camera(), episode_s=cfg.episode_s)
+    env = registry.make_env(cfg.task, cfg.robot, task_cfg)
+    vla.check(env)
+    record = cfg.save_episodes > 0
+    run_batch = jax.jit(lambda k: rollout.rollout(env, vla, k, cfg.batch, record=record))
+    key = jax.random.key(cfg.seed)
+    results, saved = [], []
+    with tqdm(total=cfg.episodes, desc=f"{cfg.task}/{cfg.robot}", unit="ep") as bar:
+        for index in range(-(-cfg.episodes // cfg.batch)):
+            final, trace = jax.device_get(run_batch(jax.random.fold_in(key, index)))
+            take = min(cfg.batch, cfg.episodes - sum(len(r["success"]) for r in results))
+            results.append({k: v[:take] for k, v in rollout.outcomes(final, trace).items()})
+            if record:
+                saved += _save(cfg, env, trace, take, len(saved))
+            bar.update(take)
+    success, fell, reached = (
+        np.concatenate([r[k] for r in results]) for k in ("success", "fell", "reached")
+    )
+    metrics = {
+        "task": cfg.task,
+        "robot": cfg.robot,
+        "variant": cfg.variant,
+        "episodes": len(success),
+        "success_rate": float(np.mean(success)),
+        "fall_rate": float(np.mean(fell)),
+        "reached_stage": {s: float((reached >= i).mean()) for i, s in enumerate(env.task.stages)},
+        "ckpt": str(Path(cfg.ckpt).absolute()),
+        "rollout": dataclasses.asdict(vla.config),
+        "device_kind": jax.devices()[0].device_kind,
+        "saved_episodes": saved,
+    }
+    if cfg.out is not None:
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
+        (Path(cfg.out) / "eval.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def _save(cfg: EvalVLAConfig, env, trace: dict, take: int, done: int) -> list[str]:
+    from hexjax import data
+    from hexjax.make_data import episodes_from_records
+
+    paths = []
+    for i in range(min(take, cfg.save_episodes - done)):
+        ep = episodes_from_records(trace, env, i)
+        path = Path(cfg.out) / f"eval_{cfg.task}_{cfg.robot}_{done + i:05d}.mcap"
+        episode = data.Episode(
+            **ep,
+            instruction=env.task.instruction,
+            embodiment=cfg.robot,
+            task=cfg.task,
+            fps=1.0 / env.dt,
+            meta=dict(
+                policy=str(cfg.ckpt), variant=cfg.variant, stages=list(env.task.stages),
+                success=bool(ep["success"][-1]),
+            ),
+        )  # fmt: skip
+        data.write_episode(path, episode, overwrite=True)
+        paths.append(str(path))
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    import tyro
+
+    try:
+        cfg = tyro.cli(EvalVLAConfig, args=sys.argv[1:] if argv is None else argv)
+        metrics = run(cfg)
+    except HexjaxError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    shown = {k: metrics[k] for k in ("episodes", "success_rate", "fall_rate", "reached_stage")}
+    print(json.dumps(shown, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

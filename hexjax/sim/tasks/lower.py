@@ -1,0 +1,70 @@
+"""Trained whole-body controllers under a task env: the legs and balance of the hierarchy.
+
+``TaskEnv(task, config, lower=WholeBodyController.from_checkpoints(...))`` replaces the
+kinematic base (``hexjax.sim.tasks.locomotion``) with the real low level: every control step the
+high-level action's lower-body command (mode, heading-frame velocity, torso height) and its arm
+and waist targets become the controller's ``Command``; the controller's skill policy (stand, walk
+or kneel, switched inside jit) returns targets for every actuator, and the hands and head keep
+the high-level targets, which the controller never drives. Physics stays the task env's, so
+pushes, latency, grasps and the camera work as with the kinematic base.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+from jaxtyping import Array, Float
+from mujoco import mjx
+
+from hexjax.embodiment.robot import Embodiment
+from hexjax.errors import ConfigError
+from hexjax.sim.tasks.locomotion import LegCommand
+from hexjax.wbc.controller import ControllerState, WholeBodyController
+from hexjax.wbc.skills.command import Command, upper_joint_names
+
+DIRECT_PARTS = ("left_hand", "right_hand", "head")  # driven by the high level, not the controller
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerLegs:
+    """The adapter between a task env's ``TaskAction`` and a ``WholeBodyController``."""
+
+    controller: WholeBodyController
+    emb: Embodiment  # the task scene's embodiment (the robot plus props)
+
+    def __post_init__(self):
+        robot = self.controller.physics.embodiment
+        if robot.name != self.emb.name:
+            raise ConfigError(
+                f"the controller was trained on {robot.name!r} but the task runs {self.emb.name!r}"
+                "; load the skill checkpoints of that robot"
+            )
+        if robot.mj_model.nu != self.emb.mj_model.nu:
+            raise ConfigError(
+                f"controller model has {robot.mj_model.nu} actuators, the task scene "
+                f"{self.emb.mj_model.nu}; a task scene must not add actuators"
+            )
+        set_ = object.__setattr__
+        set_(self, "upper_act", self.emb.actuator_ids(upper_joint_names(self.emb)))
+        direct = [j for part in DIRECT_PARTS for j in self.emb.parts[part]]
+        set_(self, "direct_act", self.emb.actuator_ids(direct) if direct else np.zeros(0, int))
+
+    def command(self, cmd: LegCommand, targets: Float[Array, " nu"]) -> Command:
+        return Command(
+            mode=cmd.mode, velocity=cmd.velocity, height=cmd.height, upper=targets[self.upper_act]
+        )
+
+    def init(self, key: jax.Array, cmd: LegCommand, targets: Float[Array, " nu"]):
+        return self.controller.init(self.command(cmd, targets), key)
+
+    def apply(
+        self, state: ControllerState, d: mjx.Data, cmd: LegCommand, targets: Float[Array, " nu"]
+    ) -> tuple[Float[Array, " nu"], ControllerState]:
+        """Targets for every actuator: the controller's, with hands and head from ``targets``."""
+        ctrl, state = self.controller.act(state, d, self.command(cmd, targets))
+        return ctrl.at[self.direct_act].set(targets[self.direct_act]), state
+
+
+__all__ = ["ControllerLegs", "DIRECT_PARTS"]
