@@ -77,6 +77,10 @@ class Features:
     t: Float[Array, ""]
 
 
+def uniform(key: jax.Array, bounds: tuple[float, float]) -> Float[Array, ""]:
+    return jax.random.uniform(key, (), minval=bounds[0], maxval=bounds[1])
+
+
 def person_pose(carry: Carry, t: Float[Array, ""]) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(xy, yaw, walking) of the leading person at time ``t``: a straight walk, then a stop."""
     path = carry.stop - carry.start
@@ -150,8 +154,10 @@ class HumanAssistant(Task):
 
     def _add_distractors(self, spec, lay) -> None:
         """Blocks on the tables' far corners (visual) and a second person who paces."""
-        common = dict(type=scene.G.mjGEOM_BOX, size=(0.03, 0.03, 0.03), rgba=BLOCK_RGBA,
-                      group=scene.PROP_GROUP, contype=0, conaffinity=0)  # fmt: skip
+        common = dict(
+            type=scene.G.mjGEOM_BOX, size=(0.03,) * 3, rgba=BLOCK_RGBA, group=scene.PROP_GROUP,
+            contype=0, conaffinity=0,
+        )  # fmt: skip
         tx, _ = lay["table_1"]
         for j, y in enumerate((0.33, -0.33)):
             pos = (tx + 0.15, y, lay["top"] + 0.03)
@@ -190,15 +196,11 @@ class HumanAssistant(Task):
         )
         jitter = jnp.asarray([*p.box_jitter, 0.0])
         box = lay["box"] + jax.random.uniform(key_box, (3,), minval=-1, maxval=1) * jitter
-        box_quat = geo.yaw_quat(
-            jax.random.uniform(key_yaw, (), minval=-p.box_yaw, maxval=p.box_yaw)
-        )
+        box_quat = geo.yaw_quat(uniform(key_yaw, (-p.box_yaw, p.box_yaw)))
         side = jnp.where(jax.random.bernoulli(key_side), 1.0, -1.0)
-        dist = jax.random.uniform(
-            key_dist, (), minval=p.table_distance[0], maxval=p.table_distance[1]
-        )
+        dist = uniform(key_dist, p.table_distance)
         lo, hi = np.deg2rad(p.table_bearing_deg)
-        bearing = side * jax.random.uniform(key_bearing, (), minval=lo, maxval=hi)
+        bearing = side * uniform(key_bearing, (lo, hi))
         table_xy = dist * jnp.stack([jnp.cos(bearing), jnp.sin(bearing)])
         # Beside the table on the side facing the robot's start line, out of the robot's way.
         lateral = side * jnp.stack([jnp.sin(bearing), -jnp.cos(bearing)])
@@ -206,12 +208,8 @@ class HumanAssistant(Task):
             table=jnp.concatenate([table_xy, bearing[None]]),
             start=jnp.stack([jnp.asarray(lay["person"]), side * (TABLE_HALF[1] + 0.55)]),
             stop=table_xy + lateral * (TABLE_HALF[1] + PERSON_GAP),
-            walk_t=jax.random.uniform(
-                key_walk, (), minval=p.walk_start_s[0], maxval=p.walk_start_s[1]
-            ),  # fmt: skip
-            speed=jax.random.uniform(
-                key_speed, (), minval=p.walk_speed[0], maxval=p.walk_speed[1]
-            ),  # fmt: skip
+            walk_t=uniform(key_walk, p.walk_start_s),
+            speed=uniform(key_speed, p.walk_speed),
             side=side,
             picked=jnp.zeros((), bool),
             placed=jnp.zeros((), bool),

@@ -74,6 +74,10 @@ class Features:
     t: Float[Array, ""]
 
 
+def uniform(key: jax.Array, bounds) -> Float[Array, ""]:
+    return jax.random.uniform(key, (), minval=bounds[0], maxval=bounds[1])
+
+
 def crosser_xy(carry: Carry, t: Float[Array, ""]) -> Float[Array, " 2"]:
     y = carry.side * jnp.clip(carry.speed * (t - carry.cross_t), -FAR, FAR)
     return jnp.stack([carry.line_x, y])
@@ -103,8 +107,8 @@ class WalkStop(Task):
     head_pitch = 0.1
 
     def build(self, spec) -> None:
-        scene.add_fixed_box(spec, "goal", (4.0, 0.0, 0.005), (0.3, 0.3, 0.005), GOAL_RGBA,
-                            visual_only=True)  # fmt: skip
+        goal = ((4.0, 0.0, 0.005), (0.3, 0.3, 0.005))
+        scene.add_fixed_box(spec, "goal", *goal, GOAL_RGBA, visual_only=True)
         scene.add_mannequin(spec, "crosser_person", (*PARK, 0.0), 0.0)
         scene.add_cart(spec, "crosser_cart", (PARK[0], PARK[1] + 2.0, 0.0))
 
@@ -112,10 +116,10 @@ class WalkStop(Task):
         emb = self.scene.embodiment
         self._goal = scene.mocap_id(model, "goal")
         self._crossers = np.array([scene.mocap_id(model, f"crosser_{k}") for k in KINDS])
-        self._arms = scene.joint_qpos_adr(
-            model, [f"crosser_person_{s}_{j}" for s in ("left", "right") for j in
-                    scene.MANNEQUIN_JOINTS]
-        ).reshape(2, 3)  # fmt: skip
+        arms = [
+            f"crosser_person_{s}_{j}" for s in ("left", "right") for j in scene.MANNEQUIN_JOINTS
+        ]
+        self._arms = scene.joint_qpos_adr(model, arms).reshape(2, 3)
         self._torso = emb.site_id("torso")
         self._dt = emb.ctrl_dt
         data = mujoco.MjData(model)
@@ -126,19 +130,15 @@ class WalkStop(Task):
     def init(self, key, d: mjx.Data):
         p = self.params
         key_goal, key_kind, key_line, key_side, key_speed, key_delay = jax.random.split(key, 6)
-        goal_x = jax.random.uniform(key_goal, (), minval=p.goal_distance[0],
-                                    maxval=p.goal_distance[1])  # fmt: skip
-        line_x = jax.random.uniform(key_line, (), minval=p.cross_line[0],
-                                    maxval=goal_x - p.cross_line[1])  # fmt: skip
+        goal_x = uniform(key_goal, p.goal_distance)
+        line_x = uniform(key_line, (p.cross_line[0], goal_x - p.cross_line[1]))
         kind = jax.random.choice(key_kind, jnp.asarray(p.kinds, jnp.int32))
         carry = Carry(
             goal=jnp.stack([goal_x, 0.0]),
             kind=kind,
             line_x=line_x,
             side=jnp.where(jax.random.bernoulli(key_side), 1.0, -1.0),
-            speed=jax.random.uniform(
-                key_speed, (), minval=p.cross_speed[0], maxval=p.cross_speed[1]
-            ),  # fmt: skip
+            speed=uniform(key_speed, p.cross_speed),
             cross_t=jnp.zeros(()),
             last_xy=jnp.asarray(self._start_xy),
             walked=jnp.zeros((), bool),
@@ -147,9 +147,9 @@ class WalkStop(Task):
             violated=jnp.zeros((), bool),
         )
         stop_x = line_x - danger_radius(carry, p.clearance) - self._start_xy[0]
-        delay = jax.random.uniform(key_delay, (), minval=p.cross_delay_s[0],
-                                   maxval=p.cross_delay_s[1])  # fmt: skip
-        carry = carry.replace(cross_t=stop_x / p.nominal_speed + delay)
+        carry = carry.replace(
+            cross_t=stop_x / p.nominal_speed + uniform(key_delay, p.cross_delay_s)
+        )
         d = d.replace(mocap_pos=d.mocap_pos.at[self._goal].set(jnp.stack([goal_x, 0.0, 0.005])))
         return self._move_crosser(d, carry, jnp.zeros(())), carry
 

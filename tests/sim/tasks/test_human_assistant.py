@@ -10,6 +10,7 @@ import pytest
 from mujoco import mjx
 
 from hexjax.sim.tasks import experts, registry
+from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks import human_assistant as ha
 from hexjax.sim.tasks.base import TaskConfig
 
@@ -132,7 +133,7 @@ def test_episode_draws_stay_in_their_ranges(task):
         box = np.asarray(d2.qpos[task._box_qpos : task._box_qpos + 3])
         assert np.all(np.abs(box - lay["box"])[:2] <= np.asarray(p.box_jitter) + 1e-6)
         # The person stops beside the table, off its top, and the table moved to the draw.
-        local = np.asarray(ha.geo.to_heading(carry.table[2], carry.stop - carry.table[:2]))
+        local = np.asarray(geo.to_heading(carry.table[2], carry.stop - carry.table[:2]))
         assert abs(local[1]) > ha.TABLE_HALF[1] + 0.3
         np.testing.assert_allclose(d2.mocap_pos[task._table_2, :2], carry.table[:2], atol=1e-6)
         sides.add(float(carry.side))
