@@ -1,0 +1,119 @@
+"""Bring-and-pack expert: turn around, take the box by its side walls with both hands, lift it,
+turn back, set it on the work table in front, let go by moving the hands apart, then pack each
+object with the hand on its side (``pick_place``) into that side of the box.
+
+While the robot turns the arms hold their joint targets, so a held box turns with the torso.
+The box moves by moving both hands by the box's own position error (the grasp keeps it rigid
+between the hands).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from hexjax.sim.tasks import bring_pack as bp
+from hexjax.sim.tasks import geometry as geo
+from hexjax.sim.tasks.experts.ik import IKConfig
+from hexjax.sim.tasks.experts.pick_place import pick_place, rest
+from hexjax.sim.tasks.experts.program import Step, View
+
+IK = IKConfig()
+YAW_RATE = 1.2  # rad/s, the fastest turn commanded
+LIFT = 0.07  # m the box is carried above its resting height
+OUTSIDE = 0.07  # m beside a side wall before the hands close in
+SLOT_Y = 0.05  # m: each object's spot, left or right of the box centre
+CLEARANCE = 0.03  # m between an object's bottom and the box rim while carried
+BOTH = jnp.ones(2, bool)
+
+
+def program(env) -> tuple[Step, ...]:
+    task = env.task
+    lay = task._lay
+    hy = task.box_half[1]
+    box_body = task._body[0]
+
+    def box(v: View):
+        return v.d.xpos[box_body]
+
+    def sides(v: View, out: float):
+        """(2, 3) left-hand, right-hand grasp points on the box walls, ``out`` m outside them."""
+        c = box(v)
+        y_axis = v.d.xmat[box_body].reshape(3, 3)[:, 1]
+        pts = jnp.stack([c + (hy + out) * y_axis, c - (hy + out) * y_axis])
+        lateral = geo.to_heading(v.base_yaw, pts[:, :2] - v.base_xy[None])[:, 1]
+        return jnp.where(lateral[0] >= lateral[1], pts, pts[::-1])
+
+    def turn(yaw_goal: float):
+        def fn(v: View):
+            err = geo.wrap_angle(yaw_goal - v.base_yaw)
+            rate = jnp.clip(2.5 * err, -YAW_RATE, YAW_RATE)
+            return v.goal(velocity=jnp.array([0.0, 0.0, 1.0]) * rate, done=jnp.abs(err) < 0.03)
+
+        return fn
+
+    def near(v, goal, tol):
+        return jnp.all(jnp.linalg.norm(v.hands - goal, axis=-1) < tol)
+
+    def pre(v):
+        goal = sides(v, OUTSIDE)
+        return v.goal(hand=goal, hand_on=BOTH, grip=jnp.zeros(2), done=near(v, goal, 0.03))
+
+    def close_in(v):
+        goal = sides(v, -0.005)
+        held = v.info.grasp.holder[0] == 2
+        return v.goal(hand=goal, hand_on=BOTH, done=held & (v.carry.t_phase > 0.2))
+
+    def move_box(v, goal, tol):
+        """Both hands by the box's position error: the held box goes to ``goal``."""
+        err = goal - box(v)
+        return v.goal(hand=v.hands + err[None], hand_on=BOTH,
+                      done=jnp.linalg.norm(err) < tol)  # fmt: skip
+
+    def lift(v):
+        return move_box(v, box(v).at[2].set(lay["box"][2] + LIFT), 0.015)
+
+    def over(v):
+        return move_box(v, jnp.asarray(lay["spot"]) + jnp.array([0.0, 0.0, LIFT]), 0.015)
+
+    def lower(v):
+        return move_box(v, jnp.asarray(lay["spot"]) + jnp.array([0.0, 0.0, 0.01]), 0.008)
+
+    def let_go(v):
+        goal = sides(v, 0.1)
+        free = v.info.grasp.holder[0] < 0
+        return v.goal(hand=goal, hand_on=BOTH, done=free & near(v, goal, 0.03))
+
+    def raise_hands(v):
+        goal = v.hands.at[:, 2].set(box(v)[2] + bp.BOX_HZ + 0.06)
+        return v.goal(hand=goal, hand_on=BOTH, done=near(v, goal, 0.02))
+
+    steps = [
+        Step("turn_around", turn(jnp.pi), 4.0),
+        Step("box_pre", pre, 3.0),
+        Step("box_close", close_in, 1.5),
+        Step("box_lift", lift, 1.5),
+        Step("turn_back", turn(0.0), 4.0),
+        Step("box_over", over, 2.5),
+        Step("box_lower", lower, 1.5),
+        Step("box_release", let_go, 1.5),
+        Step("hands_up", raise_hands, 1.0),
+    ]
+    for k, (name, *_rest) in enumerate(bp.OBJECTS):
+        index = k + 1  # grasp object index (the box is 0)
+        half = float(bp.HALF_HEIGHT[k])
+
+        def arm(v: View, index=index):
+            obj = v.d.xpos[task._body[index]]
+            lateral = geo.to_heading(v.base_yaw, obj[:2] - v.base_xy)[1]
+            return jnp.where(lateral >= 0, 0, 1)  # the hand on the object's side
+
+        def target(v: View, arm=arm, half=half):
+            c = box(v)
+            y = jnp.where(arm(v) == 0, SLOT_Y, -SLOT_Y)
+            return c + jnp.array([0.0, 0.0, 2 * bp.WALL - bp.BOX_HZ + half]).at[1].add(y)
+
+        def carry_z(v: View, half=half):
+            return box(v)[2] + bp.BOX_HZ + half + CLEARANCE
+
+        steps += pick_place(name, index, arm, target, carry_z)
+    return (*steps, Step("rest", rest, 1e6))
