@@ -15,13 +15,18 @@ chunk (so the first action step ignores the state branch).
 Actions enter and leave through per-embodiment banks (GR00T's 3-layer encoder with the time
 features concatenated; a 2-layer ReLU decoder of width ``output_dim``) over the flattened,
 padded (P * Da) action vector.
+
+The memories do not change while one chunk is denoised, so their keys and values
+(``ActionExpert.memory_kv``, one ``BlockMemory`` per block) can be projected once per observation
+and passed to every flow step as ``kv``; given the raw memories instead, each block projects them
+itself. Both run the same ops on the same numbers.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from flax import nnx
+from flax import nnx, struct
 from jaxtyping import Array, Bool, Float, Int
 
 from hexjax.vla.config import HexConfig
@@ -30,8 +35,10 @@ from hexjax.vla.layers import (
     BankLinear,
     GeluMLP,
     LayerNorm,
+    MemoryKV,
     dropout,
     linear,
+    map_blocks,
     param,
     scan_blocks,
     sinusoidal,
@@ -40,6 +47,15 @@ from hexjax.vla.layers import (
 )
 
 _TIME_FEATURES = 256
+
+
+@struct.dataclass
+class BlockMemory:
+    """A DiT block's projected memories: keys and values of the VL memory and (None in the
+    no-UPP ablation) of the UPP tokens. Stacked over blocks, every leaf has a leading axis L."""
+
+    vl: MemoryKV
+    state: MemoryKV | None
 
 
 class DiTBlock(nnx.Module):
@@ -71,14 +87,28 @@ class DiTBlock(nnx.Module):
             g = g * jnp.linspace(0.0, 1.0, xn.shape[1], dtype=g.dtype)[None, :, None]
         return h_vl + g * h_p, g
 
-    def __call__(self, x, temb, vl, vl_mask, state, key):
+    def memory_kv(
+        self, vl: Float[Array, "B M D"], state: Float[Array, "B N d"] | None
+    ) -> BlockMemory:
+        """The keys and values this block's cross-attentions take from the memories."""
+        return BlockMemory(
+            vl=self.attn_vl.memory_kv(vl),
+            state=None if self.attn_state is None else self.attn_state.memory_kv(state),
+        )
+
+    def __call__(self, x, temb, vl, vl_mask, state, key, *, kv: BlockMemory | None = None):
+        """One block on the action tokens x (B, T, w); ``kv`` (from ``memory_kv``) stands for
+        the raw memories ``vl`` and ``state``, which may then be None."""
+        if kv is None:
+            kv = self.memory_kv(vl, state)
         scale, shift = jnp.split(self.ada(jax.nn.silu(temb)), 2, axis=-1)  # (B, w) each
         xn = self.norm_attn(x) * (1 + scale[:, None]) + shift[:, None]
-        h_vl = dropout(self.attn_vl(xn, vl, key_mask=vl_mask), self.rate, sub_key(key, 0))
+        h_vl = self.attn_vl(xn, key_mask=vl_mask, kv=kv.vl)
+        h_vl = dropout(h_vl, self.rate, sub_key(key, 0))
         if self.attn_state is None:
             x = x + h_vl
         else:
-            h_p = dropout(self.attn_state(xn, state), self.rate, sub_key(key, 1))
+            h_p = dropout(self.attn_state(xn, kv=kv.state), self.rate, sub_key(key, 1))
             x = x + self.fuse(h_vl, h_p, xn)[0]
         x = x + dropout(self.self_attn(self.norm_self(x)), self.rate, sub_key(key, 2))
         return x + self.ff(self.norm_ff(x), sub_key(key, 3), self.rate)
@@ -107,17 +137,32 @@ class ActionExpert(nnx.Module):
         """Diffusion time as the release feeds it: the bucket index floor(lambda * buckets)."""
         return jnp.floor(lam * self.cfg.action.time_buckets)
 
+    def memory_kv(
+        self, vl: Float[Array, "B M D"], state: Float[Array, "B N d"] | None
+    ) -> BlockMemory:
+        """Every block's keys and values of the memories (leaves (L, B, S, heads, head_dim)):
+        computed once per observation, they serve all the flow steps of ``sample_actions``."""
+        vl = vl.astype(self.dtype)
+        state = None if state is None else state.astype(self.dtype)
+        return map_blocks(self.blocks, lambda block: block.memory_kv(vl, state))
+
     def __call__(
         self,
         x_t: Float[Array, "B T A"],
         lam: Float[Array, " B"],
         embodiment_id: Int[Array, " B"],
-        vl: Float[Array, "B M D"],
+        vl: Float[Array, "B M D"] | None,
         vl_mask: Bool[Array, "B M"],
-        state: Float[Array, "B N d"],
+        state: Float[Array, "B N d"] | None,
         key: jax.Array | None = None,
+        *,
+        kv: BlockMemory | None = None,
     ) -> Float[Array, "B T A"]:
-        """Velocity prediction v(x_t, lambda) for the flattened, padded action chunk."""
+        """Velocity prediction v(x_t, lambda) for the flattened, padded action chunk.
+
+        ``kv = memory_kv(vl, state)`` replaces the raw memories (then pass None for them);
+        without it each block projects ``vl`` and ``state`` inline (the training path).
+        """
         w, t_len = self.cfg.action.width, x_t.shape[1]
         step = self.time_step(lam)  # (B,)
         temb = self.time_out(
@@ -127,13 +172,14 @@ class ActionExpert(nnx.Module):
         h = self.enc1(x_t, embodiment_id)  # (B, T, w)
         h = jax.nn.swish(self.enc2(jnp.concatenate([h, tau.astype(h.dtype)], -1), embodiment_id))
         h = self.enc3(h, embodiment_id) + self.pos_embed[...][:t_len].astype(self.dtype)
-        vl = vl.astype(self.dtype)
+        vl = None if vl is None else vl.astype(self.dtype)
         state = None if state is None else state.astype(self.dtype)
 
-        def body(block, x, k):
-            return block(x, temb, vl, vl_mask, state, k)
+        def body(block, x, k, block_kv=None):  # block_kv: this block's slice of ``kv``
+            return block(x, temb, vl, vl_mask, state, k, kv=block_kv)
 
-        h = scan_blocks(self.blocks, body, h, self.cfg.action.num_blocks, key, remat=self.remat)
+        n = self.cfg.action.num_blocks
+        h = scan_blocks(self.blocks, body, h, n, key, remat=self.remat, per_layer=kv)
         shift, scale = jnp.split(self.out_ada(jax.nn.silu(temb)), 2, axis=-1)
         h = self.norm_out(h) * (1 + scale[:, None]) + shift[:, None]
         h = self.proj_out(h)  # (B, T, output_dim)

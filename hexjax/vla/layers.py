@@ -19,7 +19,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import nnx
+from flax import nnx, struct
 from jaxtyping import Array, Bool, Float, Int
 
 
@@ -108,11 +108,21 @@ def linear(din: int, dout: int, *, dtype, rngs: nnx.Rngs, bias: bool = True) -> 
     return nnx.Linear(din, dout, use_bias=bias, dtype=dtype, kernel_init=normal_init(), rngs=rngs)
 
 
+@struct.dataclass
+class MemoryKV:
+    """Keys and values of one attention over one context, as ``Attention.memory_kv`` gives."""
+
+    k: Float[Array, "B S Nk Dh"]  # projected (and QK-normed), before any RoPE
+    v: Float[Array, "B S Nk Dh"]
+
+
 class Attention(nnx.Module):
     """Multi-head attention, self (``context=None``) or cross, with optional GQA, RoPE, QK-norm.
 
     ``key_mask`` (B, S) marks the context positions a query may attend to; ``causal`` adds the
-    lower-triangular constraint (self-attention only).
+    lower-triangular constraint (self-attention only). A cross-attention whose context is reused
+    by many queries (the action expert's memories across flow steps) takes ``kv=memory_kv(ctx)``,
+    computed once, in place of the context: the call then runs the same math on the same keys.
     """
 
     def __init__(
@@ -147,15 +157,16 @@ class Attention(nnx.Module):
         causal: bool = False,
         positions: Int[Array, "B T"] | None = None,
         rope_theta: float = 10_000.0,
+        kv: MemoryKV | None = None,
     ) -> Float[Array, "B T C"]:
-        ctx = x if context is None else context
+        if kv is None:  # else ``context`` is ignored: ``kv`` stands for it
+            kv = self.memory_kv(x if context is None else context)
         b, t, _ = x.shape
-        s = ctx.shape[1]
+        s = kv.k.shape[1]
         q = self.q(x).reshape(b, t, self.num_heads, self.head_dim)
-        k = self.k(ctx).reshape(b, s, self.num_kv_heads, self.head_dim)
-        v = self.v(ctx).reshape(b, s, self.num_kv_heads, self.head_dim)
+        k, v = kv.k, kv.v
         if self.q_norm is not None:
-            q, k = self.q_norm(q), self.k_norm(k)
+            q = self.q_norm(q)
         if positions is not None:  # self-attention: queries and keys share positions
             q, k = apply_rope(q, positions, rope_theta), apply_rope(k, positions, rope_theta)
         mask = None
@@ -166,6 +177,16 @@ class Attention(nnx.Module):
             mask = tri if mask is None else mask & tri
         out = jax.nn.dot_product_attention(q, k, v.astype(q.dtype), mask=mask)  # (B, T, N, Dh)
         return self.o(out.reshape(b, t, self.num_heads * self.head_dim))
+
+    def memory_kv(self, context: Float[Array, "B S Ck"]) -> MemoryKV:
+        """The keys and values of ``context``: all of the attention that does not depend on the
+        queries, so a context shared by many calls is projected once."""
+        b, s, _ = context.shape
+        k = self.k(context).reshape(b, s, self.num_kv_heads, self.head_dim)
+        v = self.v(context).reshape(b, s, self.num_kv_heads, self.head_dim)
+        if self.k_norm is not None:
+            k = self.k_norm(k)
+        return MemoryKV(k=k, v=v)
 
 
 class SwiGLU(nnx.Module):
@@ -250,6 +271,16 @@ def stack_blocks(make: Callable[[nnx.Rngs], nnx.Module], n: int, rngs: nnx.Rngs)
     return nnx.merge(graphdef, jax.tree.map(lambda *xs: jnp.stack(xs), *states))
 
 
+def map_blocks(blocks: nnx.Module, fn: Callable) -> object:
+    """``fn(block_i)`` for each of the stacked ``blocks``, results stacked on a leading axis.
+
+    A ``vmap`` over the layer parameters: work that depends on each layer's weights but not on
+    the running activations (projecting a fixed memory) becomes one batched op for all layers.
+    """
+    graphdef, state = nnx.split(blocks)
+    return jax.vmap(lambda layer_state: fn(nnx.merge(graphdef, layer_state)))(state)
+
+
 def scan_blocks(
     blocks: nnx.Module,
     body: Callable,
@@ -258,8 +289,11 @@ def scan_blocks(
     key: jax.Array | None,
     *,
     remat: bool = False,
+    per_layer: object = None,
 ) -> jax.Array:
-    """Apply stacked ``blocks`` in sequence: ``x = body(block, x, key_i)`` for each layer i.
+    """Apply stacked ``blocks`` in sequence: ``x = body(block, x, key_i)`` for each layer i, or
+    ``body(block, x, key_i, per_layer_i)`` given a pytree ``per_layer`` with a leading axis n
+    (e.g. ``map_blocks``' output).
 
     One compiled layer whatever the depth; ``remat`` recomputes activations in the backward pass.
     Written with ``jax.lax.scan`` over the split state (not ``nnx.scan``) so that it also runs
@@ -268,13 +302,15 @@ def scan_blocks(
     graphdef, state = nnx.split(blocks)
 
     def step(h, xs):
-        layer_state, k = xs
-        return body(nnx.merge(graphdef, layer_state), h, k), None
+        layer_state, k, extra = xs
+        block = nnx.merge(graphdef, layer_state)
+        out = body(block, h, k) if per_layer is None else body(block, h, k, extra)
+        return out, None
 
     if remat:
         step = jax.checkpoint(step)
     keys = None if key is None else jax.random.split(key, n)
-    out, _ = jax.lax.scan(step, x, (state, keys))
+    out, _ = jax.lax.scan(step, x, (state, keys, per_layer))
     return out
 
 

@@ -200,7 +200,9 @@ class HexPolicy:
         num_steps: int | None = None,
     ) -> PolicyOutput:
         """One control step: encode the frame once, update the cache, denoise an action chunk
-        with ``num_steps`` Euler steps (``config.action.flow_steps`` by default)."""
+        with ``num_steps`` Euler steps (``config.action.flow_steps`` by default). The action
+        expert's cross-attention keys and values of the VL memory and the UPP tokens are
+        projected once, before the Euler loop, and reused by every flow step."""
         cfg = self.config
         model = self.model(params)
         b, t, flat = obs.batch_size, cfg.action.chunk_len, cfg.num_parts * cfg.action_dim
@@ -209,9 +211,10 @@ class HexPolicy:
         memory, memory_mask = model.memory(vl, cache)
         upp = self._upp(model, obs, memory, memory_mask, None)
         dim_mask = obs.action_dim_mask.reshape(b, 1, flat)
+        kv = model.action.memory_kv(memory, upp.tokens)  # per block, fixed over the flow steps
 
         def velocity(x, lam):
-            v = model.action(x, lam, obs.embodiment_id, memory, memory_mask, upp.tokens)
+            v = model.action(x, lam, obs.embodiment_id, None, memory_mask, None, kv=kv)
             return v * dim_mask  # padded dims stay exactly zero
 
         x0 = jax.random.normal(rng, (b, t, flat)) * dim_mask

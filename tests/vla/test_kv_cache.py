@@ -1,0 +1,151 @@
+"""The action expert's memory K/V cache: ``sample_actions`` projects the VL memory and the UPP
+tokens once per observation, and the result equals projecting them inside every flow step."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.extend.core as jex
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import jit
+from flax import nnx
+
+from hexjax.vla import HexPolicy, get_config
+from hexjax.vla.action_expert import DiTBlock
+from hexjax.vla.flow import euler_sample
+
+TINY = get_config("tiny")
+
+
+def _variant(gate="paper", use_upp=True):
+    return dataclasses.replace(
+        TINY, use_upp=use_upp, action=dataclasses.replace(TINY.action, gate=gate)
+    )
+
+
+def uncached_sample_actions(policy, params, obs, cache, rng, *, num_steps=None):
+    """``sample_actions`` as it ran before the cache: the action expert gets the raw memories,
+    so each block projects them again at every flow step."""
+    cfg = policy.config
+    model = policy.model(params)
+    b, t, flat = obs.batch_size, cfg.action.chunk_len, cfg.num_parts * cfg.action_dim
+    vl = model.vlm(obs.image, obs.tokens, obs.token_mask)
+    memory, memory_mask = model.memory(vl, cache.push(vl.queries))
+    upp = policy._upp(model, obs, memory, memory_mask, None)
+    dim_mask = obs.action_dim_mask.reshape(b, 1, flat)
+
+    def velocity(x, lam):
+        return model.action(x, lam, obs.embodiment_id, memory, memory_mask, upp.tokens) * dim_mask
+
+    x0 = jax.random.normal(rng, (b, t, flat)) * dim_mask
+    actions = euler_sample(velocity, x0, num_steps or cfg.action.flow_steps)
+    return actions.reshape(b, t, cfg.num_parts, cfg.action_dim)
+
+
+# ----- one block, eager ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("gate", "use_upp"), [("paper", True), ("official", True), ("paper", False)]
+)
+def test_block_with_precomputed_kv_equals_block_with_raw_memory(gate, use_upp):
+    cfg = _variant(gate, use_upp)
+    block = DiTBlock(cfg, dtype=jnp.float32, rngs=nnx.Rngs(0))
+    keys = jax.random.split(jax.random.key(0), 5)
+    x = jax.random.normal(keys[0], (2, 5, cfg.action.width))
+    temb = jax.random.normal(keys[1], (2, cfg.action.width))
+    vl = jax.random.normal(keys[2], (2, 6, cfg.vlm.width))
+    mask = jnp.array([[True] * 6, [True, True, False, True, False, True]])
+    state = jax.random.normal(keys[3], (2, 7, cfg.upp.width)) if use_upp else None
+    raw = block(x, temb, vl, mask, state, None)
+    cached = block(x, temb, None, mask, None, None, kv=block.memory_kv(vl, state))
+    np.testing.assert_allclose(cached, raw, rtol=1e-6, atol=1e-6)
+    assert (block.memory_kv(vl, state).state is None) == (not use_upp)
+    # the kv really carries the memory: one projected from another memory changes the output
+    other = block.memory_kv(vl + 1.0, None if state is None else state + 1.0)
+    assert not np.allclose(block(x, temb, None, mask, None, None, kv=other), raw, atol=1e-3)
+
+
+# ----- the whole sampler ----------------------------------------------------------------------
+
+
+def test_cached_sampler_equals_uncached(sample, tiny_policy, tiny_params):
+    obs = TINY.fake_obs(2)
+    cache = tiny_policy.init_cache(2)
+    reference = jit(
+        functools.partial(uncached_sample_actions, tiny_policy), static_argnames="num_steps"
+    )
+    for steps in (1, 3):
+        got = sample(tiny_params, obs, cache, jax.random.key(7), num_steps=steps).actions
+        want = reference(tiny_params, obs, cache, jax.random.key(7), num_steps=steps)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    # a tolerance the check could fail: another rng moves the actions far beyond it
+    other = reference(tiny_params, obs, cache, jax.random.key(8), num_steps=3)
+    assert np.abs(np.asarray(got - other)).max() > 1e-2
+
+
+# ----- how often the memories are projected ---------------------------------------------------
+
+
+def _subjaxprs(params):
+    for value in params.values():
+        for item in value if isinstance(value, tuple | list) else (value,):
+            if isinstance(item, jex.ClosedJaxpr):
+                yield item.jaxpr
+            elif isinstance(item, jex.Jaxpr):
+                yield item
+
+
+def executed_dots(jaxpr, shapes=None, times=1) -> int:
+    """How many ``dot_general``s one run of ``jaxpr`` executes (a scan body counts ``length``
+    times), only those with an operand of one of ``shapes`` if given."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general" and (
+            shapes is None or any(tuple(v.aval.shape) in shapes for v in eqn.invars)
+        ):
+            n += times
+        inner = times * eqn.params["length"] if eqn.primitive.name == "scan" else times
+        n += sum(executed_dots(sub, shapes, inner) for sub in _subjaxprs(eqn.params))
+    return n
+
+
+def _memory_shapes(policy, params, obs, cache):
+    def memories(params):
+        model = policy.model(params)
+        vl = model.vlm(obs.image, obs.tokens, obs.token_mask)
+        memory, mask = model.memory(vl, cache.push(vl.queries))
+        return memory, policy._upp(model, obs, memory, mask, None).tokens
+
+    return {tuple(x.shape) for x in jax.tree.leaves(jax.eval_shape(memories, params))}
+
+
+@pytest.mark.parametrize("use_upp", [True, False])
+def test_memory_projections_do_not_scale_with_flow_steps(use_upp):
+    """Traced (not compiled): the dots on memory-shaped operands executed per call. Cached, a
+    fixed number whatever the steps; uncached, 2 projections (K, V) x cross-attentions x blocks
+    more for every extra step. Removing the cache makes the first assertion fail."""
+    policy = HexPolicy(_variant(use_upp=use_upp))
+    params, obs = policy.abstract_params(), policy.config.fake_obs(1)
+    cache = policy.init_cache(1)
+    shapes = _memory_shapes(policy, params, obs, cache)
+    assert len(shapes) == (2 if use_upp else 1)
+
+    def count(fn, steps, only=shapes):
+        jaxpr = jax.make_jaxpr(functools.partial(fn, num_steps=steps))(
+            params, obs, cache, jax.random.key(0)
+        )
+        return executed_dots(jaxpr.jaxpr, only)
+
+    cached = policy.sample_actions
+    uncached = functools.partial(uncached_sample_actions, policy)
+    assert count(cached, 2) == count(cached, 5) > 0
+    attentions = 2 if use_upp else 1
+    per_step = 2 * attentions * policy.config.action.num_blocks
+    assert count(uncached, 5) - count(uncached, 2) == 3 * per_step
+    # ... and the cache projects each memory once: one K and one V dot for all blocks together
+    assert count(cached, 2) == count(uncached, 2) - 2 * per_step + 2 * attentions
+    # the counter does see the flow loop: the expert's other dots grow with the steps
+    assert count(cached, 5, None) - count(cached, 2, None) > 3 * per_step
