@@ -5,9 +5,10 @@ behind it, 1.2-1.7 m away and up to 0.3 m to either side. Both heights are set f
 (``layout``): the box's sides are out of reach standing and within reach after a squat that
 lowers the hip by a third of its standing height. The box is taken with both hands (assisted
 two-hand grasp, ``hexjax.sim.tasks.grasp``: it follows the frame between the hands until they
-part). Squatting, turning and walking are ``LegCommand``s; until the trained whole-body skills
-drive the legs, ``locomotion`` carries them out kinematically (the welded base anchor moves and
-lowers, the legs fold into a flat-footed squat).
+part). Squatting (stand mode, lower height), turning and walking (walk mode) are ``LegCommand``s;
+until the trained whole-body skills drive the legs, ``locomotion`` carries them out kinematically
+(the welded base anchor moves and lowers, the legs fold into a flat-footed squat: the same
+stand-in as kneeling).
 
 The paper's four stages are latched one after another in ``Carry.stage_done`` (each needs the
 previous one), so an evaluation can report the success rate of every stage:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from hexjax.sim.tasks import box_convey
+from hexjax.sim.tasks import box_convey, locomotion
 from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks.experts.program import Step, View
 
@@ -20,6 +20,7 @@ YAW_GAIN, MAX_YAW_RATE = 2.0, 1.2  # 1/s, rad/s
 WALK_GAIN, MAX_SPEED = 1.5, 0.6  # 1/s, m/s
 INSIDE = 0.08  # m from the table centre towards the robot where the box is put down
 WALK = box_convey.BoxConvey.stages.index("walk")
+WALKING = locomotion.MODES.index("walk")  # leg mode while turning and walking
 
 
 def program(env) -> tuple[Step, ...]:
@@ -64,7 +65,8 @@ def program(env) -> tuple[Step, ...]:
 
     def turn(v):
         rate, err = yaw_rate(v)
-        return v.goal(velocity=jnp.array([0.0, 0.0, rate]), done=jnp.abs(err) < 0.04)
+        velocity = jnp.array([0.0, 0.0, rate])
+        return v.goal(velocity=velocity, mode=WALKING, done=jnp.abs(err) < 0.04)
 
     def walk(v):
         """Heading-frame velocity that brings the box to a point just inside the table."""
@@ -76,7 +78,7 @@ def program(env) -> tuple[Step, ...]:
         vel = vel * jnp.minimum(1.0, MAX_SPEED / (jnp.linalg.norm(vel) + 1e-6))
         rate, _ = yaw_rate(v)
         done = jnp.linalg.norm(goal - box) < 0.02
-        return v.goal(velocity=jnp.concatenate([vel, rate[None]]), done=done)
+        return v.goal(velocity=jnp.concatenate([vel, rate[None]]), mode=WALKING, done=done)
 
     def lower(v):
         stopped = v.info.carry.stage_done[WALK]
