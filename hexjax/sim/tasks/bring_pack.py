@@ -98,7 +98,7 @@ class BringPack(Task):
     stages = ("fetch", "place_box", "pack", "done")
     Params = Params
     variants = {"default": Params()}
-    episode_s = 30.0
+    episode_s = 24.0
     grasp_objects = ("box", *(n for n, *_ in OBJECTS))
     head_pitch = 0.5
 
