@@ -6,6 +6,11 @@ columns count the same physics. Each measurement runs ``steps`` control steps in
 
     python bench/bench_env.py --robots g1 compact --batches 1 1024 4096 --json out.json
     python bench/bench_env.py --batches 1 8 --steps 20          # a quick CPU check
+    python bench/bench_env.py --robots compact --skill walk --motions RUN/motions
+
+``--skill`` adds two rows per robot and batch: the skill's training env (reference tracking,
+rewards, command sampling) alone, and wrapped as brax PPO trains it (episode wrapper, auto-reset
+and the domain-randomised model vmapped per env), so the cost of each layer shows.
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ class Args:
     steps: int = 100  # control steps per timed call
     repeats: int = 3  # timed calls; the best is reported
     json: str | None = None  # write the rows here
+    skill: str | None = None  # also time this WBC skill's training env (stand, walk, kneel)
+    motions: str | None = None  # the skill's motion library (default: generate it with mink)
 
 
 def _time(fn, *args, repeats: int) -> float:
@@ -80,6 +87,40 @@ def bench_robot(name: str, batch: int, steps: int, repeats: int) -> dict:
     }
 
 
+def bench_skill(name: str, batch: int, args: Args) -> list[dict]:
+    """The skill env alone, then under brax's training wrappers with domain randomisation."""
+    import dataclasses
+
+    from brax.envs.wrappers import training
+
+    from hexjax.sim.randomize import domain_randomizer
+    from hexjax.wbc.skills import registry
+
+    emb = embodiment.load(name)
+    cfg = dataclasses.replace(registry.default_config(args.skill), motions=args.motions)
+    env = registry.make_env(emb, cfg, registry.load_motions(emb, cfg))
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    rows = []
+    wrapped = training.wrap(env, randomization_fn=lambda sys: domain_randomizer(cfg.randomize)(
+        sys, keys))  # fmt: skip
+    for label, e, reset in (
+        (f"{args.skill} env", env, jax.vmap(env.reset)),
+        (f"{args.skill} env + DR wrappers", wrapped, wrapped.reset),
+    ):
+        act = jnp.zeros((batch, env.action_size))
+        step = e.step if e is wrapped else jax.vmap(e.step)
+
+        @jax.jit
+        def run(s, step=step, act=act):
+            return jax.lax.scan(lambda x, _: (step(x, act), None), s, None, length=args.steps)[0]
+
+        t = _time(run, jax.jit(reset)(keys), repeats=args.repeats)
+        rows.append({"robot": name, "batch": batch, "what": label,
+                     "env_steps_per_s": batch * args.steps / t,
+                     "device": jax.devices()[0].device_kind})  # fmt: skip
+    return rows
+
+
 def main(args: Args) -> list[dict]:
     rows = [bench_robot(r, b, args.steps, args.repeats) for r in args.robots for b in args.batches]
     table = Table(title=f"env steps/s (1 step = ctrl_dt of physics) on {rows[0]['device']}")
@@ -93,11 +134,22 @@ def main(args: Args) -> list[dict]:
             f"{r['env_steps_per_s']:,.0f}",
             f"{r['ratio']:.2f}",
         )
-    Console().print(table)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+    Console().print(table)  # printed before the skill rows, which compile much more
+    _write(args.json, rows)
+    if args.skill:
+        for r in args.robots:
+            for b in args.batches:
+                for row in bench_skill(r, b, args):
+                    rows.append(row)
+                    print(f"{r} batch {b}: {row['what']}: {row['env_steps_per_s']:,.0f} steps/s")
+                    _write(args.json, rows)
     return rows
+
+
+def _write(path: str | None, rows: list[dict]) -> None:
+    if path:
+        with open(path, "w") as f:
+            json.dump(rows, f, indent=2)
 
 
 if __name__ == "__main__":
