@@ -4,11 +4,10 @@ stand and walk train with brax PPO (``hexjax.wbc.ppo``), kneel with AMP
 (``hexjax.wbc.amp_train``). ``--help`` lists every field of the skill's :class:`TrainConfig`
 (the defaults depend on ``--skill``; recipes in ``train/`` hold the released settings).
 
-The run folder gets step-numbered orbax checkpoints and a JSON sidecar (``hexjax.wbc.checkpoint``),
-``metrics.json``, ``curves.png`` and, after a final evaluation, ``eval.json``. An existing folder
-is refused unless ``--overwrite`` (start again) or ``--resume`` (continue from its latest
-checkpoint: brax restores the policy, value and normaliser through ``restore_params``; the
-optimiser state restarts, which brax's PPO does not checkpoint).
+The run folder gets step-numbered orbax checkpoints (one at every evaluation) and a JSON sidecar
+(``hexjax.wbc.checkpoint``), ``metrics.json``, ``curves.png`` and, after a final evaluation,
+``eval.json``. An existing folder is refused unless ``--overwrite`` (start again) or ``--resume``
+(continue from its latest checkpoint; see :data:`RESUME_HELP` for what comes back).
 """
 
 from __future__ import annotations
@@ -20,8 +19,17 @@ import sys
 import time
 from pathlib import Path
 
-from hexjax.errors import ConfigError, HexjaxError
+from hexjax.errors import HexjaxError
 from hexjax.wbc.skills.registry import TrainConfig, default_config, get
+
+RESUME_HELP = """--resume continues the run in --out from its latest checkpoint, up to
+--ppo.num-timesteps. stand/walk (brax PPO): the policy, value and observation normaliser come
+back through brax's restore_params. brax 0.14's ppo.train restores nothing else (its
+restore_checkpoint_path and restore_params carry params only), so the Adam state restarts at
+zero (its moments re-warm within a few updates) and brax's keys start again from --ppo.seed.
+kneel (AMP): the policy, value, normaliser, discriminator, its feature statistics and both Adam
+states come back and the iteration keys continue; the replay buffer starts empty and the envs
+are reset."""
 
 
 def parse(argv: list[str], default: TrainConfig | None = None) -> TrainConfig:
@@ -34,7 +42,8 @@ def parse(argv: list[str], default: TrainConfig | None = None) -> TrainConfig:
         known, _ = pre.parse_known_args(argv)
         get(known.skill)
         default = default_config(known.skill)
-    return tyro.cli(TrainConfig, default=default, args=argv)
+    description = f"{(TrainConfig.__doc__ or '').strip()}\n\n{' '.join(RESUME_HELP.split())}"
+    return tyro.cli(TrainConfig, default=default, args=argv, description=description)
 
 
 class _Progress:
@@ -101,17 +110,45 @@ def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, 
     return params
 
 
-def _train_amp(env, cfg: TrainConfig, progress, history):
+def _train_amp(env, cfg: TrainConfig, run: Path, restore, progress, history):
+    from hexjax.sim.randomize import domain_randomizer
+    from hexjax.wbc import checkpoint
     from hexjax.wbc.amp_train import train_amp
 
     def on_progress(step: int, record) -> None:
         history.append({**_scalars(record), "step": float(step)})
         progress.update(step, record)
 
+    def on_checkpoint(step: int, params, learner) -> None:
+        checkpoint.save(run, step, params, learner)
+        (run / "metrics.json").write_text(json.dumps(history, indent=1))
+
     result = train_amp(
-        env, env.expert_pairs(), dataclasses.replace(cfg.amp, ppo=cfg.ppo), on_progress
+        env,
+        env.expert_pairs(),
+        dataclasses.replace(cfg.amp, ppo=cfg.ppo),
+        on_progress,
+        randomization_fn=domain_randomizer(cfg.randomize) if cfg.domain_randomization else None,
+        restore=restore,
+        checkpoint_fn=on_checkpoint,
     )
     return result.params
+
+
+def _amp_restore(run: Path, start: int, params):
+    """What a resumed kneel run continues from (``None`` for a fresh run)."""
+    from hexjax.wbc import checkpoint
+    from hexjax.wbc.amp_train import AMPRestore
+
+    if params is None:
+        return None
+    learner = checkpoint.restore_learner(run, start)
+    if learner is None:
+        print(
+            f"{run}: checkpoint {start} holds no AMP learner state; the discriminator and both "
+            "optimisers start afresh"
+        )
+    return AMPRestore(step=start, params=params, learner=learner)
 
 
 def plot_curves(history: list[dict], path: Path, title: str) -> None:
@@ -151,11 +188,6 @@ def train(cfg: TrainConfig) -> dict:
 
     spec = get(cfg.skill)
     emb = embodiment.load(cfg.robot)
-    if cfg.resume and spec.trainer == "amp":
-        raise ConfigError(
-            "--resume is not available for the kneel skill: hexjax.wbc.amp_train.train_amp has "
-            "no restore argument yet; retrain with --overwrite"
-        )
     run = checkpoint.prepare_run(cfg.out, cfg.overwrite, cfg.resume)
     start, restore, history, wall_before = 0, None, [], 0.0
     if cfg.resume:
@@ -163,8 +195,9 @@ def train(cfg: TrainConfig) -> dict:
         checkpoint.check_run(previous, run, cfg.robot, cfg.skill)
         start, restore = checkpoint.restore(run, previous)
         wall_before = float(previous.get("wall_time_s", 0.0))
-        if (run / "metrics.json").is_file():
+        if (run / "metrics.json").is_file():  # records past the checkpoint are trained again
             history = json.loads((run / "metrics.json").read_text())
+            history = [h for h in history if h.get("step", 0.0) <= start]
         motions = registry.load_run_motions(run, emb, cfg.skill)
     else:
         motions = registry.load_motions(emb, cfg)
@@ -189,14 +222,11 @@ def train(cfg: TrainConfig) -> dict:
     progress = _Progress(cfg.ppo.num_timesteps, start, cfg.progress)
     if cfg.ppo.num_timesteps <= start:
         print(f"{run}: already trained to step {start}; evaluating only")
-        params = restore
-    elif spec.trainer == "ppo":
-        params = _train_ppo(env, cfg, run, start, restore, progress, history)
+    elif spec.trainer == "ppo":  # both trainers checkpoint into `run` as they go
+        _train_ppo(env, cfg, run, start, restore, progress, history)
     else:
-        params = _train_amp(env, cfg, progress, history)
+        _train_amp(env, cfg, run, _amp_restore(run, start, restore), progress, history)
     steps_per_s = progress.close()
-    if spec.trainer == "amp" and history:
-        checkpoint.save(run, int(history[-1]["step"]), params)  # train_amp saves nothing itself
     step = checkpoint.latest_step(run) or start
     wall = time.time() - t0
     (run / "metrics.json").write_text(json.dumps(history, indent=1))

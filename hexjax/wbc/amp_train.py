@@ -16,6 +16,13 @@ feature vector, shape (F,), in ``state.info["amp_features"]``, and ``step`` keep
 ``info`` keys (as brax's own wrappers already require). The trainer forms the pairs itself, and
 pairs the first step after an automatic reset with the reset state's features, never with the
 last features of the episode before. Expert data is an array of pairs ``[s, s']``, shape (N, 2F).
+
+Resuming: ``checkpoint_fn`` hands out, at every evaluation point (and after the last iteration),
+the policy params and :func:`learner_state` (discriminator params, both Adam states, the
+discriminator's feature statistics); an :class:`AMPRestore` of them continues the run. The replay
+buffer is not saved (it holds ``replay_size`` pairs, mostly of older policies): a resumed run
+starts it empty and refills it within ``replay_size / (batch_size * num_minibatches *
+unroll_length)`` iterations.
 """
 
 from __future__ import annotations
@@ -34,14 +41,24 @@ from brax.training import acting, gradients, types
 from brax.training.acme import running_statistics, specs
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
-from flax import struct
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from hexjax.errors import ConfigError
 from hexjax.wbc import amp
+from hexjax.wbc.amp_state import (
+    AMPRestore,
+    AMPTrainingState,
+    host_copy,
+    learner_state,
+    restored,
+)
 from hexjax.wbc.ppo import PPOConfig, make_network_factory
 
 ProgressFn = Callable[[int, Mapping[str, float]], None]
+# checkpoint_fn(step, (normalizer, policy, value), learner_state) at every evaluation point.
+CheckpointFn = Callable[[int, tuple[Any, Any, Any], Mapping[str, Any]], None]
+# brax's randomization_fn(sys, rng) -> (batched sys, in_axes), rng holding one key per env.
+RandomizationFn = Callable[[Any, jax.Array], tuple[Any, Any]]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,19 +91,6 @@ class AMPConfig:
         for name in ("grad_penalty_weight", "style_weight", "task_weight"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"AMPConfig.{name} must be >= 0, got {getattr(self, name)}")
-
-
-@struct.dataclass
-class AMPTrainingState:
-    """Everything one AMP iteration updates, besides the env state."""
-
-    ppo_params: ppo_losses.PPONetworkParams
-    ppo_optimizer_state: optax.OptState
-    obs_normalizer: running_statistics.RunningStatisticsState
-    disc_params: Any
-    disc_optimizer_state: optax.OptState
-    feature_stats: amp.FeatureStats
-    replay: amp.ReplayBuffer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,18 +159,49 @@ def _make_optimizer(learning_rate: float, max_grad_norm: float | None):
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
 
 
+def wrap_env(
+    env: envs.Env,
+    pc: PPOConfig,
+    num_envs: int,
+    randomization_fn: RandomizationFn | None = None,
+    key: PRNGKeyArray | None = None,
+) -> envs.Env:
+    """``env`` batched over ``num_envs`` with brax's episode and auto-reset wrappers.
+
+    With ``randomization_fn`` (hexjax.sim.randomize.domain_randomizer) each env gets its own
+    model, drawn from ``key`` (one split per env), as brax's ``ppo.train`` does it.
+    """
+    batched_fn = None
+    if randomization_fn is not None:
+        if key is None:
+            raise ConfigError("wrap_env: domain randomisation needs a key")
+        batched_fn = functools.partial(randomization_fn, rng=jax.random.split(key, num_envs))
+    return envs.training.wrap(env, pc.episode_length, pc.action_repeat, batched_fn)
+
+
 def train_amp(
     env: envs.Env,
     expert_pairs: Float[Array, "N P"],
     cfg: AMPConfig,
     progress_fn: ProgressFn | None = None,
     eval_env: envs.Env | None = None,
+    *,
+    randomization_fn: RandomizationFn | None = None,
+    restore: AMPRestore | None = None,
+    checkpoint_fn: CheckpointFn | None = None,
 ) -> AMPResult:
     """Train a policy on ``env`` with PPO and an AMP style reward from ``expert_pairs``.
 
     Deterministic given ``cfg.ppo.seed``. ``progress_fn(step, metrics)`` is called after every
     iteration; ``cfg.ppo.num_evals`` evenly spaced evaluations (task reward only) add
-    ``eval/episode_reward`` to the metrics of the iterations they follow.
+    ``eval/episode_reward`` to the metrics of the iterations they follow. ``checkpoint_fn`` is
+    called at the same points (once, after the last iteration, when ``num_evals`` is 0), after
+    ``progress_fn``, so a run stopped from outside keeps what it learned.
+
+    ``randomization_fn``: domain randomisation of the training and evaluation envs (brax's
+    ``(sys, rng)`` form). ``restore``: continue a run from ``restore.step`` to
+    ``cfg.ppo.num_timesteps``; iteration keys continue the saved run's sequence (the envs are
+    reset afresh and the replay buffer starts empty).
     """
     pc = cfg.ppo
     expert_pairs = jnp.asarray(expert_pairs, jnp.float32)
@@ -179,7 +214,10 @@ def train_amp(
     key_policy, key_value, key_disc, key_env, key_eval, key_train = jax.random.split(key, 6)
     del key
 
-    train_env = AMPPairWrapper(envs.training.wrap(env, pc.episode_length, pc.action_repeat))
+    key_models = key_eval_models = None
+    if randomization_fn is not None:  # split only then: runs without DR keep their key streams
+        key_env, key_models, key_eval_models = jax.random.split(key_env, 3)
+    train_env = AMPPairWrapper(wrap_env(env, pc, pc.num_envs, randomization_fn, key_models))
     env_state = jax.jit(train_env.reset)(jax.random.split(key_env, pc.num_envs))
     feature_size = env_state.info["amp_features"].shape[-1]
     if expert_pairs.shape[-1] != 2 * feature_size:
@@ -230,6 +268,9 @@ def train_amp(
         feature_stats=amp.init_feature_stats(feature_size),
         replay=amp.replay_init(cfg.replay_size, 2 * feature_size),
     )
+    start = 0
+    if restore is not None:
+        state, start = restored(state, restore), int(restore.step)
     num_unrolls = pc.batch_size * pc.num_minibatches // pc.num_envs
 
     def iteration(
@@ -336,7 +377,7 @@ def train_amp(
     evaluator = None
     if pc.num_evals > 0:
         evaluator = acting.Evaluator(
-            envs.training.wrap(eval_env or env, pc.episode_length, pc.action_repeat),
+            wrap_env(eval_env or env, pc, pc.num_eval_envs, randomization_fn, key_eval_models),
             functools.partial(make_policy, deterministic=pc.deterministic_eval),
             num_eval_envs=pc.num_eval_envs,
             episode_length=pc.episode_length,
@@ -344,23 +385,31 @@ def train_amp(
             key=key_eval,
         )
 
+    # Iterations are counted over the whole run (a resumed one included): their keys, and the
+    # evaluation and checkpoint points, do not depend on where the run was stopped.
     steps_per_iteration = pc.env_steps_per_training_step
     num_iterations = max(1, math.ceil(pc.num_timesteps / steps_per_iteration))
+    first = start // steps_per_iteration
+    last = num_iterations if pc.num_timesteps > start else first
+    marks = max(pc.num_evals, 1)  # evaluation and checkpoint points; the last iteration is one
     history = []
-    for it in range(num_iterations):
+    for it in range(first, last):
         key_it = jax.random.fold_in(key_train, it)
         state, env_state, metrics = iteration(state, env_state, expert_pairs, key_it)
         record = {k: float(v) for k, v in jax.device_get(metrics).items()}
-        step = (it + 1) * steps_per_iteration
+        step = start + (it + 1 - first) * steps_per_iteration
         record["step"] = float(step)
-        done_evals = (it + 1) * pc.num_evals // num_iterations
-        if evaluator is not None and done_evals > it * pc.num_evals // num_iterations:
+        at_mark = (it + 1) * marks // num_iterations > it * marks // num_iterations
+        if evaluator is not None and at_mark:
             params = (state.obs_normalizer, state.ppo_params.policy)
             evaluated = evaluator.run_evaluation(params, training_metrics={})
             record["eval/episode_reward"] = float(evaluated["eval/episode_reward"])
         history.append(record)
         if progress_fn is not None:
             progress_fn(step, record)
+        if checkpoint_fn is not None and at_mark:
+            params = (state.obs_normalizer, state.ppo_params.policy, state.ppo_params.value)
+            checkpoint_fn(step, host_copy(params), learner_state(state))
 
     return AMPResult(
         make_policy=make_policy,

@@ -5,7 +5,10 @@ A run folder written by ``python -m hexjax.train_wbc`` holds::
     run.json              the sidecar: robot, skill, the full TrainConfig, git commit, metrics,
                           wall time, device kind, observation/action sizes, latest step
     checkpoints/<step>/   orbax, one folder per step, items ``params`` (policy and value networks)
-                          and ``normalizer`` (the observation statistics) saved separately
+                          and ``normalizer`` (the observation statistics) saved separately; AMP
+                          runs add the learner items ``disc_params``, ``disc_optimizer``,
+                          ``ppo_optimizer`` and ``feature_stats`` (``hexjax.wbc.amp_state``),
+                          which a resumed kneel run restores and ``load_policy`` ignores
     motions/              the reference motions the env was built from (.npz)
     metrics.json, curves.png, eval.json
 
@@ -32,6 +35,7 @@ from jaxtyping import Array, Float
 
 from hexjax import runs
 from hexjax.errors import CheckpointError
+from hexjax.wbc.amp_state import LEARNER_ITEMS
 
 SIDECAR = "run.json"
 CHECKPOINTS = "checkpoints"
@@ -129,24 +133,43 @@ def _manager(run: Path, create: bool = True):
 
     options = ocp.CheckpointManagerOptions(max_to_keep=3, create=create)
     return ocp.CheckpointManager(
-        Path(run).absolute() / CHECKPOINTS, options=options, item_names=("params", "normalizer")
+        Path(run).absolute() / CHECKPOINTS,
+        options=options,
+        item_names=("params", "normalizer", *LEARNER_ITEMS),
     )
 
 
-def save(run: Path, step: int, params: tuple[Any, Any, Any]) -> None:
-    """Save brax's ``(normalizer, policy, value)`` params at ``step``."""
+def save(
+    run: Path,
+    step: int,
+    params: tuple[Any, Any, Any],
+    learner: Mapping[str, Any] | None = None,
+) -> None:
+    """Save brax's ``(normalizer, policy, value)`` params at ``step``.
+
+    ``learner``: the AMP trainer's ``learner_state`` (all of ``LEARNER_ITEMS``), saved as one
+    orbax item each, so that PPO checkpoints keep their two-item layout.
+    """
     import orbax.checkpoint as ocp
 
     normalizer, policy, value = jax.device_get(params)
+    items = {
+        "params": serialization.to_state_dict({"policy": policy, "value": value}),
+        "normalizer": serialization.to_state_dict(normalizer),
+    }
+    if learner is not None:
+        if set(learner) != set(LEARNER_ITEMS):
+            raise CheckpointError(
+                f"save: learner items are {sorted(learner)}, expected {sorted(LEARNER_ITEMS)} "
+                "(hexjax.wbc.amp_state.learner_state)"
+            )
+        items |= {
+            name: serialization.to_state_dict(jax.device_get(learner[name])) for name in learner
+        }
     manager = _manager(run)
     manager.save(
         int(step),
-        args=ocp.args.Composite(
-            params=ocp.args.StandardSave(
-                serialization.to_state_dict({"policy": policy, "value": value})
-            ),
-            normalizer=ocp.args.StandardSave(serialization.to_state_dict(normalizer)),
-        ),
+        args=ocp.args.Composite(**{k: ocp.args.StandardSave(v) for k, v in items.items()}),
         force=True,
     )
     manager.wait_until_finished()
@@ -193,6 +216,40 @@ def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> t
     finally:
         manager.close()
     return step, (normalizer, params["policy"], params["value"])
+
+
+def restore_learner(run: Path, step: int) -> dict[str, Any] | None:
+    """The AMP learner items saved at ``step`` (plain state dicts), or ``None`` if it has none.
+
+    ``None`` for PPO runs and for kneel runs saved before the learner was kept; a step holding
+    some learner items but not all is incomplete and raises.
+    """
+    import orbax.checkpoint as ocp
+
+    folder = Path(run) / CHECKPOINTS / str(int(step))
+    present = [name for name in LEARNER_ITEMS if (folder / name).is_dir()]
+    if not present:
+        return None
+    if len(present) != len(LEARNER_ITEMS):
+        missing = sorted(set(LEARNER_ITEMS) - set(present))
+        raise CheckpointError(
+            f"checkpoint {folder} lacks the AMP learner items {missing}; delete that step folder "
+            "to fall back to an earlier one, or retrain with --overwrite"
+        )
+    manager = _manager(run, create=False)
+    try:
+        restored = manager.restore(
+            int(step),
+            args=ocp.args.Composite(**{k: ocp.args.StandardRestore() for k in LEARNER_ITEMS}),
+        )
+        return {name: restored[name] for name in LEARNER_ITEMS}
+    except Exception as err:  # orbax raises many kinds on a damaged folder
+        raise CheckpointError(
+            f"checkpoint {folder} has corrupt AMP learner items ({type(err).__name__}: {err}); "
+            "delete that step folder to fall back to an earlier one, or retrain with --overwrite"
+        ) from err
+    finally:
+        manager.close()
 
 
 def _ppo_config(sidecar: Mapping[str, Any]):
@@ -274,6 +331,7 @@ __all__ = [
     "prepare_run",
     "read_sidecar",
     "restore",
+    "restore_learner",
     "save",
     "to_jsonable",
     "write_sidecar",

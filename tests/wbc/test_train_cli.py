@@ -132,13 +132,13 @@ def test_an_existing_run_is_refused_without_overwrite(tmp_path):
         checkpoint.prepare_run(tmp_path / "run", overwrite=True, resume=True)
 
 
-def test_resume_refuses_missing_runs_other_skills_and_amp(tmp_path):
+def test_resume_refuses_missing_runs_and_other_skills(tmp_path):
     with pytest.raises(CheckpointError, match="without --resume"):
         train_wbc.train(TrainConfig(out=tmp_path / "none", resume=True))
     run = _fake_run(tmp_path / "walk")
     with pytest.raises(CheckpointError, match="skill 'walk', not 'stand'"):
         train_wbc.train(dataclasses.replace(default_config("stand"), out=run, resume=True))
-    with pytest.raises(ConfigError, match="kneel"):
+    with pytest.raises(CheckpointError, match="skill 'walk', not 'kneel'"):  # kneel resumes too
         train_wbc.train(dataclasses.replace(default_config("kneel"), out=run, resume=True))
 
 
