@@ -26,19 +26,15 @@ class Entry:
     why: str  # why only these robots (shown in the error)
 
 
-TASKS: dict[str, Entry] = {
+TASKS: dict[str, Entry] = {  # the paper's order: tasks 1-7, then the long-horizon task
     "mirror_pose": Entry("mirror_pose", "MirrorPose", ALL_ROBOTS, "needs two arms"),
     "pour": Entry("pour", "Pour", GRIPPERS, "needs a gripper"),
-}
-# Tasks of the paper's suite that are specified (robots below) but not implemented yet; asking
-# for one says so instead of listing it as unknown.
-PLANNED: dict[str, tuple[str, ...]] = {
-    "human_assistant": ALL_ROBOTS,  # task 3: carry a box following the person to a 2nd table
-    "walk_stop": ALL_ROBOTS,  # task 4: walk, stop for a crossing person or cart, resume
-    "kneel_pick": ("compact",),  # task 5: kneel, pick blocks into a box (legs + grippers)
-    "tidy_table": GRIPPERS,  # task 6: objects into a box, paper scraps into a bin
-    "bring_pack": GRIPPERS,  # task 7: fetch a box, pack all target objects into it
-    "box_convey": LEGGED,  # long horizon: squat+grasp, turn, walk to table, squat+place
+    "human_assistant": Entry("human_assistant", "HumanAssistant", ALL_ROBOTS, "needs two arms"),
+    "walk_stop": Entry("walk_stop", "WalkStop", ALL_ROBOTS, "needs a moving base"),
+    "kneel_pick": Entry("kneel_pick", "KneelPick", ("compact",), "needs legs and grippers"),
+    "tidy_table": Entry("tidy_table", "TidyTable", GRIPPERS, "needs a gripper"),
+    "bring_pack": Entry("bring_pack", "BringPack", GRIPPERS, "needs a gripper"),
+    "box_convey": Entry("box_convey", "BoxConvey", LEGGED, "needs legs to squat"),
 }
 
 
@@ -47,11 +43,6 @@ def names() -> list[str]:
 
 
 def entry(task: str) -> Entry:
-    if task in PLANNED:
-        raise ConfigError(
-            f"task {task!r} is specified but not implemented yet; implemented tasks: "
-            f"{', '.join(TASKS)}"
-        )
     if task not in TASKS:
         raise UnknownNameError("task", task, TASKS)
     return TASKS[task]

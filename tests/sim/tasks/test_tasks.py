@@ -26,9 +26,13 @@ def test_unsupported_robot_names_the_robots_that_can():
         registry.check("pour", "tall")
 
 
-def test_planned_task_says_not_implemented():
-    with pytest.raises(ConfigError, match="not implemented"):
-        registry.make("kneel_pick", "compact")
+def test_registry_holds_the_papers_suite_in_order():
+    assert registry.names() == [
+        "mirror_pose", "pour", "human_assistant", "walk_stop", "kneel_pick", "tidy_table",
+        "bring_pack", "box_convey",
+    ]  # fmt: skip
+    assert "wheeled" not in registry.robots("box_convey")  # no squatting on wheels
+    assert registry.robots("kneel_pick") == ("compact",)
 
 
 def test_unknown_variant_lists_variants():
