@@ -152,8 +152,8 @@ def test_unsupported_robot_gives_the_registry_error_before_a_server_starts(no_se
         view.main(["live", "--task", "pour", "--robot", "g1"])
     with pytest.raises(UnknownNameError, match="valid robots"):
         view.main(["live", "--task", "pour", "--robot", "r2d2"])
-    with pytest.raises(ConfigError, match="not implemented yet"):
-        view.main(["live", "--task", "walk_stop"])
+    with pytest.raises(ConfigError, match="cannot do it"):
+        view.main(["live", "--task", "box_convey", "--robot", "wheeled"])
 
 
 def test_unknown_variant_lists_the_tasks_variants(no_server):
