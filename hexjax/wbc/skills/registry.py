@@ -79,12 +79,12 @@ class TrainConfig:
         "runs/wbc"
     )  # the run folder (refused if it exists, unless --overwrite/--resume)
     overwrite: bool = False  # delete an existing run folder first
-    resume: bool = False  # continue the run in `out` from its latest checkpoint
+    resume: bool = False  # continue `out` from its latest checkpoint (PPO: Adam restarts)
     ppo: PPOConfig = PPOConfig()
     amp: AMPConfig = AMPConfig()
     tracking: TrackingConfig = TrackingConfig()  # stand and walk
     kneel: KneelConfig = KneelConfig()
-    domain_randomization: bool = True  # friction, masses and PD gains (PPO skills)
+    domain_randomization: bool = True  # friction, masses and PD gains (every skill)
     randomize: RandomizeConfig = RandomizeConfig()
     motions: Path | None = None  # a motion .npz (library or clip); None: generate them
     motion_seed: int = 0
