@@ -27,7 +27,7 @@ from rich.console import Console
 from rich.table import Table
 
 from hexjax import embodiment
-from hexjax.sim.env import HumanoidEnv
+from hexjax.sim.env import EnvConfig, HumanoidEnv
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,7 @@ class Args:
     json: str | None = None  # write the rows here
     skill: str | None = None  # also time this WBC skill's training env (stand, walk, kneel)
     motions: str | None = None  # the skill's motion library (default: generate it with mink)
+    sim_dt: float | None = None  # physics step override (EnvConfig.sim_dt); None: the model's
 
 
 def _time(fn, *args, repeats: int) -> float:
@@ -51,11 +52,11 @@ def _time(fn, *args, repeats: int) -> float:
     return best
 
 
-def bench_robot(name: str, batch: int, steps: int, repeats: int) -> dict:
+def bench_robot(name: str, batch: int, steps: int, repeats: int, sim_dt=None) -> dict:
     emb = embodiment.load(name)
-    env = HumanoidEnv(emb)
+    env = HumanoidEnv(emb, EnvConfig(sim_dt=sim_dt))
     sys = env.sys
-    n_sub = emb.n_substeps
+    n_sub = env._n_substeps
     ctrl = jnp.asarray(emb.default_ctrl)
 
     def bare_step(d, _):
@@ -83,6 +84,7 @@ def bench_robot(name: str, batch: int, steps: int, repeats: int) -> dict:
         "bare_steps_per_s": batch * steps / t_bare,
         "env_steps_per_s": batch * steps / t_env,
         "ratio": t_bare / t_env,
+        "sim_dt": float(sys.opt.timestep),
         "device": jax.devices()[0].device_kind,
     }
 
@@ -98,6 +100,11 @@ def bench_skill(name: str, batch: int, args: Args) -> list[dict]:
 
     emb = embodiment.load(name)
     cfg = dataclasses.replace(registry.default_config(args.skill), motions=args.motions)
+    if args.sim_dt is not None:
+        part = "kneel" if args.skill == "kneel" else "tracking"
+        sub = getattr(cfg, part)
+        env_cfg = dataclasses.replace(sub.env, sim_dt=args.sim_dt)
+        cfg = dataclasses.replace(cfg, **{part: dataclasses.replace(sub, env=env_cfg)})
     env = registry.make_env(emb, cfg, registry.load_motions(emb, cfg))
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     rows = []
@@ -122,7 +129,11 @@ def bench_skill(name: str, batch: int, args: Args) -> list[dict]:
 
 
 def main(args: Args) -> list[dict]:
-    rows = [bench_robot(r, b, args.steps, args.repeats) for r in args.robots for b in args.batches]
+    rows = [
+        bench_robot(r, b, args.steps, args.repeats, args.sim_dt)
+        for r in args.robots
+        for b in args.batches
+    ]
     table = Table(title=f"env steps/s (1 step = ctrl_dt of physics) on {rows[0]['device']}")
     for col in ("robot", "batch", "bare mjx", "hexjax env", "env / bare"):
         table.add_column(col, justify="right")

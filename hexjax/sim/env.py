@@ -14,6 +14,7 @@ Domain randomisation of the model itself (friction, masses, gains) is a brax ``r
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import jax
@@ -45,8 +46,14 @@ class EnvConfig:
     fall_tilt_cos: float = 0.5  # fall: torso z-axis' world-z component below this (60 deg)
     max_latency_steps: int = 0  # actions delayed by 0..N control steps, drawn per episode
     push: PushConfig = PushConfig(enabled=False)
+    # Physics step (s); None keeps the model's (0.002). A larger step means fewer MJX steps per
+    # control step: 0.004 halves the physics cost of an env step (robots stand stably at 0.004
+    # and 0.005 in C MuJoCo). Must divide the embodiment's ctrl_dt.
+    sim_dt: float | None = None
 
     def __post_init__(self):
+        if self.sim_dt is not None and self.sim_dt <= 0:
+            raise ConfigError(f"sim_dt must be > 0, got {self.sim_dt}")
         if self.action_scale <= 0:
             raise ConfigError(f"action_scale must be > 0, got {self.action_scale}")
         if not 0 < self.fall_height_fraction < 1:
@@ -84,10 +91,20 @@ class HumanoidEnv(Env):
     def __init__(self, embodiment: Embodiment, config: EnvConfig = EnvConfig()):
         self.embodiment = embodiment
         self.config = config
-        self.sys = mjx.put_model(embodiment.mj_model)  # `sys`: the name brax's DR wrapper sets
-        self.layout = part_state.layout(embodiment)
         m = embodiment.mj_model
         self._n_substeps = embodiment.n_substeps
+        if config.sim_dt is not None:
+            self._n_substeps = round(embodiment.ctrl_dt / config.sim_dt)
+            exact = abs(self._n_substeps * config.sim_dt - embodiment.ctrl_dt) < 1e-9
+            if self._n_substeps < 1 or not exact:
+                raise ConfigError(
+                    f"sim_dt {config.sim_dt} must divide {embodiment.name}'s ctrl_dt "
+                    f"{embodiment.ctrl_dt} (e.g. 0.002, 0.004, 0.005)"
+                )
+            m = copy.copy(m)
+            m.opt.timestep = config.sim_dt
+        self.sys = mjx.put_model(m)  # `sys`: the name brax's DR wrapper sets
+        self.layout = part_state.layout(embodiment)
         self._default_qpos = jnp.asarray(embodiment.default_qpos, jnp.float32)
         self._default_ctrl = jnp.asarray(embodiment.default_ctrl, jnp.float32)
         self._ctrl_lo = jnp.asarray(m.actuator_ctrlrange[:, 0], jnp.float32)
