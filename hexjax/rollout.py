@@ -10,6 +10,10 @@ wheeled base) follow. With ``blend_steps`` > 0, arm and hand targets move linear
 executed targets into each new chunk over that many steps (HEX interpolates arm and hand actions
 at inference; the head, the waist and the command switch at once).
 
+The two halves of a chunk are public so that other drivers step the same hierarchy one control
+step at a time (the live viewer): ``plan_chunk`` samples and decodes one chunk for a batch,
+``execute_step`` blends and executes one of its steps. ``rollout`` is those two in a scan.
+
     vla = VLA.from_checkpoint("runs/vla_small")
     env = registry.make_env("pour", "compact", TaskConfig(camera=vla.camera()))
     final, trace = jax.jit(lambda k: rollout(env, vla, k, n_envs=256, steps=600))(key)
@@ -39,7 +43,8 @@ from hexjax.errors import ConfigError
 from hexjax.sim.camera import CameraConfig
 from hexjax.sim.tasks import actions as task_actions
 from hexjax.sim.tasks.base import TaskAction, TaskEnv
-from hexjax.vla.batch import HistoryCache, Observation
+from hexjax.sim.tasks.locomotion import LegCommand
+from hexjax.vla.batch import HistoryCache, Observation, PolicyOutput
 from hexjax.vla.config import HexConfig
 from hexjax.vla.policy import HexPolicy
 from hexjax.vla.tokenizer import ByteTokenizer
@@ -142,6 +147,68 @@ def blend_weights(env: TaskEnv, steps: int, blend_steps: int) -> Float[Array, "T
     return jnp.asarray(np.where(blended[None], ramp[:, None], 1.0), jnp.float32)
 
 
+def instruction_tokens(vla: VLA, instruction: str) -> tuple[jax.Array, jax.Array]:
+    """The instruction as the policy's token ids and mask, ``(L,)`` each."""
+    tok, tok_mask = ByteTokenizer(vla.model_config.vlm.max_text_len).encode(instruction)
+    return jnp.asarray(tok[0]), jnp.asarray(tok_mask[0])
+
+
+@struct.dataclass
+class Plan:
+    """One decoded action chunk of a batch (before blending) and the policy output behind it."""
+
+    targets: Float[Array, "B T nu"]  # absolute actuator targets per chunk step
+    command: LegCommand  # (B, T) lower-body command per chunk step
+    output: PolicyOutput  # normalised actions, UPP forecast, routing, the updated cache
+
+
+def plan_chunk(
+    env: TaskEnv,
+    vla: VLA,
+    state: State,
+    cache: HistoryCache,
+    fallback: Float[Array, "B nu"],
+    key: jax.Array,
+    tokens: tuple[jax.Array, jax.Array],
+    steps: int | None = None,
+) -> Plan:
+    """Observe a batch of task states, sample one action chunk and decode its first ``steps``
+    steps (``replan_every`` by default; up to the whole chunk) into targets and commands.
+
+    ``fallback`` fills the actuators the action does not drive (the last executed targets);
+    ``tokens`` is ``instruction_tokens``'s pair.
+    """
+    cfg = vla.config
+    steps = cfg.replan_every if steps is None else steps
+    b = state.obs.shape[0]
+    obs = observe(env, vla, state, *tokens)
+    out = vla.policy.sample_actions(vla.params, obs, cache, key, num_steps=cfg.flow_steps)
+    plan = out.actions[:, :steps]  # (B, R, P, Da) normalised
+    mask = jnp.asarray(task_actions.mask(env.layout))
+    emb_id = jnp.full((b,), vla.stats.index(env.task.robot), jnp.int32)
+    plan = vla.stats.unnormalize_actions(plan, jnp.broadcast_to(mask, plan.shape), emb_id)
+
+    def decode(a, fallback):
+        return task_actions.decode(env.layout, a, fallback)
+
+    targets, command = jax.vmap(jax.vmap(decode, (0, None)))(plan, fallback)
+    return Plan(targets=targets, command=command, output=out)
+
+
+def execute_step(
+    env: TaskEnv,
+    state: State,
+    prev: Float[Array, "B nu"],
+    targets: Float[Array, "B nu"],
+    command: LegCommand,
+    weight: Float[Array, "1 nu"],
+) -> tuple[State, Float[Array, "B nu"]]:
+    """Blend one planned step from the last executed targets (``weight`` of the new one, a row
+    of ``blend_weights``) and step the batch; returns the new states and the executed targets."""
+    targets = prev + weight * (targets - prev)  # (B, nu)
+    return jax.vmap(env.step_targets)(state, TaskAction(targets, command)), targets
+
+
 def rollout(
     env: TaskEnv,
     vla: VLA,
@@ -161,20 +228,15 @@ def rollout(
     cfg = vla.config
     steps = env.episode_steps if steps is None else steps
     n_chunks = -(-steps // cfg.replan_every)
-    tok, tok_mask = ByteTokenizer(vla.model_config.vlm.max_text_len).encode(env.task.instruction)
+    tokens = instruction_tokens(vla, env.task.instruction)
     weights = blend_weights(env, cfg.replan_every, cfg.blend_steps)  # (R, nu)
-    mask = jnp.asarray(task_actions.mask(env.layout))
-    emb = vla.stats.index(env.task.robot)
 
     key_reset, key_policy = jax.random.split(key)
     state = jax.vmap(env.reset)(jax.random.split(key_reset, n_envs))
     carry = Carry(state, vla.policy.init_cache(n_envs), state.info["task"].ctrl)
 
     def execute(c: tuple[State, jax.Array], step):
-        state, prev = c
-        targets, command, w = step
-        targets = prev + w * (targets - prev)  # (B, nu)
-        state = jax.vmap(env.step_targets)(state, TaskAction(targets, command))
+        state, targets = execute_step(env, *c, *step)
         info = state.info["task"]
         trace = {"stage": info.stage, "success": info.success, "done": state.done}
         if record:
@@ -182,25 +244,14 @@ def rollout(
         return (state, targets), trace
 
     def chunk(carry: Carry, key_chunk):
-        obs = observe(env, vla, carry.state, jnp.asarray(tok[0]), jnp.asarray(tok_mask[0]))
-        out = vla.policy.sample_actions(
-            vla.params, obs, carry.cache, key_chunk, num_steps=cfg.flow_steps
-        )
-        plan = out.actions[:, : cfg.replan_every]  # (B, R, P, Da) normalised
-        emb_id = jnp.full((n_envs,), emb, jnp.int32)
-        plan = vla.stats.unnormalize_actions(plan, jnp.broadcast_to(mask, plan.shape), emb_id)
-
-        def decode(a, fallback):
-            return task_actions.decode(env.layout, a, fallback)
-
-        targets, command = jax.vmap(jax.vmap(decode, (0, None)))(plan, carry.targets)
+        plan = plan_chunk(env, vla, carry.state, carry.cache, carry.targets, key_chunk, tokens)
         per_step = (
-            jnp.swapaxes(targets, 0, 1),
-            jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), command),
+            jnp.swapaxes(plan.targets, 0, 1),
+            jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), plan.command),
             weights[:, None],  # (R, 1, nu)
         )
         (state, last), trace = jax.lax.scan(execute, (carry.state, carry.targets), per_step)
-        return Carry(state, out.cache, last), trace
+        return Carry(state, plan.output.cache, last), trace
 
     keys = jax.random.split(key_policy, n_chunks)
     carry, trace = jax.lax.scan(chunk, carry, keys)  # trace: (C, R, B, ...)
@@ -217,4 +268,16 @@ def outcomes(final: State, trace: dict[str, Any]) -> dict[str, np.ndarray]:
     }
 
 
-__all__ = ["Carry", "RolloutConfig", "VLA", "blend_weights", "observe", "outcomes", "rollout"]
+__all__ = [
+    "Carry",
+    "Plan",
+    "RolloutConfig",
+    "VLA",
+    "blend_weights",
+    "execute_step",
+    "instruction_tokens",
+    "observe",
+    "outcomes",
+    "plan_chunk",
+    "rollout",
+]
