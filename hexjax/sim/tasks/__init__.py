@@ -11,22 +11,20 @@ Modules: ``base`` (Task, TaskEnv, TaskConfig), ``scene`` (props, tables, mannequ
 MjSpec), ``registry``, ``grasp`` (assisted grasp), ``locomotion`` (kinematic legs until the WBC
 is trained), ``geometry`` (pose helpers), one module per task, ``experts`` (scripted programs).
 
-Status and grasping per task:
+Robots, grasping and variants per task (expert success: ``envs/README.md``):
 
-=================  ====================  ============================  =======================
-task               robots                grasp                         status
-=================  ====================  ============================  =======================
-mirror_pose (1)    all six               none                          done (+ fast,
-                                                                       intervention variants)
-pour (2)           compact, wheeled      assisted, one hand (bottle)   done (+ distractors,
-                                                                       position variants)
-human_assistant    all six               assisted, two hands (box)     planned
-walk_stop          all six               none                          planned
-kneel_pick         compact               assisted, one hand (blocks)   planned
-tidy_table         compact, wheeled      assisted, one hand            planned
-bring_pack         compact, wheeled      assisted, one and two hands   planned
-box_convey         legged robots         assisted, two hands (box)     planned
-=================  ====================  ============================  =======================
+=================  ====================  ===================================  =====================
+task               robots                grasp                                variants
+=================  ====================  ===================================  =====================
+mirror_pose (1)    all six               none                                 fast, intervention
+pour (2)           compact, wheeled      assisted, one hand (bottle)          distractors, position
+human_assistant    all six               assisted, two hands (box)            distractors, lighting
+walk_stop          all six               none                                 person, cart
+kneel_pick         compact               assisted, one hand (blocks)          dynamic, unseen
+tidy_table         compact, wheeled      assisted, one hand                   shuffled
+bring_pack         compact, wheeled      assisted, two hands (box) + one hand -
+box_convey         legged robots         assisted, two hands (box)            far
+=================  ====================  ===================================  =====================
 
 Grasping is *assisted* everywhere (``grasp``): contact grasps of a two-finger gripper are not
 reliable at the MJX solver settings that keep a batch fast. Locomotion is *kinematic* for legged
