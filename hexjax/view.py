@@ -4,6 +4,13 @@
     python -m hexjax.view live --robot g1 --num-envs 8       # base env, holds the stand pose
     python -m hexjax.view live --ckpt runs/wbc/walk          # a trained skill, driven by the GUI
     python -m hexjax.view live --task pour --variant distractors   # a simulated task, GUI-driven
+    python -m hexjax.view live --vla runs/vla_small --task pour --robot compact   # a HEX policy
+
+With ``--vla`` (a ``python -m hexjax.train_vla`` run folder) the policy drives the task env through
+the same hierarchy as ``hexjax.rollout`` (a new action chunk every ``replan_every`` steps, the head
+camera at the model's image size), and the panel draws its output for the shown env: the UPP's
+forecast as a translucent ghost, the hand paths of the current chunk, the MoE routing heatmap,
+with the task's instruction, stage and success. ``--robot`` defaults to the run's first robot.
 
 Then open the printed address. The server binds 127.0.0.1; ``--host 0.0.0.0`` exposes it to the
 network (with a warning: the viewer has no authentication). Library code: ``hexjax.viewer``.
@@ -37,6 +44,7 @@ class Live:
     ckpt: Path | None = None  # a WBC skill run (python -m hexjax.train_wbc); None: hold stand
     num_envs: int = 4  # envs stepped together; a selector picks the one shown
     task: str | None = None  # a task of hexjax.sim.tasks.registry (not with --ckpt yet)
+    vla: Path | None = None  # a HEX policy run (python -m hexjax.train_vla) to drive --task
     variant: str = "default"  # the task's variant (needs --task)
     host: str = app.DEFAULT_HOST
     port: int = app.DEFAULT_PORT
@@ -51,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     else:
         from hexjax.viewer import live
 
-        robot = cmd.robot or (None if cmd.ckpt else "compact")
+        robot = cmd.robot or (None if cmd.ckpt or cmd.vla else "compact")
         live.serve(
             robot,
             cmd.ckpt,
@@ -60,6 +68,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             port=cmd.port,
             task=cmd.task,
             variant=cmd.variant,
+            vla=cmd.vla,
         )
 
 

@@ -13,8 +13,9 @@ Two drivers share one loop (``LiveSim``):
   hold the stand pose or the gizmo targets, and the GUI mode and velocity become the
   ``LegCommand`` of the task's (kinematic) locomotion. The panel shows the task's instruction,
   current stage and success. A skill checkpoint cannot drive a task env yet (refused).
-
-The VLA checkpoint will plug in the same way (a policy over the batch's observations).
+* a trained HEX policy (``--vla RUN --task NAME``): ``hexjax.viewer.live_vla`` steps the task env
+  through the hierarchy of ``hexjax.rollout`` (a chunk every ``replan_every`` steps) and draws the
+  policy's output: the UPP's forecast as a ghost, the chunk's hand paths, the MoE routing.
 """
 
 from __future__ import annotations
@@ -218,8 +219,9 @@ def load_skill(path: str | Path, robot: str | None = None):
     return registry.make_env(emb, cfg, motions), policy.apply
 
 
-def load_task(task: str, robot: str = "compact", variant: str = "default"):
-    """The ``TaskEnv`` of a registered task; unknown names raise the registry's errors."""
+def load_task(task: str, robot: str = "compact", variant: str = "default", camera=None):
+    """The ``TaskEnv`` of a registered task (``camera``: a ``CameraConfig`` to render the head
+    camera, as a VLA needs); unknown names raise the registry's errors."""
     from hexjax.errors import UnknownNameError
     from hexjax.sim.tasks import registry
     from hexjax.sim.tasks.base import TaskConfig
@@ -228,11 +230,21 @@ def load_task(task: str, robot: str = "compact", variant: str = "default"):
     valid = registry.variants(task)
     if variant not in valid:
         raise UnknownNameError(f"variant of {task}", variant, valid)
-    return registry.make_env(task, robot, TaskConfig(variant=variant))
+    return registry.make_env(task, robot, TaskConfig(variant=variant, camera=camera))
 
 
-def check_args(ckpt, task: str | None, variant: str) -> None:
+def check_args(ckpt, task: str | None, variant: str, vla=None) -> None:
     """Refuse option combinations live mode cannot run (before anything is built)."""
+    if vla is not None and ckpt is not None:
+        raise ConfigError(
+            "--vla and --ckpt both name a policy: a VLA run drives the task env itself (its legs "
+            "follow the policy's lower-body command); pass one of them"
+        )
+    if vla is not None and task is None:
+        raise ConfigError(
+            "--vla needs --task: a HEX policy runs on a simulated task (its instruction and head "
+            "camera), e.g. --task mirror_pose"
+        )
     if task is not None and ckpt is not None:
         raise ConfigError(
             "--task with --ckpt is not supported yet: a skill checkpoint is not applicable to a "
@@ -246,7 +258,9 @@ def check_args(ckpt, task: str | None, variant: str) -> None:
 class LivePanel:
     """The browser controls of live mode and the loop that steps and draws the shown env."""
 
-    def __init__(self, server: viser.ViserServer, sim: LiveSim):
+    def __init__(self, server: viser.ViserServer, sim: LiveSim, controls: bool = True):
+        """``controls=False`` leaves out the command folder and the arm gizmos (a policy that
+        drives the whole robot, as the VLA does, takes no command from the browser)."""
         self.server, self.sim, self.emb = server, sim, sim.emb
         self.robot = app.RobotScene(server, self.emb.mj_model)
         self.markers = overlays.TargetMarkers(server, [role for role, _ in ARM_SIDES])
@@ -259,17 +273,23 @@ class LivePanel:
             self.status = gui.add_markdown("")
             self.task_md = gui.add_markdown("") if sim.task is not None else None
             buttons = gui.add_button_group("sim", ["pause", "reset"])
+        buttons.on_click(lambda e: self._on_button(e.target.value))
+        qpos = sim.qpos(0)
+        app.look_at(server, qpos[:3] if self.emb.floating_base else (0, 0, 0.8))
+        self.gizmos = {}
+        if controls:
+            self._add_controls(qpos)
+
+    def _add_controls(self, qpos: np.ndarray) -> None:
+        server, gui = self.server, self.server.gui
         with gui.add_folder("Command"):
             self.mode = gui.add_dropdown("mode", ("stand", "walk", "kneel"), initial_value="stand")
             self.vx = gui.add_slider("vx (m/s)", -1.0, 1.0, 0.05, 0.0)
             self.vy = gui.add_slider("vy (m/s)", -0.5, 0.5, 0.05, 0.0)
             self.yaw = gui.add_slider("yaw rate (rad/s)", -1.0, 1.0, 0.05, 0.0)
             self.arms = gui.add_checkbox("arm targets (gizmos)", False)
-        buttons.on_click(lambda e: self._on_button(e.target.value))
         self.arms.on_update(lambda _: self._toggle_gizmos())
-        qpos = sim.qpos(0)
         self.upper = {side: qpos[self.emb.qpos_adr(self.emb.parts[side])] for _, side in ARM_SIDES}
-        self.gizmos = {}
         for role, side in ARM_SIDES:
             gizmo = server.scene.add_transform_controls(
                 f"/gizmo/{role}",
@@ -280,7 +300,6 @@ class LivePanel:
             )
             gizmo.on_update(lambda _, r=role, s=side: self._on_gizmo(r, s))
             self.gizmos[role] = gizmo
-        app.look_at(server, qpos[:3] if self.emb.floating_base else (0, 0, 0.8))
 
     def _on_button(self, which: str) -> None:
         if which == "pause":
@@ -329,10 +348,7 @@ class LivePanel:
         if task is not None:
             driver = f"task {task.name} ({task.variant}), arms on the GUI targets"
             note = "; mode and velocity drive the kinematic legs"
-            info = self.sim.state.info["task"]
-            stage = stage_name(task.stages, int(np.asarray(info.stage[i])))
-            success = bool(np.asarray(info.success[i]))
-            self.task_md.content = task_text(task.instruction, stage, success)
+            self.show_task(i)
         elif self.sim.skill:
             driver, note = "skill checkpoint", ""
         else:
@@ -340,6 +356,13 @@ class LivePanel:
             note = "; mode and velocity need a controller checkpoint (--ckpt)"
         done = bool(np.asarray(self.sim.state.done[i]) > 0)
         self.status.content = f"{self.emb.name}: {driver}{note}" + (" - **fell**" if done else "")
+
+    def show_task(self, i: int) -> None:
+        """The task panel (instruction, stage, success) of env ``i``."""
+        task, info = self.sim.task, self.sim.state.info["task"]
+        stage = stage_name(task.stages, int(np.asarray(info.stage[i])))
+        success = bool(np.asarray(info.success[i]))
+        self.task_md.content = task_text(task.instruction, stage, success)
 
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():
@@ -357,24 +380,34 @@ def serve(
     stop: threading.Event | None = None,
     task: str | None = None,
     variant: str = "default",
+    vla=None,
 ) -> None:
     """Run live mode and block until ``stop`` is set (or Ctrl-C).
 
-    With ``task`` the registry's task env runs (``robot`` default "compact"); bad names and the
-    refused ``task`` + ``ckpt`` combination raise before the server starts.
+    With ``task`` the registry's task env runs (``robot`` default "compact"); with ``vla`` (a
+    ``python -m hexjax.train_vla`` run folder, or a ``hexjax.rollout.VLA``) that policy drives it
+    (``robot`` default: the run's first embodiment). Bad names, a robot the run was not trained
+    on and refused combinations raise before the server starts.
     """
-    check_args(ckpt, task, variant)
-    if task is not None:
+    check_args(ckpt, task, variant, vla)
+    panel_type = LivePanel
+    if vla is not None:
+        from hexjax.viewer import live_vla
+
+        sim = live_vla.make_sim(vla, task, robot, variant, num_envs)
+        env, panel_type = sim.env, live_vla.VLAPanel
+    elif task is not None:
         env, policy = load_task(task, robot or "compact", variant), None
     elif ckpt is not None:
         env, policy = load_skill(ckpt, robot=robot)
     else:
         env, policy = HumanoidEnv(hemb.load(robot or "compact")), None
-    sim = LiveSim(env, policy, num_envs)
+    if vla is None:
+        sim = LiveSim(env, policy, num_envs)
     server = app.start_server(host, port)
     stop = stop or threading.Event()
     try:
-        panel = LivePanel(server, sim)
+        panel = panel_type(server, sim)
         print(f"hexjax viewer (live, {env.embodiment.name}): http://{host}:{server.get_port()}")
         panel.run(stop)
     except KeyboardInterrupt:

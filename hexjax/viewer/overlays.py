@@ -96,8 +96,20 @@ class TargetMarkers:
             handle.position = np.asarray(position, np.float32)
 
 
+def robot_bodies(emb: Embodiment) -> list[int]:
+    """The bodies of the robot's own kinematic tree (the tree holding its IMU site).
+
+    A task scene adds props, tables and people as further trees; the ghost leaves those out, so
+    only the robot is drawn twice.
+    """
+    m = emb.mj_model
+    root = m.body_rootid[m.site_bodyid[emb.site_id("imu")]]
+    return [b for b in range(1, m.nbody) if m.body_rootid[b] == root]
+
+
 class GhostRobot:
-    """The UPP's predicted future state drawn as a translucent copy of the robot."""
+    """The UPP's predicted future state drawn as a translucent copy of the robot (its own tree
+    only: a task scene's props are not duplicated)."""
 
     def __init__(self, server: viser.ViserServer, emb: Embodiment, opacity: float = 0.3):
         self.emb = emb
@@ -109,6 +121,15 @@ class GhostRobot:
             robot_only=True,
             tint=(90, 200, 255),
         )
+        names = convert.body_names(emb.mj_model)
+        keep = {f"/ghost/{names[b]}/" for b in robot_bodies(emb)}
+        robot = []
+        for mesh in self.scene.meshes:  # names are /ghost/<body>/geom_<id>
+            if mesh.name[: mesh.name.rindex("/") + 1] in keep:
+                robot.append(mesh)
+            else:
+                mesh.remove()
+        self.scene.meshes = robot
         self.scene.visible = False
 
     def show_state(
