@@ -1,5 +1,5 @@
 """Box convey: the four latched stages on hand-built features and carries, the table draw, the
-scene per robot (C MuJoCo only); one slow jitted expert episode."""
+scene per robot (C MuJoCo only). The expert episode is in test_expert_episodes.py."""
 
 import jax
 import jax.numpy as jnp
@@ -123,21 +123,3 @@ def test_box_and_heights_scale_with_the_robot(task):
     for t, lay in ((task, small), (tall, big)):
         side = lay["box"] - np.array([0.0, lay["box_half"][1], 0.0])
         assert np.linalg.norm(side - t.facts.shoulder[1]) > t.facts.arm_length[1]
-
-
-@pytest.mark.slow
-def test_box_convey_expert_episode():
-    from hexjax.sim.tasks import experts
-
-    env = registry.make_env("box_convey", "compact")
-    expert = experts.make(env)
-    final, rec = jax.device_get(
-        jax.jit(lambda k: experts.rollout(env, expert, k, 2))(jax.random.PRNGKey(0))
-    )
-    assert np.all(np.isfinite(rec["qpos"])), "physics went non-finite"
-    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
-    assert np.all(np.asarray(final.info["task"].carry.stage_done)), "a stage was not reached"
-    assert np.all(np.asarray(final.info["task"].success))
-    assert np.all(rec["success"][-1]) and not np.any(rec["success"][0])
-    assert rec["stage"][0].max() == 0
-    assert set(np.unique(rec["stage"])) == set(range(len(env.task.stages)))

@@ -1,8 +1,6 @@
 """Bring-and-pack task: the box-on-table and packed predicates in the box's own frame, stages and
 the placed latch on hand-built features, the episode draw (no MJX compile: the scene compiles in
-C MuJoCo), and one slow expert episode."""
-
-import functools
+C MuJoCo). The expert episode is in test_expert_episodes.py."""
 
 import jax
 import jax.numpy as jnp
@@ -12,7 +10,7 @@ import pytest
 from mujoco import mjx
 
 from hexjax.sim.tasks import bring_pack as bp
-from hexjax.sim.tasks import experts, registry
+from hexjax.sim.tasks import registry
 
 
 @pytest.fixture(scope="module")
@@ -122,24 +120,3 @@ def test_draw_puts_the_box_behind_and_one_object_on_each_side(task):
 def test_box_is_a_two_hand_object_as_wide_as_the_shoulders(task):
     assert set(task.two_hand_objects) == {"box"}
     assert task.two_hand_objects["box"] > float(task.facts.shoulder[0, 1])
-
-
-@functools.cache
-def _episode(robot: str, n_envs: int = 2):
-    env = registry.make_env("bring_pack", robot)
-    expert = experts.make(env)
-    final, records = jax.jit(lambda k: experts.rollout(env, expert, k, n_envs))(
-        jax.random.PRNGKey(0)
-    )
-    return env, jax.device_get(final), jax.device_get(records)
-
-
-@pytest.mark.slow
-def test_bring_pack_expert_episode():
-    env, final, rec = _episode("compact")
-    assert np.all(np.isfinite(rec["qpos"])), "physics went non-finite"
-    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
-    assert np.all(np.asarray(final.info["task"].success)), "the expert failed an episode"
-    assert np.all(rec["success"][-1]) and not np.any(rec["success"][0])
-    assert rec["stage"][0].max() == 0
-    assert set(np.unique(rec["stage"])) == set(range(len(env.task.stages)))

@@ -1,7 +1,5 @@
 """Human-assistant task: predicates on hand-built features, the person's walk, the episode draws,
-the variants (C MuJoCo scenes only), and one slow expert episode (MJX)."""
-
-import functools
+the variants (C MuJoCo scenes only). The expert episode is in test_expert_episodes.py."""
 
 import jax
 import jax.numpy as jnp
@@ -9,9 +7,9 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from hexjax.sim.tasks import experts, registry
 from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks import human_assistant as ha
+from hexjax.sim.tasks import registry
 from hexjax.sim.tasks.base import TaskConfig
 
 TABLE = (1.0, 2.0, 0.7)  # second table x, y, yaw
@@ -164,24 +162,3 @@ def test_box_spans_the_shoulders_of_each_robot():
         half_y = t.two_hand_objects["box"]
         assert half_y == t.box_half[1]
         assert abs(t.facts.shoulder[0, 1]) < half_y + 0.05
-
-
-# --- expert (MJX) -------------------------------------------------------------------------------
-@functools.cache
-def _episode(robot: str, n_envs: int = 2):
-    env = registry.make_env("human_assistant", robot)
-    expert = experts.make(env)
-    run = jax.jit(lambda k: experts.rollout(env, expert, k, n_envs))
-    final, records = jax.device_get(run(jax.random.PRNGKey(0)))
-    return env, final, records
-
-
-@pytest.mark.slow
-def test_expert_carries_the_box_to_the_second_table():
-    env, final, rec = _episode("compact")
-    assert np.all(np.isfinite(rec["qpos"])), "physics went non-finite"
-    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
-    assert np.all(np.asarray(final.info["task"].success)), "the expert failed an episode"
-    assert np.all(rec["success"][-1]) and not np.any(rec["success"][0])
-    assert rec["stage"][0].max() == 0
-    assert set(np.unique(rec["stage"])) == set(range(len(env.task.stages)))

@@ -1,5 +1,5 @@
 """Kneel-pick: predicates on hand-built features and carries, the dynamic script on a stand-in
-``Data`` (no MJX compile), variants; one slow jitted expert episode."""
+``Data`` (no MJX compile), variants. The expert episode is in test_expert_episodes.py."""
 
 import jax
 import jax.numpy as jnp
@@ -146,20 +146,3 @@ def test_only_compact_kneels_and_picks():
     assert registry.robots("kneel_pick") == ("compact",)
     with pytest.raises(Exception, match="compact"):
         registry.check("kneel_pick", "tall")
-
-
-@pytest.mark.slow
-def test_kneel_pick_expert_episode():
-    from hexjax.sim.tasks import experts
-
-    env = registry.make_env("kneel_pick", "compact")
-    expert = experts.make(env)
-    final, rec = jax.device_get(
-        jax.jit(lambda k: experts.rollout(env, expert, k, 2))(jax.random.PRNGKey(0))
-    )
-    assert np.all(np.isfinite(rec["qpos"])), "physics went non-finite"
-    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
-    assert np.all(np.asarray(final.info["task"].success)), "the expert failed an episode"
-    assert np.all(rec["success"][-1]) and not np.any(rec["success"][0])
-    assert rec["stage"][0].max() == 0
-    assert set(np.unique(rec["stage"])) == set(range(len(env.task.stages)))

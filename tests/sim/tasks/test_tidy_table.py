@@ -1,7 +1,6 @@
 """Tidy-table task: containment, sorting predicates and latches on hand-built features, the
-episode draw (no MJX compile: the scene compiles in C MuJoCo), and one slow expert episode."""
-
-import functools
+episode draw (no MJX compile: the scene compiles in C MuJoCo). The expert episode is in
+test_expert_episodes.py."""
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +9,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from hexjax.sim.tasks import experts, registry
+from hexjax.sim.tasks import registry
 from hexjax.sim.tasks import tidy_table as tt
 
 
@@ -120,25 +119,3 @@ def test_shuffled_variant_swaps_the_containers():
     shuffled = registry.make("tidy_table", "compact", "shuffled")._lay
     assert plain["box"][1] > 0 > plain["bin"][1]
     np.testing.assert_allclose(shuffled["box"], plain["bin"])
-
-
-@functools.cache
-def _episode(robot: str, n_envs: int = 2):
-    env = registry.make_env("tidy_table", robot)
-    expert = experts.make(env)
-    final, records = jax.jit(lambda k: experts.rollout(env, expert, k, n_envs))(
-        jax.random.PRNGKey(0)
-    )
-    return env, jax.device_get(final), jax.device_get(records)
-
-
-@pytest.mark.slow
-def test_tidy_table_expert_episode():
-    env, final, rec = _episode("compact")
-    assert np.all(np.isfinite(rec["qpos"])), "physics went non-finite"
-    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
-    assert np.all(np.asarray(final.info["task"].success)), "the expert failed an episode"
-    assert np.all(rec["success"][-1]) and not np.any(rec["success"][0])
-    assert rec["stage"][0].max() == 0
-    assert set(np.unique(rec["stage"])) == set(range(len(env.task.stages)))
-    assert not np.any(np.asarray(final.info["task"].carry.wrong))

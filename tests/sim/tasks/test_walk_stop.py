@@ -1,7 +1,5 @@
 """Walk-and-stop task: the crosser's motion, predicates on hand-built features, the episode draws,
-the variants (C MuJoCo scenes only), and one slow expert episode (MJX)."""
-
-import functools
+the variants (C MuJoCo scenes only). The expert episode is in test_expert_episodes.py."""
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +7,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from hexjax.sim.tasks import experts, registry
+from hexjax.sim.tasks import registry
 from hexjax.sim.tasks import walk_stop as ws
 
 
@@ -125,26 +123,3 @@ def test_one_kind_variants_draw_only_that_kind(variant, kind):
     d = mjx.make_data(t.scene.embodiment.mj_model)
     for seed in range(4):
         assert int(t.init(jax.random.PRNGKey(seed), d)[1].kind) == kind
-
-
-# --- expert (MJX) -------------------------------------------------------------------------------
-@functools.cache
-def _episode(robot: str, n_envs: int = 2):
-    env = registry.make_env("walk_stop", robot)
-    expert = experts.make(env)
-    run = jax.jit(lambda k: experts.rollout(env, expert, k, n_envs))
-    final, records = jax.device_get(run(jax.random.PRNGKey(0)))
-    return env, final, records
-
-
-@pytest.mark.slow
-def test_expert_stops_for_the_crosser_and_reaches_the_goal():
-    env, final, rec = _episode("compact")
-    assert np.all(np.isfinite(rec["qpos"])), "physics went non-finite"
-    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
-    info = final.info["task"]
-    assert np.all(np.asarray(info.success)), "the expert failed an episode"
-    assert not np.any(np.asarray(info.carry.violated))
-    assert np.all(rec["success"][-1]) and not np.any(rec["success"][0])
-    assert rec["stage"][0].max() == 0
-    assert set(np.unique(rec["stage"])) == set(range(len(env.task.stages)))
