@@ -96,23 +96,14 @@ def run(cfg: EvalVLAConfig) -> dict:
 
 def _save(cfg: EvalVLAConfig, env, trace: dict, take: int, done: int) -> list[str]:
     from hexjax import data
-    from hexjax.make_data import episodes_from_records
+    from hexjax.make_data import episode_from_records
 
     paths = []
     for i in range(min(take, cfg.save_episodes - done)):
-        ep = episodes_from_records(trace, env, i)
         path = Path(cfg.out) / f"eval_{cfg.task}_{cfg.robot}_{done + i:05d}.mcap"
-        episode = data.Episode(
-            **ep,
-            instruction=env.task.instruction,
-            embodiment=cfg.robot,
-            task=cfg.task,
-            fps=1.0 / env.dt,
-            meta=dict(
-                policy=str(cfg.ckpt), variant=cfg.variant, stages=list(env.task.stages),
-                success=bool(ep["success"][-1]),
-            ),
-        )  # fmt: skip
+        episode = episode_from_records(
+            trace, env, i, policy=str(cfg.ckpt), success=bool(trace["success"][-1, i])
+        )
         data.write_episode(path, episode, overwrite=True)
         paths.append(str(path))
     return paths

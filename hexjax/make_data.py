@@ -34,14 +34,16 @@ class MakeDataConfig:
     overwrite: bool = False
 
 
-def episodes_from_records(records: dict, env, index: int) -> dict:
-    """Per-episode numpy arrays of batch column ``index`` of a rollout's (T, B, ...) records."""
+def episode_from_records(records: dict, env, index: int, **meta):
+    """The ``hexjax.data.Episode`` of batch column ``index`` of a rollout's (T, B, ...) records
+    (``env.record`` fields) on task env ``env``; ``meta`` joins the task's stages and scene."""
+    from hexjax import data
     from hexjax.sim.tasks import actions
 
     col = {k: np.asarray(v[:, index]) for k, v in records.items()}
     t = col["state"].shape[0]
     mask = actions.mask(env.layout)
-    return dict(
+    return data.Episode(
         state=col["state"].astype(np.float32),
         state_mask=col["state_mask"].astype(bool),
         part_present=col["part_present"].astype(bool),
@@ -51,6 +53,16 @@ def episodes_from_records(records: dict, env, index: int) -> dict:
         stage=col["stage"].astype(np.int32),
         success=col["success"].astype(bool),
         qpos=col["qpos"].astype(np.float32),
+        instruction=env.task.instruction,
+        embodiment=env.task.robot,
+        task=env.task.name,
+        fps=1.0 / env.dt,
+        meta=dict(
+            variant=env.task.variant,
+            stages=list(env.task.stages),
+            scene=env.embodiment.mj_model.names.decode().split("\x00")[0],
+            **meta,
+        ),
     )
 
 
@@ -89,24 +101,14 @@ def run(cfg: MakeDataConfig) -> dict:
                 if len(written) >= cfg.episodes:
                     break
                 tried += 1
-                ep = episodes_from_records(records, env, i)
-                ok = bool(ep["success"][-1])
+                ok = bool(records["success"][-1, i])
                 successes += ok
                 if cfg.only_success and not ok:
                     continue
                 path = out / f"{cfg.task}_{cfg.robot}_{len(written):05d}.mcap"
-                episode = data.Episode(
-                    **ep,
-                    instruction=env.task.instruction,
-                    embodiment=cfg.robot,
-                    task=cfg.task,
-                    fps=1.0 / env.dt,
-                    meta=dict(
-                        seed=cfg.seed, batch=batch_index, column=i, variant=cfg.variant,
-                        expert_success=ok, stages=list(env.task.stages),
-                        scene=env.embodiment.mj_model.names.decode().split("\x00")[0],
-                    ),
-                )  # fmt: skip
+                episode = episode_from_records(
+                    records, env, i, seed=cfg.seed, batch=batch_index, column=i, expert_success=ok
+                )
                 data.write_episode(path, episode, overwrite=cfg.overwrite)
                 written.append(str(path))
                 bar.update(1)

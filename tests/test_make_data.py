@@ -1,0 +1,35 @@
+"""``hexjax.make_data.episode_from_records``: rollout records -> an MCAP episode (no MJX run)."""
+
+import numpy as np
+
+from hexjax import data
+from hexjax.embodiment.parts import MAX_PART_ACTION_DIM, MAX_PART_STATE_DIM, NUM_PARTS
+from hexjax.make_data import episode_from_records
+from hexjax.sim.tasks import actions, registry
+
+
+def test_one_column_of_the_records_becomes_an_episode_that_round_trips(tmp_path):
+    env = registry.make_env("pour", "compact")
+    t, b, nq = 4, 3, env.embodiment.mj_model.nq
+    rng = np.random.default_rng(0)
+    records = {
+        "state": rng.normal(size=(t, b, NUM_PARTS, MAX_PART_STATE_DIM)).astype(np.float32),
+        "state_mask": rng.random((t, b, NUM_PARTS, MAX_PART_STATE_DIM)) > 0.5,
+        "part_present": np.ones((t, b, NUM_PARTS), bool),
+        "action": rng.normal(size=(t, b, NUM_PARTS, MAX_PART_ACTION_DIM)).astype(np.float32),
+        "image": rng.integers(0, 255, (t, b, 6, 8, 3), dtype=np.uint8),
+        "stage": np.tile(np.arange(t)[:, None], (1, b)).astype(np.int32),
+        "success": np.zeros((t, b), bool),
+        "qpos": rng.normal(size=(t, b, nq)).astype(np.float32),
+        "done": np.zeros((t, b)),  # extra trace fields are ignored
+    }
+    ep = episode_from_records(records, env, 1, seed=7)
+    assert ep.task == "pour" and ep.embodiment == "compact" and ep.fps == 1.0 / env.dt
+    assert ep.meta["seed"] == 7 and ep.meta["stages"] == list(env.task.stages)
+    np.testing.assert_array_equal(ep.action, records["action"][:, 1])
+    assert np.array_equal(ep.action_mask[0], actions.mask(env.layout))
+    data.write_episode(tmp_path / "ep.mcap", ep)
+    back = data.read_episode(tmp_path / "ep.mcap")
+    np.testing.assert_array_equal(back.image, records["image"][:, 1])
+    np.testing.assert_array_equal(back.qpos, records["qpos"][:, 1])
+    assert back.instruction == env.task.instruction and back.meta["variant"] == "default"
