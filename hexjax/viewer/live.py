@@ -235,16 +235,10 @@ def load_task(task: str, robot: str = "compact", variant: str = "default", camer
 
 def check_args(ckpt, task: str | None, variant: str, vla=None) -> None:
     """Refuse option combinations live mode cannot run (before anything is built)."""
-    if vla is not None and ckpt is not None:
-        raise ConfigError(
-            "--vla and --ckpt both name a policy: a VLA run drives the task env itself (its legs "
-            "follow the policy's lower-body command); pass one of them"
-        )
-    if vla is not None and task is None:
-        raise ConfigError(
-            "--vla needs --task: a HEX policy runs on a simulated task (its instruction and head "
-            "camera), e.g. --task mirror_pose"
-        )
+    if vla is not None:
+        from hexjax.viewer import live_vla
+
+        live_vla.check_args(ckpt, task)
     if task is not None and ckpt is not None:
         raise ConfigError(
             "--task with --ckpt is not supported yet: a skill checkpoint is not applicable to a "
@@ -390,25 +384,23 @@ def serve(
     on and refused combinations raise before the server starts.
     """
     check_args(ckpt, task, variant, vla)
-    panel_type = LivePanel
     if vla is not None:
         from hexjax.viewer import live_vla
 
-        sim = live_vla.make_sim(vla, task, robot, variant, num_envs)
-        env, panel_type = sim.env, live_vla.VLAPanel
-    elif task is not None:
-        env, policy = load_task(task, robot or "compact", variant), None
-    elif ckpt is not None:
-        env, policy = load_skill(ckpt, robot=robot)
+        sim, panel_type = live_vla.make_sim(vla, task, robot, variant, num_envs), live_vla.VLAPanel
     else:
-        env, policy = HumanoidEnv(hemb.load(robot or "compact")), None
-    if vla is None:
-        sim = LiveSim(env, policy, num_envs)
+        if task is not None:
+            env, policy = load_task(task, robot or "compact", variant), None
+        elif ckpt is not None:
+            env, policy = load_skill(ckpt, robot=robot)
+        else:
+            env, policy = HumanoidEnv(hemb.load(robot or "compact")), None
+        sim, panel_type = LiveSim(env, policy, num_envs), LivePanel
     server = app.start_server(host, port)
     stop = stop or threading.Event()
     try:
         panel = panel_type(server, sim)
-        print(f"hexjax viewer (live, {env.embodiment.name}): http://{host}:{server.get_port()}")
+        print(f"hexjax viewer (live, {sim.emb.name}): http://{host}:{server.get_port()}")
         panel.run(stop)
     except KeyboardInterrupt:
         pass

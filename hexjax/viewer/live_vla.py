@@ -215,6 +215,20 @@ class VLAPanel(live.LivePanel):
         self.routing.set(routing_weights(np.asarray(expert[i]), np.asarray(weight[i]), e))
 
 
+def check_args(ckpt, task: str | None) -> None:
+    """Refuse what cannot go with ``--vla`` (before anything loads)."""
+    if ckpt is not None:
+        raise ConfigError(
+            "--vla and --ckpt both name a policy: a VLA run drives the task env itself (its legs "
+            "follow the policy's lower-body command); pass one of them"
+        )
+    if task is None:
+        raise ConfigError(
+            "--vla needs --task: a HEX policy runs on a simulated task (its instruction and head "
+            "camera), e.g. --task mirror_pose"
+        )
+
+
 def load_vla(vla: str | Path | rollout.VLA) -> rollout.VLA:
     """A ``VLA`` as given, or loaded from a ``python -m hexjax.train_vla`` run folder."""
     if isinstance(vla, rollout.VLA):
