@@ -197,12 +197,18 @@ def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> t
             f"no checkpoint under {folder}; the run never saved one: retrain with --overwrite"
         )
     templates = _templates(sidecar)
+    # Abstract targets on this process's first device: a checkpoint written on a GPU restores on a
+    # CPU (orbax refuses a device topology it cannot see unless told where the arrays go).
+    targets = {
+        "normalizer": _local_target(serialization.to_state_dict(templates[0])),
+        "params": _local_target(serialization.to_state_dict(templates[1])),
+    }
     manager = _manager(run, create=False)
     try:
         restored = manager.restore(
             step,
             args=ocp.args.Composite(
-                params=ocp.args.StandardRestore(), normalizer=ocp.args.StandardRestore()
+                **{name: ocp.args.StandardRestore(t) for name, t in targets.items()}
             ),
         )
         params = serialization.from_state_dict(templates[1], restored["params"])
@@ -266,6 +272,14 @@ def _network(sidecar: Mapping[str, Any]):
         int(sidecar["observation_size"]),
         int(sidecar["action_size"]),
         preprocess_observations_fn=normalize,
+    )
+
+
+def _local_target(tree: Any) -> Any:
+    """``jax.ShapeDtypeStruct`` leaves placed on the first local device."""
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    return jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype, sharding=device), tree
     )
 
 
