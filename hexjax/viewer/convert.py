@@ -12,8 +12,10 @@ robot of the UPP overlay would need a second full scene. The conversions we need
 they live here, as plain functions over arrays that tests check against MuJoCo's own
 ``geom_xpos``/``geom_xmat``.
 
-Which geoms are drawn: everything on the world body (the floor and the scene), and on the robot
-the geoms of its *visual group*: the highest geom group below 3 that its bodies use. MuJoCo's
+Which geoms are drawn: everything on the world body (the floor and the scene), the geoms below
+group 3 of bodies outside the robot's tree (a task scene's props, tables and people: the robot is
+the first tree under the world body), and on the robot the geoms of its *visual group*: the
+highest geom group below 3 that its bodies use. MuJoCo's
 convention puts collision geoms in group 3; our converted real robots keep visual meshes in group
 1 and collision meshes in group 0, the built-ins draw group 2 and contact spheres in group 3.
 Hidden geoms (alpha 0) are never drawn. Height fields are not drawn (no robot or scene uses one).
@@ -111,9 +113,16 @@ def geom_mesh(
     return np.asarray(shape.vertices, np.float32), np.asarray(shape.faces, np.int32)
 
 
+def robot_tree(m: mujoco.MjModel) -> np.ndarray:
+    """(nbody,) bool: the bodies of the robot, the first kinematic tree under the world body."""
+    if m.nbody < 2:
+        return np.zeros(m.nbody, bool)
+    return m.body_rootid == m.body_rootid[1]
+
+
 def visual_group(m: mujoco.MjModel) -> int:
     """The geom group holding the robot's visuals: the highest group below 3 its bodies use."""
-    robot = (m.geom_bodyid > 0) & (m.geom_group < COLLISION_GROUP)
+    robot = robot_tree(m)[m.geom_bodyid] & (m.geom_group < COLLISION_GROUP)
     if not robot.any():
         raise ConfigError(
             "the model has no robot geom in groups 0-2; the viewer draws those (group 3 and above "
@@ -123,14 +132,18 @@ def visual_group(m: mujoco.MjModel) -> int:
 
 
 def drawn_geoms(m: mujoco.MjModel, groups: tuple[int, ...] | None = None) -> list[int]:
-    """Geoms the viewer draws: world-body geoms, and robot geoms in ``groups`` (module doc)."""
+    """Geoms the viewer draws: world-body geoms, props (geoms below group 3 outside the robot's
+    tree) and robot geoms in ``groups`` (module doc)."""
     if groups is None:
         groups = (visual_group(m),)
+    robot = robot_tree(m)
     keep = []
     for g in range(m.ngeom):
         if geom_rgba(m, g)[3] <= 0:
             continue
-        if m.geom_bodyid[g] == 0 or int(m.geom_group[g]) in groups:
+        body, group = int(m.geom_bodyid[g]), int(m.geom_group[g])
+        prop = not robot[body] and group < COLLISION_GROUP
+        if body == 0 or prop or group in groups:
             keep.append(g)
     return keep
 

@@ -97,14 +97,12 @@ class TargetMarkers:
 
 
 def robot_bodies(emb: Embodiment) -> list[int]:
-    """The bodies of the robot's own kinematic tree (the tree holding its IMU site).
+    """The bodies of the robot's own kinematic tree (``convert.robot_tree``).
 
     A task scene adds props, tables and people as further trees; the ghost leaves those out, so
     only the robot is drawn twice.
     """
-    m = emb.mj_model
-    root = m.body_rootid[m.site_bodyid[emb.site_id("imu")]]
-    return [b for b in range(1, m.nbody) if m.body_rootid[b] == root]
+    return [int(b) for b in np.flatnonzero(convert.robot_tree(emb.mj_model))]
 
 
 class GhostRobot:

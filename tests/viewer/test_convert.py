@@ -79,6 +79,19 @@ def test_drawn_geoms_skip_collision_and_hidden(model):
     assert convert.visual_group(model) == 2
 
 
+def test_task_props_are_drawn_and_robot_colliders_are_not():
+    from hexjax.sim.tasks import registry
+
+    m = registry.make("pour", "compact").scene.embodiment.mj_model
+    names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in convert.drawn_geoms(m)}
+    assert {"table", "bottle", "cup_0", "cup_1", "cup_2"} <= names
+    person = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "person")
+    assert any(m.geom_bodyid[g] == person for g in convert.drawn_geoms(m))  # the mannequin
+    robot = convert.robot_tree(m)
+    assert not any(robot[m.geom_bodyid[g]] and m.geom_group[g] >= 3 for g in convert.drawn_geoms(m))
+    assert robot[1] and not robot[person]
+
+
 def test_world_vertices_match_mujoco_geom_poses(model):
     """The scene tree (body pose, then geom pose in it) puts every vertex where MuJoCo does."""
     data = mujoco.MjData(model)
