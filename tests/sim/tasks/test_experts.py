@@ -81,3 +81,41 @@ def test_make_data_writes_readable_episodes(tmp_path):
     assert ep.task == "mirror_pose" and ep.embodiment == "compact"
     assert ep.image.shape == (50, 8, 12, 3)
     assert ep.qpos is not None and ep.qpos.shape[0] == 50
+
+
+@pytest.mark.parametrize("robot", ["compact", "wheeled"])
+def test_mirror_pose_postures_point_along_every_gesture(robot):
+    """The solved postures point within a few degrees of each gesture, inside the joint limits
+    (the G1-like arms reach straight up only with a bent elbow), and the expert's arm forward
+    kinematics agree with MuJoCo's at them but not at the stand pose."""
+    import mujoco
+
+    from hexjax.sim.tasks import mirror_pose
+    from hexjax.sim.tasks.experts import mirror_pose as expert
+    from hexjax.sim.tasks.experts.ik import ArmIK
+
+    env = registry.make_env("mirror_pose", robot)
+    emb, m = env.embodiment, env.embodiment.mj_model
+    postures = expert.solve_postures(env)  # (G, 2, J)
+    ik = ArmIK(emb)
+    lo, hi = m.jnt_range[ik.joint].transpose(2, 0, 1)
+    d = mujoco.MjData(m)
+    for g in range(len(mirror_pose.GESTURES)):
+        d.qpos[:] = emb.default_qpos
+        for arm in (0, 1):
+            d.qpos[ik.qpos_adr[arm]] = postures[g, arm]
+        mujoco.mj_kinematics(m, d)
+        arm_dir = d.site_xpos[ik.site] - d.xanchor[ik.joint[:, 0]]
+        arm_dir /= np.linalg.norm(arm_dir, axis=-1, keepdims=True)
+        assert mirror_pose.matches(jnp.asarray(arm_dir), g, 5.0)
+        assert not mirror_pose.matches(jnp.asarray(arm_dir), (g + 1) % 3, 25.0)
+        assert np.all(postures[g] >= lo) and np.all(postures[g] <= hi)
+        stand = mujoco.MjData(m)
+        stand.qpos[:] = emb.default_qpos
+        mujoco.mj_kinematics(m, stand)
+        for arm in (0, 1):
+            chain = expert.ArmChain.of(m, ik, arm)
+            hand, quat = chain.forward(stand, jnp.asarray(postures[g, arm]))
+            np.testing.assert_allclose(hand, d.site_xpos[ik.site[arm]], atol=1e-5)
+            assert abs(abs(float(np.dot(quat, d.xquat[ik.body[arm]]))) - 1.0) < 1e-5
+            assert np.linalg.norm(stand.site_xpos[ik.site[arm]] - hand) > 0.1
