@@ -10,7 +10,14 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from hexjax.sim.tasks import geometry as geo
+from hexjax.sim.tasks.experts.ik import IKConfig
 from hexjax.sim.tasks.experts.program import Step, View
+
+# The arm servos are lightly damped (damping ratio ~0.15 on ``wheeled``): at the default IK gain
+# the integrated targets make the arm ring by +-4 cm and +-10 deg around a still goal, which swings
+# the tilted bottle's mouth towards a neighbouring cup. A lower gain with a larger error clip
+# keeps the hand's speed on long moves and stops the ringing near the goal.
+IK = IKConfig(gain=0.15, max_error=0.045, max_rot_error=0.25)
 
 TILT = 1.75  # rad the bottle turns about the world x axis (its mouth goes to +y)
 TILT_S = 0.8  # s to reach the full tilt
