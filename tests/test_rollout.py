@@ -1,39 +1,14 @@
 """The hierarchical rollout (VLA -> actions -> task env with camera) on the CPU, tiny sizes."""
 
-import dataclasses
-
 import jax
 import numpy as np
 import pytest
+import tiny_vla
 
 from hexjax import rollout
-from hexjax.data.normalize import NormStats
-from hexjax.embodiment.parts import MAX_PART_ACTION_DIM, MAX_PART_STATE_DIM, NUM_PARTS
 from hexjax.errors import ConfigError, UnknownNameError
 from hexjax.sim.tasks import registry
 from hexjax.sim.tasks.base import TaskConfig
-from hexjax.vla import HexPolicy, get_config
-
-
-def _vla(robots=("compact",), **rollout_cfg):
-    cfg = get_config("tiny")
-    cfg = dataclasses.replace(
-        cfg,
-        vlm=dataclasses.replace(cfg.vlm, image_size=32),
-        action=dataclasses.replace(cfg.action, chunk_len=6),
-    )
-    policy = HexPolicy(cfg)
-    e = len(robots)
-    stats = NormStats(
-        embodiments=tuple(robots),
-        state_q01=-np.ones((e, NUM_PARTS, MAX_PART_STATE_DIM), np.float32),
-        state_q99=np.ones((e, NUM_PARTS, MAX_PART_STATE_DIM), np.float32),
-        action_q01=-np.ones((e, NUM_PARTS, MAX_PART_ACTION_DIM), np.float32),
-        action_q99=np.ones((e, NUM_PARTS, MAX_PART_ACTION_DIM), np.float32),
-        num_frames=(1,) * e,
-    )
-    config = rollout.RolloutConfig(**rollout_cfg)
-    return rollout.VLA(policy, policy.init(jax.random.key(0)), stats, config)
 
 
 def test_blend_ramps_arm_and_hand_targets_only():
@@ -47,7 +22,7 @@ def test_blend_ramps_arm_and_hand_targets_only():
 
 
 def test_bad_pairings_are_refused():
-    vla = _vla()
+    vla = tiny_vla.vla()
     with pytest.raises(ConfigError, match="TaskConfig"):
         vla.check(registry.make_env("mirror_pose", "compact"))  # no camera
     with pytest.raises(UnknownNameError, match="compact"):
@@ -58,7 +33,7 @@ def test_bad_pairings_are_refused():
 
 @pytest.mark.slow
 def test_rollout_runs_policy_physics_and_camera_in_one_jit():
-    vla = _vla(replan_every=3, blend_steps=2)
+    vla = tiny_vla.vla(replan_every=3, blend_steps=2)
     env = registry.make_env("mirror_pose", "compact", TaskConfig(camera=vla.camera()))
     run = jax.jit(lambda k: rollout.rollout(env, vla, k, n_envs=2, steps=5, record=True))
     final, trace = run(jax.random.key(1))

@@ -4,51 +4,17 @@ untrained policy on a task env through the rollout's own plan/execute functions.
 
 from __future__ import annotations
 
-import dataclasses
-
-import jax
 import numpy as np
 import pytest
+import tiny_vla
 
-from hexjax import rollout
-from hexjax.data.normalize import NormStats
 from hexjax.embodiment.parts import (
-    MAX_PART_ACTION_DIM,
     MAX_PART_STATE_DIM,
     NUM_PARTS,
     PART_INDEX,
 )
 from hexjax.errors import CheckpointError, ConfigError, UnknownNameError
 from hexjax.viewer import app, convert, live, live_vla, overlays
-
-
-def _stats(robots=("compact",), state_q01=None, state_q99=None) -> NormStats:
-    e = len(robots)
-    ones = np.ones((e, NUM_PARTS, MAX_PART_STATE_DIM), np.float32)
-    return NormStats(
-        embodiments=tuple(robots),
-        state_q01=-ones if state_q01 is None else state_q01,
-        state_q99=ones if state_q99 is None else state_q99,
-        action_q01=-np.ones((e, NUM_PARTS, MAX_PART_ACTION_DIM), np.float32),
-        action_q99=np.ones((e, NUM_PARTS, MAX_PART_ACTION_DIM), np.float32),
-        num_frames=(1,) * e,
-    )
-
-
-def _vla(robots=("compact",), **rollout_cfg) -> rollout.VLA:
-    """A tiny untrained policy with identity-ish statistics (as tests/test_rollout.py builds)."""
-    from hexjax.vla import HexPolicy, get_config
-
-    cfg = get_config("tiny")
-    cfg = dataclasses.replace(
-        cfg,
-        vlm=dataclasses.replace(cfg.vlm, image_size=32),
-        action=dataclasses.replace(cfg.action, chunk_len=6),
-    )
-    policy = HexPolicy(cfg)
-    config = rollout.RolloutConfig(**rollout_cfg)
-    return rollout.VLA(policy, policy.init(jax.random.key(0)), _stats(robots), config)
-
 
 # --- pure conversions --------------------------------------------------------------------------
 
@@ -61,7 +27,7 @@ def test_ghost_qpos_unnormalises_the_forecast_into_the_part_joints(compact):
     lo, hi = np.linspace(-1.0, 0.0, n), np.linspace(0.5, 2.0, n)  # compact's arm quantiles
     q01[1, p, :n], q99[1, p, :n] = lo, hi
     q01[0, p, :n], q99[0, p, :n] = lo - 1.0, hi + 2.0  # another robot's: a different scale
-    stats = _stats(("tall", "compact"), q01, q99)
+    stats = tiny_vla.stats(("tall", "compact"), q01, q99)
     true = np.linspace(-0.4, 0.9, n).astype(np.float32)  # the joint angles to recover
     future = np.zeros((2, NUM_PARTS, MAX_PART_STATE_DIM), np.float32)
     future[1, p, :n] = (true - (lo + hi) / 2) / ((hi - lo) / 2)  # normalised, step 2 of 2
@@ -183,7 +149,7 @@ def test_a_folder_that_is_not_a_run_names_train_vla(no_server, tmp_path):
 
 
 def test_a_robot_the_run_was_not_trained_on_is_refused(no_server):
-    vla = _vla(("compact", "wheeled"))
+    vla = tiny_vla.vla(("compact", "wheeled"))
     with pytest.raises(ConfigError, match="trained on compact, wheeled, not 'tall'.*--robot"):
         live.serve("tall", task="mirror_pose", vla=vla)
     with pytest.raises(UnknownNameError, match="mirror_pose"):
@@ -193,7 +159,7 @@ def test_a_robot_the_run_was_not_trained_on_is_refused(no_server):
 def test_a_camera_the_policy_cannot_read_is_refused(no_server):
     from hexjax.sim.camera import CameraConfig
 
-    vla = _vla()
+    vla = tiny_vla.vla()
     env = live.load_task("mirror_pose", "compact", camera=CameraConfig(width=16, height=16))
     with pytest.raises(ConfigError, match=r"16x16.*TaskConfig\(camera=vla.camera\(\)\)"):
         live_vla.VLASim(env, vla, 1)
@@ -206,7 +172,7 @@ def test_a_camera_the_policy_cannot_read_is_refused(no_server):
 
 @pytest.mark.slow
 def test_live_vla_panel_runs_the_hierarchy_and_draws_the_policy_output():
-    vla = _vla(replan_every=3, blend_steps=2)
+    vla = tiny_vla.vla(replan_every=3, blend_steps=2)
     sim = live_vla.make_sim(vla, "mirror_pose", None, "default", 2)
     assert sim.task.robot == "compact" and sim.env.camera_config.width == 32
     server = app.start_server(port=0)
