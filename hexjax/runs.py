@@ -1,6 +1,7 @@
 """Run folders shared by the WBC and VLA trainers (``hexjax.wbc.checkpoint``,
 ``hexjax.vla.checkpoint``): the overwrite/resume policy, the provenance facts a sidecar records
-(git commit, device kind) and JSON sidecars written atomically.
+(git commit, device kind), JSON sidecars written atomically, and the orbax checkpoint folder
+(``checkpoint_manager``, ``latest_step``).
 
 The policy for ``--out``: a missing or empty folder is created; an existing non-empty one is
 refused unless ``--overwrite`` (then it is replaced) or ``--resume`` (then it is reused, and must
@@ -8,7 +9,7 @@ hold a sidecar); the two flags exclude each other. :func:`check_run_folder` deci
 touching anything, so a trainer can check every input before :func:`prepare_run` replaces a run.
 
 This module sits above the subpackages: it imports neither ``hexjax.wbc`` nor ``hexjax.vla``
-(nor jax, until :func:`device_kind` is called).
+(nor jax or orbax, until a function needs them).
 """
 
 from __future__ import annotations
@@ -24,6 +25,31 @@ from typing import Any
 from hexjax.errors import CheckpointError, ConfigError
 
 SIDECAR = "run.json"
+CHECKPOINTS = "checkpoints"  # the orbax folder inside a run, one sub-folder per saved step
+
+
+# --- checkpoints --------------------------------------------------------------------------------
+def checkpoint_manager(
+    run: str | Path, item_names: tuple[str, ...], *, keep: int | None = None, create: bool = True
+):
+    """The orbax ``CheckpointManager`` of ``run/checkpoints`` for these items."""
+    import orbax.checkpoint as ocp
+
+    options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create)
+    return ocp.CheckpointManager(
+        Path(run).absolute() / CHECKPOINTS, options=options, item_names=item_names
+    )
+
+
+def latest_step(run: str | Path, item_names: tuple[str, ...]) -> int | None:
+    """The newest saved step of ``run`` (None when it has no checkpoint folder or no step)."""
+    if not (Path(run) / CHECKPOINTS).is_dir():
+        return None
+    manager = checkpoint_manager(run, item_names, create=False)
+    try:
+        return manager.latest_step()
+    finally:
+        manager.close()
 
 
 # --- run folders --------------------------------------------------------------------------------

@@ -40,7 +40,8 @@ from hexjax.vla.policy import HexPolicy
 
 FORMAT = "hexjax.vla_run/1"
 SIDECAR = "run.json"
-CHECKPOINTS = "checkpoints"
+CHECKPOINTS = runs.CHECKPOINTS
+ITEMS = ("params", "opt_state")
 STATS = "norm_stats.json"
 METRICS = "metrics.json"
 CURVES = "curves.png"
@@ -153,12 +154,7 @@ def unflatten(template: Any, flat: Mapping[str, Any]) -> Any:
 
 
 def _manager(run: Path, keep: int | None = None, create: bool = True):
-    import orbax.checkpoint as ocp
-
-    options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=create)
-    return ocp.CheckpointManager(
-        Path(run).absolute() / CHECKPOINTS, options=options, item_names=("params", "opt_state")
-    )
+    return runs.checkpoint_manager(run, ITEMS, keep=keep, create=create)
 
 
 def save(run: Path, state: TrainState, keep: int | None = 3) -> int:
@@ -185,13 +181,7 @@ def save(run: Path, state: TrainState, keep: int | None = 3) -> int:
 
 
 def latest_step(run: Path) -> int | None:
-    if not (Path(run) / CHECKPOINTS).is_dir():
-        return None
-    manager = _manager(run, create=False)
-    try:
-        return manager.latest_step()
-    finally:
-        manager.close()
+    return runs.latest_step(run, ITEMS)
 
 
 def _restore(run: Path, step: int | None, items: dict[str, Any]) -> tuple[int, dict]:

@@ -38,7 +38,7 @@ from hexjax.errors import CheckpointError
 from hexjax.wbc.amp_state import LEARNER_ITEMS
 
 SIDECAR = "run.json"
-CHECKPOINTS = "checkpoints"
+CHECKPOINTS = runs.CHECKPOINTS
 FORMAT_VERSION = 1
 
 
@@ -128,15 +128,11 @@ def check_run(sidecar: Mapping[str, Any], run: Path, robot: str | None, skill: s
 
 
 # --- orbax ---
-def _manager(run: Path, create: bool = True):
-    import orbax.checkpoint as ocp
+ITEMS = ("params", "normalizer", *LEARNER_ITEMS)
 
-    options = ocp.CheckpointManagerOptions(max_to_keep=3, create=create)
-    return ocp.CheckpointManager(
-        Path(run).absolute() / CHECKPOINTS,
-        options=options,
-        item_names=("params", "normalizer", *LEARNER_ITEMS),
-    )
+
+def _manager(run: Path, create: bool = True):
+    return runs.checkpoint_manager(run, ITEMS, keep=3, create=create)
 
 
 def save(
@@ -177,13 +173,7 @@ def save(
 
 
 def latest_step(run: Path) -> int | None:
-    if not (Path(run) / CHECKPOINTS).is_dir():
-        return None
-    manager = _manager(run, create=False)
-    try:
-        return manager.latest_step()
-    finally:
-        manager.close()
+    return runs.latest_step(run, ITEMS)
 
 
 def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> tuple[int, tuple]:
