@@ -4,9 +4,10 @@ table, pack the objects on the table into it.
 Setup: the robot faces the work table, which holds two objects (a block and an upright can), one
 on each side of an empty spot in front of the robot (which object goes left is drawn per
 episode, positions jitter). Behind the robot, on a side table, rests an empty open box: a *loose*
-body (free joint) built here, not ``scene.add_box_container`` (a fixed mocap container): its
-floor geom collides with both tables and with the objects through contact pairs, its four walls
-are visual, like the fixed containers'. The box's position and heading jitter on the side table.
+body (free joint, ``scene.add_loose_box``), not ``scene.add_box_container`` (a fixed mocap
+container): its floor geom collides with both tables and with the objects through contact
+pairs, its four walls are visual, like the fixed containers'. The box's position and heading
+jitter on the side table.
 Positions scale with the arm's reach (``layout``).
 
 Success: the box rests upright and released on the work table, and both objects rest released
@@ -26,7 +27,6 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from flax import struct
 from jaxtyping import Array, Bool, Float
@@ -41,30 +41,6 @@ BOX_HX, BOX_HZ, WALL = 0.08, 0.04, 0.006  # box half length (x), half height, wa
 BOX_RGBA = (0.7, 0.55, 0.35, 1)
 N_OBJECTS = len(OBJECTS)
 HALF_HEIGHT = np.array([half_height(k, s) for _, k, s, _, _ in OBJECTS], np.float32)
-
-
-def add_loose_box(spec: mujoco.MjSpec, name: str, pos, half, wall: float, rgba, mass: float):
-    """An open box with a free joint ``<name>_free``; the body origin is the box's centre.
-
-    Geom ``name`` is the floor (give it contact pairs); the walls are visual, with mass, so the
-    box has a box-like inertia. A two-hand grasp takes it by its +-y side walls at mid-height.
-    """
-    hx, hy, hz = half
-    body = spec.worldbody.add_body(name=name, pos=pos)
-    body.add_freejoint(name=f"{name}_free")
-    common = dict(group=scene.PROP_GROUP, rgba=rgba, contype=0, conaffinity=0)
-    body.add_geom(
-        name=name, type=scene.G.mjGEOM_BOX, size=(hx, hy, wall), pos=(0, 0, wall - hz),
-        mass=0.5 * mass, friction=scene.PROP_FRICTION, **common,
-    )  # fmt: skip
-    for sx, sy, size in (
-        (1, 0, (wall, hy, hz)), (-1, 0, (wall, hy, hz)), (0, 1, (hx, wall, hz)),
-        (0, -1, (hx, wall, hz)),
-    ):  # fmt: skip
-        body.add_geom(
-            type=scene.G.mjGEOM_BOX, size=size, pos=(sx * (hx - wall), sy * (hy - wall), 0),
-            mass=0.125 * mass, **common,
-        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -134,7 +110,7 @@ class BringPack(Task):
         lay = self.layout()
         scene.add_table(spec, "table", lay["table"], lay["table_half"], lay["top"])
         scene.add_table(spec, "side_table", lay["side_table"], lay["side_half"], lay["top"])
-        add_loose_box(spec, "box", lay["box"], self.box_half, WALL, BOX_RGBA, 0.4)
+        scene.add_loose_box(spec, "box", lay["box"], self.box_half, WALL, BOX_RGBA, 0.4)
         for i, (name, kind, size, rgba, mass) in enumerate(OBJECTS):
             xy = lay["objects"][i]
             pos = (xy[0], xy[1], lay["top"] + HALF_HEIGHT[i])
@@ -216,4 +192,4 @@ class BringPack(Task):
         return jnp.where(self.success(feats, carry), 3, stage).astype(jnp.int32)
 
 
-__all__ = ["BringPack", "Carry", "Features", "Params", "add_loose_box"]
+__all__ = ["BringPack", "Carry", "Features", "Params"]

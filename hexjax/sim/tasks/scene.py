@@ -103,22 +103,43 @@ def add_object(
     return body
 
 
-def add_box_container(spec: mujoco.MjSpec, name: str, pos, half, wall: float, rgba) -> None:
-    """An open box as a mocap body: a floor geom ``name`` (collides) and four visual walls."""
-    body = spec.worldbody.add_body(name=name, pos=pos, mocap=True)
+def _open_box(body, name: str, half, wall: float, rgba, floor_z: float, walls_z: float,
+              floor: dict | None = None, walls: dict | None = None) -> None:  # fmt: skip
+    """A floor geom ``name`` (half height ``wall``) and four visual walls on ``body``."""
     hx, hy, hz = half
+    common = dict(group=PROP_GROUP, rgba=rgba, contype=0, conaffinity=0)
     body.add_geom(
-        name=name, type=G.mjGEOM_BOX, size=(hx, hy, wall), rgba=rgba, group=PROP_GROUP,
-        contype=0, conaffinity=0,
+        name=name, type=G.mjGEOM_BOX, size=(hx, hy, wall), pos=(0, 0, floor_z), **common,
+        **(floor or {}),
     )  # fmt: skip
     for sx, sy, size in (
         (1, 0, (wall, hy, hz)), (-1, 0, (wall, hy, hz)), (0, 1, (hx, wall, hz)),
         (0, -1, (hx, wall, hz)),
     ):  # fmt: skip
         body.add_geom(
-            type=G.mjGEOM_BOX, size=size, pos=(sx * (hx - wall), sy * (hy - wall), hz),
-            rgba=rgba, group=PROP_GROUP, contype=0, conaffinity=0,
+            type=G.mjGEOM_BOX, size=size, pos=(sx * (hx - wall), sy * (hy - wall), walls_z),
+            **common, **(walls or {}),
         )  # fmt: skip
+
+
+def add_box_container(spec: mujoco.MjSpec, name: str, pos, half, wall: float, rgba) -> None:
+    """An open box as a mocap body: a floor geom ``name`` (collides) and four visual walls; the
+    body origin is the floor's centre."""
+    body = spec.worldbody.add_body(name=name, pos=pos, mocap=True)
+    _open_box(body, name, half, wall, rgba, floor_z=0.0, walls_z=half[2])
+
+
+def add_loose_box(spec: mujoco.MjSpec, name: str, pos, half, wall: float, rgba, mass: float):
+    """An open box with a free joint ``<name>_free``; the body origin is the box's centre.
+
+    Geom ``name`` is the floor (give it contact pairs); the walls are visual, with mass, so the
+    box has a box-like inertia. A two-hand grasp takes it by its +-y side walls at mid-height.
+    """
+    body = spec.worldbody.add_body(name=name, pos=pos)
+    body.add_freejoint(name=f"{name}_free")
+    floor = dict(mass=0.5 * mass, friction=PROP_FRICTION)
+    _open_box(body, name, half, wall, rgba, floor_z=wall - half[2], walls_z=0.0, floor=floor,
+              walls=dict(mass=0.125 * mass))  # fmt: skip
 
 
 def add_mannequin(spec: mujoco.MjSpec, name: str, pos, yaw: float, shirt=SHIRT_RGBA) -> None:
