@@ -8,8 +8,8 @@
 # evaluate walk in C MuJoCo too (sim-to-sim), then tar the run folder (checkpoints, sidecar,
 # motions, metrics, eval) into one file. $OUT receives <robot>_<skill>.tar.gz and
 # <robot>_<skill>_curves.png per skill, plus summary.json (eval metrics, env steps/s, wall times):
-# at most 7 files, none in a folder. stand + walk + kneel in one call may pass ~9 minutes: split
-# them across calls if needed (`train/gpu_wbc.sh compact walk`, then `... compact stand kneel`).
+# at most 7 files, none in a folder. The walk recipe alone takes about 8 minutes on an H100 (its
+# call on 2026-12-12: 496 s), so train one skill per call (`train/gpu_wbc.sh compact walk`).
 #
 # Environment: TRAIN_S=seconds stops each skill's training (and its closing evaluation) after that
 # long; the run keeps the checkpoints and metrics.json of its evaluations so far and can go on with

@@ -1,7 +1,8 @@
-"""Recipe: the stand skill as released, sized for one H100 (about 2 minutes of training).
+"""Recipe: the stand skill as released, sized for one GPU call (about 5 minutes on an H100).
 
 Tracking of the stand postures (selected by commanded torso height) while the arms and waist
-follow random targets under pushes, latency and domain randomisation; 8192 envs, 30 M steps.
+follow random targets under pushes, latency and domain randomisation; 8192 envs, 16 M steps,
+the walk recipe's PPO and physics step.
 
     python train/wbc_stand.py --robot compact --out runs/compact_stand [any train_wbc flag]
 """
@@ -14,13 +15,12 @@ import sys
 from hexjax.wbc.skills.registry import TrainConfig, default_config
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from wbc_walk import PPO  # noqa: E402  (one PPO recipe for the tracking skills)
+from wbc_walk import PPO, coarse_physics  # noqa: E402  (one recipe for the tracking skills)
 
 
 def recipe() -> TrainConfig:
-    return dataclasses.replace(
-        default_config("stand"), ppo=dataclasses.replace(PPO, num_timesteps=30_000_000)
-    )
+    ppo = dataclasses.replace(PPO, num_timesteps=16_000_000)
+    return coarse_physics(dataclasses.replace(default_config("stand"), ppo=ppo))
 
 
 if __name__ == "__main__":

@@ -1,9 +1,12 @@
-"""Recipe: the walk skill as released, sized for one H100 (about 4 minutes of training).
+"""Recipe: the walk skill as released, sized for one GPU call (about 8 minutes on an H100).
 
 DeepMimic tracking of the walk library with command-velocity tracking, upper-body targets,
-pushes, latency and domain randomisation (the defaults of ``hexjax.wbc.skills.registry``);
-8192 envs, 20-step unrolls, 64 M env steps. Target: >= 95 % of 20 s episodes without a fall and
-forward-velocity error <= 0.1 m/s.
+pushes, latency and domain randomisation (the defaults of ``hexjax.wbc.skills.registry``, leg
+actions as residuals around the reference); 8192 envs, 20-step unrolls, 24 M env steps with
+5 MJX physics steps per 20 ms control step (``sim_dt`` 0.004, as MuJoCo Playground's humanoids:
+90k env steps/s on an H100, 2.2 x the 0.002 default, and PD tracking of the reference behaves
+the same at both). Go on with ``--resume --ppo.num-timesteps N``. Target: >= 95 % of 20 s
+episodes without a fall and forward-velocity error <= 0.1 m/s.
 
     python train/wbc_walk.py --robot compact --out runs/compact_walk [any train_wbc flag]
 """
@@ -17,7 +20,7 @@ from hexjax.wbc.ppo import PPOConfig
 from hexjax.wbc.skills.registry import TrainConfig, default_config
 
 PPO = PPOConfig(
-    num_timesteps=64_000_000,
+    num_timesteps=24_000_000,
     num_envs=8192,
     episode_length=1000,
     unroll_length=20,
@@ -27,13 +30,22 @@ PPO = PPOConfig(
     learning_rate=3e-4,
     entropy_cost=5e-3,
     discounting=0.97,
-    num_evals=5,
+    num_evals=3,  # each evaluation is 1000 sequential control steps: ~54 s on an H100
     num_eval_envs=256,
 )
 
 
+SIM_DT = 0.004
+
+
+def coarse_physics(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with the tracking env stepping physics at :data:`SIM_DT`."""
+    env = dataclasses.replace(cfg.tracking.env, sim_dt=SIM_DT)
+    return dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, env=env))
+
+
 def recipe() -> TrainConfig:
-    return dataclasses.replace(default_config("walk"), ppo=PPO)
+    return coarse_physics(dataclasses.replace(default_config("walk"), ppo=PPO))
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ from hexjax.wbc.amp_state import LEARNER_ITEMS
 
 SIDECAR = "run.json"
 CHECKPOINTS = runs.CHECKPOINTS
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: tracking actions are residuals around the reference (feed-forward)
 
 
 # --- run folders (the policy lives in hexjax.runs) ---
@@ -103,13 +103,26 @@ def _convert(hint: Any, value: Any) -> Any:
 
 # --- sidecar ---
 def read_sidecar(run: Path) -> dict:
-    return runs.read_sidecar(
+    sidecar = runs.read_sidecar(
         run,
         what="WBC",
         script="hexjax.train_wbc",
         required=("robot", "skill", "config"),
         name=SIDECAR,
     )
+    return _upgrade(sidecar)
+
+
+def _upgrade(sidecar: dict) -> dict:
+    """Sidecars of older formats, read as they were trained.
+
+    Format 1 predates ``TrackingConfig.reference_feedforward``: its tracking policies output
+    offsets from the stand pose, so the switch is set off rather than taking the new default.
+    """
+    if sidecar.get("format_version", 1) < 2 and "tracking" in sidecar["config"]:
+        tracking = sidecar["config"]["tracking"]
+        sidecar["config"]["tracking"] = {"reference_feedforward": False} | tracking
+    return sidecar
 
 
 def write_sidecar(run: Path, sidecar: Mapping[str, Any]) -> None:

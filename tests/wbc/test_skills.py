@@ -8,6 +8,7 @@ generator. MJX compiles dominate on the CPU: compiled resets are shared per modu
 from __future__ import annotations
 
 import functools
+import json
 from types import SimpleNamespace
 
 import jax
@@ -23,7 +24,7 @@ from hexjax.wbc.motions.clip import SITE_ROLES, MotionClip, MotionLibrary
 from hexjax.wbc.skills import registry
 from hexjax.wbc.skills.command import KNEEL, STAND, WALK, make_command, upper_joint_names
 from hexjax.wbc.skills.kneel import KneelEnv
-from hexjax.wbc.skills.tracking import TrackingEnv, select_clip
+from hexjax.wbc.skills.tracking import TrackingConfig, TrackingEnv, select_clip
 
 ROBOT = "compact"
 
@@ -231,12 +232,51 @@ def test_zero_action_drives_the_arms_to_the_commanded_targets(emb, walk_env):
     ctrl = np.asarray(env._ctrl(env.compose_action(jnp.zeros(env.action_size), carry)))
     arm = emb.actuator_ids(emb.parts["left_arm"])
     np.testing.assert_allclose(ctrl[arm], upper["left_arm"], atol=1e-5)
-    legs = emb.actuator_ids(emb.parts["left_leg"])
-    np.testing.assert_allclose(ctrl[legs], emb.default_ctrl[legs], atol=1e-6)
     with pytest.raises(ConfigError, match="shape"):
         make_command(emb, upper={"left_arm": np.zeros(3)})
     with pytest.raises(UnknownNameError, match="left_arm"):
         make_command(emb, upper={"tail": np.zeros(3)})
+
+
+def test_leg_actions_are_residuals_around_the_next_reference_frame(emb, walk_env):
+    env = walk_env
+    legs = emb.actuator_ids(emb.parts["left_leg"] + emb.parts["right_leg"])
+    leg_q = emb.qpos_adr(emb.parts["left_leg"] + emb.parts["right_leg"])
+    knee = list(emb.parts["left_leg"]).index("left_knee_joint")
+    carry = env._initial_carry(jax.random.PRNGKey(0))
+    carry = carry.replace(phase=jnp.asarray(0.2), clip=jnp.asarray(1))  # left knee bent here
+    nxt = int(np.floor(float(env._advance_phase(carry)) * env.ref.qpos.shape[1]))
+    reference = np.asarray(env.ref.qpos[1, nxt])[leg_q]
+    assert abs(reference[knee] - emb.default_qpos[leg_q][knee]) > 0.1  # the clip moves the knee
+
+    def ctrl(env, value):
+        action = jnp.full(env.action_size, value)
+        applied = env.compose_action(action, carry)
+        assert float(jnp.max(jnp.abs(applied))) <= 1.0  # what the latency queue carries
+        return np.asarray(env._ctrl(applied))[legs]
+
+    np.testing.assert_allclose(ctrl(env, 0.0), reference, atol=1e-5)
+    lo, hi = np.asarray(env._ctrl_lo)[legs], np.asarray(env._ctrl_hi)[legs]
+    want = np.clip(reference + 0.5 * env.config.action_scale, lo, hi)
+    np.testing.assert_allclose(ctrl(env, 0.5), want, atol=1e-5)
+    off = TrackingEnv(emb, walk_library(emb), TrackingConfig(reference_feedforward=False))
+    np.testing.assert_allclose(ctrl(off, 0.0), emb.default_ctrl[legs], atol=1e-6)
+
+
+def test_runs_of_format_1_load_without_the_reference_feedforward(tmp_path):
+    from hexjax.wbc import checkpoint
+
+    config = checkpoint.to_jsonable(registry.default_config("walk"))
+    del config["tracking"]["reference_feedforward"]
+    for version, want in ((1, False), (2, True)):
+        (tmp_path / "run.json").write_text(
+            json.dumps(
+                {"robot": ROBOT, "skill": "walk", "config": config, "format_version": version}
+            )
+        )
+        sidecar = checkpoint.read_sidecar(tmp_path)
+        cfg = checkpoint.from_jsonable(registry.TrainConfig, sidecar["config"])
+        assert cfg.tracking.reference_feedforward is want
 
 
 # --- kneel (AMP) ---------------------------------------------------------------------------------
@@ -298,9 +338,11 @@ def _constant(value: float, size: int):
 @functools.cache
 def _controller():
     emb = embodiment.load(ROBOT)
+    # Leg actions as stand-pose offsets, so the applied leg action names the active policy.
+    offsets = TrackingConfig(reference_feedforward=False)
     envs = {
-        "stand": TrackingEnv(emb, stand_library(emb), mode=STAND),
-        "walk": TrackingEnv(emb, walk_library(emb), mode=WALK),
+        "stand": TrackingEnv(emb, stand_library(emb), offsets, mode=STAND),
+        "walk": TrackingEnv(emb, walk_library(emb), offsets, mode=WALK),
         "kneel": KneelEnv(emb, [kneel_clip(emb)]),
     }
     size = envs["walk"].action_size

@@ -20,6 +20,14 @@ current phase:
 Episodes start from a random phase of the reference with its velocities (reference-state
 initialisation) and end early on a fall or when the tracking error grows past a bound.
 
+Actions of the tracked joints are, by default, residuals around the reference pose
+(``reference_feedforward``): the PD target is the clip's next frame plus ``action_scale`` times the
+action, so an untrained policy already follows the gait (PD tracking of the reference alone keeps
+the built-in robot up for about a second) and learning only has to add balance. With the switch
+off they are offsets from the stand pose, as in the base env. The composed action carries
+normalised absolute targets (as the commanded upper body does), so the latency queue, the
+controller and the C MuJoCo evaluation apply it unchanged.
+
 Shape letters: ``K`` clips, ``T`` frames, ``E`` tracked end effectors (feet), ``J`` tracked joints.
 """
 
@@ -79,6 +87,7 @@ class TrackingConfig:
     )
     observe_base_velocity: bool = True  # heading-frame base velocity in the obs (a state estimate)
     contact_height: float = 0.02  # a foot site below this height (m) counts as in contact
+    reference_feedforward: bool = True  # tracked-joint actions: residuals around the reference
 
     def __post_init__(self):
         if self.max_pose_error <= 0 or self.max_ee_error <= 0:
@@ -177,6 +186,10 @@ class TrackingEnv(SkillEnv):
         self.tracked_joints = tracked
         self._track_qadr = jnp.asarray(embodiment.qpos_adr(tracked))
         self._track_dadr = jnp.asarray(embodiment.dof_adr(tracked))
+        self._fed_act = jnp.asarray(embodiment.actuator_ids(tracked))  # every joint is actuated
+        self._fed_qadr = self._track_qadr
+        self._fed_lo = self._ctrl_lo[self._fed_act]
+        self._fed_hi = self._ctrl_hi[self._fed_act]
         self._sites = jnp.asarray([embodiment.site_id(s) for s in TRACKED_SITES])
         self.by_velocity = mode == WALK
         self._cmd_lo = jnp.min(self.ref.commands, axis=0)
@@ -225,6 +238,27 @@ class TrackingEnv(SkillEnv):
             jnp.where(from_stand, stand_qpos, qpos + noise),
             jnp.where(from_stand, stand_qvel, qvel),
         )
+
+    # --- actions: residuals around the reference -----------------------------------------------
+    def compose_action(self, action: Float[Array, " A"], carry: SkillCarry) -> Float[Array, " A"]:
+        """Tracked-joint entries -> normalised absolute targets: the reference pose at the next
+        control step plus ``action_scale`` times the action (with ``reference_feedforward``)."""
+        applied = super().compose_action(action, carry)
+        if not self.tracking.reference_feedforward:
+            return applied
+        k = frame_index(self.ref, self._advance_phase(carry))
+        reference = self.ref.qpos[carry.clip, k][self._fed_qadr]
+        target = reference + self.config.action_scale * applied[self._fed_act]
+        span = self._fed_hi - self._fed_lo
+        normalised = jnp.clip(2.0 * (target - self._fed_lo) / span - 1.0, -1.0, 1.0)
+        return applied.at[self._fed_act].set(normalised)
+
+    def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
+        ctrl = super()._ctrl(action)
+        if not self.tracking.reference_feedforward:
+            return ctrl
+        fed = self._fed_lo + 0.5 * (action[self._fed_act] + 1.0) * (self._fed_hi - self._fed_lo)
+        return ctrl.at[self._fed_act].set(fed)
 
     # --- what the robot does vs the reference --------------------------------------------------
     def base_velocity(self, data) -> Float[Array, " 3"]:
