@@ -111,7 +111,7 @@ def _rollout(compiled, params, obs, cache):
     return call
 
 
-def bench_inference(cfg, params, dtype, flow_steps, iters):
+def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None):
     policy = HexPolicy(dataclasses.replace(cfg, compute_dtype=dtype, remat=False))
     p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
     obs = cfg.fake_obs(1)
@@ -125,6 +125,11 @@ def bench_inference(cfg, params, dtype, flow_steps, iters):
         call = _rollout(compiled, p, obs, policy.init_cache(1))
         timed(call, 3)  # warm-up
         t = timed(call, iters)
+        if trace:  # three calls under the profiler: bench/trace_summary.py reads them
+            with jax.profiler.trace(
+                f"{trace}/{cfg.name}_{dtype}_{steps}", create_perfetto_trace=True
+            ):
+                timed(call, 3)
         rows.append(
             {
                 "dtype": dtype,
@@ -189,7 +194,9 @@ def run(name, args, save=lambda partial: None):
     }
     if not args.skip_inference:
         for dtype in args.dtypes:
-            result["inference"] += bench_inference(cfg, params, dtype, args.flow_steps, args.iters)
+            result["inference"] += bench_inference(
+                cfg, params, dtype, args.flow_steps, args.iters, args.trace
+            )
         result["peak_bytes_after_inference"] = peak_bytes(device)
         save(result)
         print_table([result])  # progress, in case a later phase runs out of time
@@ -255,6 +262,7 @@ class Args:
     skip_inference: bool = False
     skip_training: bool = False
     json: str | None = None  # write the results here (after each phase)
+    trace: str | None = None  # profile 3 calls of each inference variant into this folder
 
 
 def main(args: Args) -> list[dict]:

@@ -1,0 +1,87 @@
+"""Kernels per call and GPU busy time from a ``jax.profiler`` trace (``bench_vla.py --trace``).
+
+A launch-bound program shows many short kernels and a busy time well below its wall-clock
+latency; a compute-bound one shows the reverse. Reads the perfetto JSON that
+``jax.profiler.trace(..., create_perfetto_trace=True)`` writes.
+
+    python bench/trace_summary.py TRACE_DIR --calls 3 [--top 15] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    trace: Annotated[Path, tyro.conf.Positional]
+    """A trace folder (searched for perfetto_trace.json.gz) or the file itself."""
+    calls: int = 3
+    """How many calls of the program the trace covers (bench_vla traces 3)."""
+    top: int = 15
+    """Longest kernels (by total time) to list."""
+    json: str | None = None
+
+
+def trace_file(path: Path) -> Path:
+    if path.is_file():
+        return path
+    found = sorted(path.rglob("perfetto_trace.json.gz"))
+    if not found:
+        raise SystemExit(f"error: no perfetto_trace.json.gz under {path}; trace with bench_vla")
+    return found[-1]
+
+
+def summarise(events: list[dict], calls: int, top: int = 15) -> dict:
+    """Kernel events are the complete ('X') events of processes whose name names a GPU."""
+    names = {
+        e["pid"]: e.get("args", {}).get("name", "")
+        for e in events
+        if e.get("ph") == "M" and e.get("name") == "process_name"
+    }
+    device = {pid for pid, name in names.items() if "GPU" in name or "gpu" in name}
+    kernels = [e for e in events if e.get("ph") == "X" and e.get("pid") in device]
+    total = defaultdict(float)
+    count = defaultdict(int)
+    for e in kernels:
+        total[e["name"]] += float(e.get("dur", 0.0))
+        count[e["name"]] += 1
+    busy_us = sum(total.values())
+    longest = sorted(total, key=total.get, reverse=True)[:top]
+    return {
+        "devices": sorted(names[p] for p in device),
+        "kernels_per_call": len(kernels) / calls,
+        "busy_us_per_call": busy_us / calls,
+        "mean_kernel_us": busy_us / len(kernels) if kernels else 0.0,
+        "top": [{"name": n, "us_per_call": total[n] / calls, "count": count[n]} for n in longest],
+    }
+
+
+def main(args: Args) -> dict:
+    path = trace_file(args.trace)
+    with gzip.open(path) as f:
+        data = json.load(f)
+    events = data["traceEvents"] if isinstance(data, dict) else data
+    result = summarise(events, args.calls, args.top)
+    print(f"{path}: devices {result['devices'] or 'none (a CPU trace?)'}")
+    print(
+        f"  {result['kernels_per_call']:.0f} kernels per call, GPU busy "
+        f"{result['busy_us_per_call'] / 1e3:.3f} ms per call, mean kernel "
+        f"{result['mean_kernel_us']:.1f} us"
+    )
+    for row in result["top"]:
+        print(f"  {row['us_per_call']:9.1f} us/call  x{row['count']:<5d} {row['name'][:90]}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

@@ -1,0 +1,61 @@
+"""``bench/trace_summary.py``: kernel counts and busy time of the GPU processes of a trace."""
+
+from __future__ import annotations
+
+import gzip
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).parents[2] / "bench" / "trace_summary.py"
+
+
+@pytest.fixture(scope="module")
+def trace_summary():
+    spec = importlib.util.spec_from_file_location("trace_summary", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve annotations through the module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _events() -> list[dict]:
+    meta = [
+        {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "/host:CPU"}},
+        {"ph": "M", "name": "process_name", "pid": 2, "args": {"name": "/device:GPU:0"}},
+    ]
+    host = [{"ph": "X", "pid": 1, "name": "PjitFunction", "dur": 900.0}] * 2
+    # two calls: each a 30 us matmul and two 5 us fusions
+    gpu = [
+        {"ph": "X", "pid": 2, "name": n, "dur": d}
+        for _ in range(2)
+        for n, d in (("gemm", 30.0), ("fusion_1", 5.0), ("fusion_2", 5.0))
+    ]
+    return meta + host + gpu + [{"ph": "i", "pid": 2, "name": "marker"}]
+
+
+def test_only_gpu_kernels_are_counted_per_call(trace_summary):
+    result = trace_summary.summarise(_events(), calls=2, top=2)
+    assert result["devices"] == ["/device:GPU:0"]
+    assert result["kernels_per_call"] == 3
+    assert result["busy_us_per_call"] == pytest.approx(40.0)
+    assert result["mean_kernel_us"] == pytest.approx(40.0 / 3)
+    assert [r["name"] for r in result["top"]] == ["gemm", "fusion_1"]
+    assert result["top"][0] == {"name": "gemm", "us_per_call": 30.0, "count": 2}
+
+
+def test_a_trace_folder_is_searched_and_summarised(trace_summary, tmp_path, capsys):
+    folder = tmp_path / "small_bfloat16_4" / "plugins" / "profile" / "run"
+    folder.mkdir(parents=True)
+    with gzip.open(folder / "perfetto_trace.json.gz", "wt") as f:
+        json.dump({"traceEvents": _events()}, f)
+    out = tmp_path / "summary.json"
+    args = trace_summary.Args(trace=tmp_path, calls=2, json=str(out))
+    assert trace_summary.main(args)["kernels_per_call"] == 3
+    assert json.loads(out.read_text())["busy_us_per_call"] == pytest.approx(40.0)
+    assert "3 kernels per call" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="no perfetto_trace"):
+        trace_summary.trace_file(tmp_path / "small_bfloat16_4" / "plugins" / "profile" / "none")
