@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One GPU call for the benchmarks the GPU has to answer. STAGES picks them, in this order:
-#   env      env vs bare MJX: compact and g1, batch 1, 1024, 4096 (the foundation's table)
+#   env      env vs bare MJX: compact, batch 1, 1024, 4096 (the foundation's table; 6 programs)
 #   skill    the walk skill env and its DR wrappers (compact, 8192 envs) at sim_dt 0.002, 0.004
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
 #   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps), summarised
@@ -46,7 +46,7 @@ flax.__version__, 'optax', optax.__version__, 'mujoco', mujoco.__version__, 'bra
 brax.__version__, jax.devices())" 2>&1 | grep -v -i warp | tee -a "$LOG"
 
 if wanted env; then
-  stage "${ENV_S:-300}" python3 bench/bench_env.py --robots compact g1 --batches 1 1024 4096 \
+  stage "${ENV_S:-300}" python3 bench/bench_env.py --robots compact --batches 1 1024 4096 \
     --steps 50 --json "$OUT/bench_env.json"
 fi
 if wanted skill; then
