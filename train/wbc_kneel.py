@@ -1,8 +1,9 @@
-"""Recipe: the half-kneel skill as released (AMP), sized for one H100 (about 2-3 minutes).
+"""Recipe: the half-kneel skill as released (AMP), sized for one GPU call.
 
 PPO on a mix of the AMP style reward (discriminator on (s, s') pairs of the kneel clip, forwards
 and backwards) and the posture task reward (kneel when commanded, stand back up when the command
-flips); 4096 envs, 30 M steps, discriminator (1024, 512) as in the AMP paper.
+flips); 4096 envs, 16 M steps at the walk recipe's physics step (``sim_dt`` 0.004),
+discriminator (1024, 512) as in the AMP paper. Go on with ``--resume --ppo.num-timesteps N``.
 
     python train/wbc_kneel.py --robot compact --out runs/compact_kneel [any train_wbc flag]
 """
@@ -16,15 +17,15 @@ from hexjax.wbc.amp_train import AMPConfig
 from hexjax.wbc.skills.registry import TrainConfig, default_config
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from wbc_walk import PPO  # noqa: E402
+from wbc_walk import PPO, SIM_DT  # noqa: E402
 
 
 def recipe() -> TrainConfig:
-    ppo = dataclasses.replace(
-        PPO, num_timesteps=30_000_000, num_envs=4096, batch_size=128, num_evals=5
-    )
+    ppo = dataclasses.replace(PPO, num_timesteps=16_000_000, num_envs=4096, batch_size=128)
     amp = AMPConfig(disc_batch_size=4096, disc_updates_per_iteration=8, replay_size=500_000)
-    return dataclasses.replace(default_config("kneel"), ppo=ppo, amp=amp)
+    cfg = dataclasses.replace(default_config("kneel"), ppo=ppo, amp=amp)
+    env = dataclasses.replace(cfg.kneel.env, sim_dt=SIM_DT)
+    return dataclasses.replace(cfg, kneel=dataclasses.replace(cfg.kneel, env=env))
 
 
 if __name__ == "__main__":
