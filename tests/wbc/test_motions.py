@@ -12,6 +12,7 @@ from hexjax import embodiment
 from hexjax.errors import DataError, RobotModelError
 from hexjax.wbc import motions
 from hexjax.wbc.motions import clip as clip_io
+from hexjax.wbc.motions import gait
 from hexjax.wbc.motions.geometry import measure
 from hexjax.wbc.motions.kinematics import forward, shift_root
 
@@ -215,3 +216,55 @@ def _legged(name: str) -> bool:
         return embodiment.load(name).legged
     except RobotModelError:
         return True  # not loadable here: not the case this test is about
+
+
+@pytest.fixture(scope="module")
+def tall_solver():
+    return motions.IKSolver(embodiment.load("tall"), motions.IKConfig())
+
+
+def _sole_rolls(emb, clip) -> np.ndarray:
+    """(T, 2) each sole's roll about its forward axis (rad)."""
+    m, d, geo = emb.mj_model, mujoco.MjData(emb.mj_model), measure(emb)
+    rolls = np.zeros((clip.n_frames, 2))
+    for t, q in enumerate(clip.qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        for i, side in enumerate(("left", "right")):
+            rolls[t, i] = np.arcsin(d.site(geo.leg(side).foot_site).xmat.reshape(3, 3)[2, 1])
+    return rolls
+
+
+def test_roll_is_free_only_on_legs_without_an_ankle_roll(tall_solver, solver):
+    tall, compact = tall_solver.geo, solver.geo
+    assert tall.leg("left").ankle_roll is None and tall.leg("right").ankle_roll is None
+    assert compact.leg("left").ankle_roll == "left_ankle_roll_joint"
+    for s, expected in ((tall_solver, [0.0, 1.0, 1.0]), (solver, [1.0, 1.0, 1.0])):
+        plan = motions.plan_walk(s.geo, motions.GaitConfig(), (0.0, 0.3, 0.0), s.emb.ctrl_dt)
+        feet = gait.walk_targets(plan, 0, s.geo, s)[:2]  # frame 0: both soles down
+        for foot in feet:
+            np.testing.assert_allclose(foot.rot_cost, s.cfg.orientation_cost * np.array(expected))
+
+
+def test_roll_less_legs_walk_sideways(tall_solver, monkeypatch):
+    emb = tall_solver.emb
+    clip = motions.walk_clip(tall_solver, motions.GaitConfig(), (0.0, 0.3, 0.0), {})
+    report = motions.check(clip, emb)
+    assert report.ok, report.failures
+    assert report.max_ik_error < 1e-3 and report.min_foot_height > -1e-3
+    # The soles do roll (about 9 degrees) and the rolled feet were raised onto their low edges.
+    assert np.abs(_sole_rolls(emb, clip)[clip.contact]).max() > np.radians(4)
+    plan = motions.plan_walk(tall_solver.geo, motions.GaitConfig(), clip.command, clip.dt)
+    assert (clip.target_pos[..., 2] - plan.foot_pos[..., 2]).max() > 2e-3
+    # Without the raise the rolled edge sinks; with flat-sole targets the feet miss their places.
+    monkeypatch.setattr(gait, "FLOOR_PASSES", 0)
+    sunk = motions.check(
+        motions.walk_clip(tall_solver, motions.GaitConfig(), clip.command, {}), emb
+    )
+    assert any("below the floor" in f for f in sunk.failures), sunk.failures
+    monkeypatch.undo()
+    monkeypatch.setattr(type(tall_solver.geo.leg("left")), "orientation_weights", lambda _: 1.0)
+    flat = motions.check(
+        motions.walk_clip(tall_solver, motions.GaitConfig(), clip.command, {}), emb
+    )
+    assert flat.max_ik_error > 0.01 and any("IK error" in f for f in flat.failures)

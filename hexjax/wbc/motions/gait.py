@@ -18,10 +18,16 @@ The plan, in the frame of the cycle's start (x forward, under the stand pelvis):
   mid-swing), is lowered by ``pelvis_drop`` and, where long strides need it, by as much more as
   keeps every hip-ankle distance within ``max_extension`` of the leg length, for the whole clip.
 
-Known limit: legs without an ankle roll joint (h1, tall) cannot keep both soles flat while the
-feet's lateral distance changes, which sideways walking needs in double support; their vy != 0
-clips fail the IK check by a few cm. Generate those robots with ``--config.gait.vy 0.0`` until a
-roll-compliant foot target exists.
+Sole orientation targets weigh rotations about the foot's own axes
+(``LegGeometry.orientation_weights``). A leg without an ankle roll joint (h1, tall; found from the
+joint axes, not the robot's name) can roll its sole only by leaning the whole leg, and the legs
+must lean whenever the feet's lateral distance differs from the hips' (sideways steps in double
+support, wider placements, the pelvis sway), so on such a leg the roll about the sole's forward
+axis is left free and the sole rolls with the leg (about 3 degrees walking forward, 9 at 0.3 m/s
+sideways on tall). A rolled sole tips one edge down; ``_solve_frame`` raises that foot's target by
+the dip and solves the frame again, so the foot rests on its low edge rather than in the floor
+(a few mm). The raised targets are the clip's checked targets. Legs with an ankle roll keep all
+three axes weighted and are never raised.
 """
 
 from __future__ import annotations
@@ -187,15 +193,18 @@ def _walk_height(geo, cfg, foot_pos, foot_rot, pelvis_pos, pelvis_rot) -> np.nda
     return np.full(len(foot_pos), height)
 
 
-def walk_targets(plan: WalkPlan, t: int, geo: RobotGeometry, solver: IKSolver) -> list[Target]:
+def walk_targets(
+    plan: WalkPlan, t: int, geo: RobotGeometry, solver: IKSolver, lift=(0.0, 0.0)
+) -> list[Target]:
+    """Frame ``t``'s targets: both soles (raised by ``lift``, m), then the pelvis."""
     cfg = solver.cfg
     targets = [
         Target(
             f"site:{geo.leg(side).foot_site}",
-            plan.foot_pos[t, i],
+            plan.foot_pos[t, i] + np.array([0.0, 0.0, lift[i]]),
             plan.foot_rot[t, i],
             cost=cfg.contact_cost,
-            rot_cost=cfg.orientation_cost * plan.flat[t, i],
+            rot_cost=cfg.orientation_cost * plan.flat[t, i] * geo.leg(side).orientation_weights(),
             checked=True,
         )
         for i, side in enumerate(SIDES)
@@ -212,6 +221,39 @@ def walk_targets(plan: WalkPlan, t: int, geo: RobotGeometry, solver: IKSolver) -
     return targets
 
 
+FLOOR_PASSES = 4  # re-solves that may raise a rolled foot (each one nearly closes the dip)
+FLOOR_SLACK = 1e-4  # m a rolled sole may stay below the floor (a tenth of the check's tolerance)
+
+
+def _sole_dips(solver: IKSolver) -> np.ndarray:
+    """(2,) how far each roll-free foot's lowest sole point is below the floor now (m, >= 0)."""
+    m, d = solver.emb.mj_model, solver.configuration.data
+    dips = np.zeros(2)
+    for i, side in enumerate(SIDES):
+        leg = solver.geo.leg(side)
+        if leg.ankle_roll is None:
+            ids = [m.geom(g).id for g in leg.sole_geoms]
+            dips[i] = max(0.0, -float(np.min(d.geom_xpos[ids, 2] - m.geom_size[ids, 0])))
+    return dips
+
+
+def _solve_frame(
+    solver: IKSolver, plan: WalkPlan, t: int, shift=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(nq,) and the (2, 3) sole targets met: a roll-free sole rolls about its forward axis and
+    tips one edge down, so its target is raised by the dip and the frame solved again."""
+    lift = np.zeros(2)
+    for attempt in range(FLOOR_PASSES + 1):
+        targets = walk_targets(plan, t, solver.geo, solver, lift)
+        if shift is not None:
+            targets = _shifted(targets, shift, inverse=True)
+        q = solver.solve(targets)
+        dips = _sole_dips(solver)
+        if dips.max() < FLOOR_SLACK or attempt == FLOOR_PASSES:
+            return q, np.stack([targets[i].pos for i in range(2)])
+        lift += dips
+
+
 def walk_clip(solver: IKSolver, cfg: GaitConfig, command, meta: dict) -> MotionClip:
     """One gait cycle for ``command``, solved frame by frame (a warm-up pass makes it cyclic)."""
     geo, emb = solver.geo, solver.emb
@@ -220,8 +262,10 @@ def walk_clip(solver: IKSolver, cfg: GaitConfig, command, meta: dict) -> MotionC
     solver.reset()
     warmup = max(1, n // 4)  # solve the cycle's last quarter first, so frame 0 is warm-started
     for t in range(n - warmup, n):
-        solver.solve(_shifted(walk_targets(plan, t, geo, solver), plan.root_delta, inverse=True))
-    qpos = np.stack([solver.solve(walk_targets(plan, t, geo, solver)) for t in range(n)])
+        _solve_frame(solver, plan, t, shift=plan.root_delta)
+    frames = [_solve_frame(solver, plan, t) for t in range(n)]
+    qpos = np.stack([q for q, _ in frames])
+    target_pos = np.stack([feet for _, feet in frames])  # (T, 2, 3) the plan, rolled feet raised
     names = tuple(f"site:{geo.leg(s).foot_site}" for s in SIDES)
     vx, vy, w = plan.command
     return build_clip(
@@ -232,7 +276,7 @@ def walk_clip(solver: IKSolver, cfg: GaitConfig, command, meta: dict) -> MotionC
         contact=plan.contact,
         meta=meta,
         target_names=names,
-        target_pos=plan.foot_pos,
+        target_pos=target_pos,
         cyclic=True,
         command=plan.command,
         root_delta=plan.root_delta,

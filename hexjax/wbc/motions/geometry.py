@@ -5,7 +5,9 @@ contact pairs) and joint axes, never from ids: the knee is the leg joint named `
 ankle is the joint after it, the hip pitch is the last joint before the knee whose axis points
 sideways. Lengths are sagittal (x-z) distances between joint anchors, which is what limits how far
 a foot can be from the hip. The world frame of the stand pose is the planning frame: its origin
-is under the pelvis and its x axis is the pelvis heading.
+is under the pelvis and its x axis is the pelvis heading. A foot site's x axis is the foot's
+forward (heel-to-toe) axis; the ankle roll is the joint after the knee whose axis lies along it,
+if the leg has one (h1's and tall's legs do not, which leaves their soles' roll to the hip).
 """
 
 from __future__ import annotations
@@ -47,10 +49,20 @@ class LegGeometry:
     knee_joint: str
     knee_bound: tuple[float, float]  # the knee range the IK may use (never fully straight)
     reach: float  # hip-pitch -> ankle distance with the knee at its least bend
+    ankle_roll: str | None  # the ankle joint about the foot's forward axis (None: the leg has none)
 
     def ankle_in_foot(self) -> np.ndarray:
         """(3,) the ankle anchor in the foot-site frame (rigid: the ankle is above the sole)."""
         return self.foot_rot.T @ (self.ankle_pos - self.foot_pos)
+
+    def orientation_weights(self) -> np.ndarray:
+        """(3,) weights of the sole's orientation error about the foot-site's local x, y, z axes.
+
+        A leg without an ankle roll can only roll its sole by rolling the whole leg, so a flat-sole
+        target would fight every change of the feet's lateral distance; its roll (local x, the
+        forward axis) is left free. Legs with an ankle roll weigh all three axes.
+        """
+        return np.array([0.0 if self.ankle_roll is None else 1.0, 1.0, 1.0])
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,13 +86,18 @@ class RobotGeometry:
         return self.legs[side]
 
 
-def _axis_joint(m, d, joints, axis: int) -> str | None:
-    """The last joint of ``joints`` whose world axis is within ~25 degrees of ``axis``."""
+def _along(m, d, joints, direction: np.ndarray) -> str | None:
+    """The last joint of ``joints`` whose world axis is within ~25 degrees of ``direction``."""
     found = None
     for j in joints:
-        if abs(d.xaxis[m.joint(j).id][axis]) > 0.9:
+        if abs(d.xaxis[m.joint(j).id] @ direction) > 0.9:
             found = j
     return found
+
+
+def _axis_joint(m, d, joints, axis: int) -> str | None:
+    """The last joint of ``joints`` whose world axis is within ~25 degrees of world ``axis``."""
+    return _along(m, d, joints, np.eye(3)[axis])
 
 
 def _sole_geoms(emb: Embodiment, foot_body: int) -> tuple[int, ...]:
@@ -143,6 +160,12 @@ def _leg(emb: Embodiment, m, d, side: str) -> LegGeometry:
             f"floor plane), found {len(soles)}"
         )
     foot_pos, foot_rot = d.site_xpos[site].copy(), d.site_xmat[site].reshape(3, 3).copy()
+    if abs(foot_rot[0, 0]) < 0.9 or abs(foot_rot[2, 2]) < 0.9:
+        raise RobotModelError(
+            f"{emb.name}: the {side} foot site must have its x axis forward and its z axis up in "
+            f"the stand pose (within ~25 degrees), got axes {np.round(foot_rot.T, 2).tolist()}; "
+            "rotate the site in the model"
+        )
     local = (d.geom_xpos[list(soles)] - foot_pos) @ foot_rot  # (G, 3) in the foot frame
     toes = np.argsort(-local[:, 0])[:2]
     radius = float(np.max(m.geom_size[list(soles), 0]))
@@ -177,6 +200,7 @@ def _leg(emb: Embodiment, m, d, side: str) -> LegGeometry:
         knee_joint=knee,
         knee_bound=bound,
         reach=_reach(m, joints, knee, least, hip, joints[k + 1]),
+        ankle_roll=_along(m, d, joints[k + 1 :], foot_rot[:, 0]),
     )
 
 

@@ -7,7 +7,9 @@ the step is negligible, under the joint limits (``mink.ConfigurationLimit``).
 
 Positions use ``WorldPointTask``, whose cost is per *world* axis (mink's ``FrameTask`` weighs the
 frame's local axes, which is wrong for "this toe at floor height" on a pitched foot); orientations
-use ``FrameTask`` with a zero position cost.
+use ``FrameTask`` with a zero position cost. Its error is the body twist
+``log(T_frame^-1 T_target)``, so an orientation cost given per axis weighs rotations about the
+*frame's own* x, y, z axes (a foot site's x is its forward axis: a zero there frees its roll).
 """
 
 from __future__ import annotations
@@ -57,14 +59,15 @@ class Target:
     """A world-frame target for one named frame (``"site:left_foot"``, ``"body:pelvis"``).
 
     ``pos`` entries that are NaN are free (no cost on that world axis); ``rot`` None leaves the
-    orientation free. ``checked`` targets are recorded in the clip and must be met to < 1 cm.
+    orientation free. ``rot_cost`` is one weight or one per local axis of the frame (see the module
+    docstring). ``checked`` targets are recorded in the clip and must be met to < 1 cm.
     """
 
     frame: str
     pos: np.ndarray | None = None  # (3,)
     rot: np.ndarray | None = None  # (3, 3)
     cost: float = 1.0
-    rot_cost: float = 1.0
+    rot_cost: float | np.ndarray = 1.0  # scalar or (3,) about the frame's local axes
     checked: bool = False
 
 
