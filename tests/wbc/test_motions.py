@@ -1,6 +1,7 @@
 """The reference-motion generator: plans followed, checks that pass and that can fail, npz files."""
 
 import dataclasses
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -268,3 +269,14 @@ def test_roll_less_legs_walk_sideways(tall_solver, monkeypatch):
         motions.walk_clip(tall_solver, motions.GaitConfig(), clip.command, {}), emb
     )
     assert flat.max_ik_error > 0.01 and any("IK error" in f for f in flat.failures)
+
+
+@pytest.mark.parametrize("robot", ["tall", "h1"])
+def test_roll_less_legs_cover_the_lateral_grid(robot):
+    """The corners of the default command grid, sideways both ways, pass every check."""
+    emb = embodiment.load(robot)
+    solver = motions.IKSolver(emb, motions.IKConfig())
+    cfg = motions.GaitConfig()
+    for command in itertools.product((min(cfg.vx), max(cfg.vx)), (-0.3, 0.3), (-1.0, 1.0)):
+        report = motions.check(motions.walk_clip(solver, cfg, command, {}), emb)
+        assert report.ok, (command, report.failures)
