@@ -44,7 +44,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from hexjax.errors import ConfigError
-from hexjax.wbc import amp
+from hexjax.wbc import amp, devices
 from hexjax.wbc.amp_state import (
     AMPRestore,
     AMPTrainingState,
@@ -189,6 +189,7 @@ def train_amp(
     randomization_fn: RandomizationFn | None = None,
     restore: AMPRestore | None = None,
     checkpoint_fn: CheckpointFn | None = None,
+    local_devices: list[jax.Device] | None = None,
 ) -> AMPResult:
     """Train a policy on ``env`` with PPO and an AMP style reward from ``expert_pairs``.
 
@@ -201,7 +202,8 @@ def train_amp(
     ``randomization_fn``: domain randomisation of the training and evaluation envs (brax's
     ``(sys, rng)`` form). ``restore``: continue a run from ``restore.step`` to
     ``cfg.ppo.num_timesteps``; iteration keys continue the saved run's sequence (the envs are
-    reset afresh and the replay buffer starts empty).
+    reset afresh and the replay buffer starts empty). ``local_devices`` (default: all local
+    devices) share the env batch (``hexjax.wbc.devices``); ``num_envs`` must split over them.
     """
     pc = cfg.ppo
     expert_pairs = jnp.asarray(expert_pairs, jnp.float32)
@@ -217,8 +219,10 @@ def train_amp(
     key_models = key_eval_models = None
     if randomization_fn is not None:  # split only then: runs without DR keep their key streams
         key_env, key_models, key_eval_models = jax.random.split(key_env, 3)
+    mesh = devices.env_mesh(pc.num_envs, local_devices)
     train_env = AMPPairWrapper(wrap_env(env, pc, pc.num_envs, randomization_fn, key_models))
     env_state = jax.jit(train_env.reset)(jax.random.split(key_env, pc.num_envs))
+    env_state = devices.shard_envs(env_state, mesh, pc.num_envs)
     feature_size = env_state.info["amp_features"].shape[-1]
     if expert_pairs.shape[-1] != 2 * feature_size:
         raise ConfigError(
@@ -271,6 +275,7 @@ def train_amp(
     start = 0
     if restore is not None:
         state, start = restored(state, restore), int(restore.step)
+    state, expert_pairs = devices.replicate((state, expert_pairs), mesh)
     num_unrolls = pc.batch_size * pc.num_minibatches // pc.num_envs
 
     def iteration(
