@@ -172,6 +172,25 @@ def test_npz_round_trip(library, walk, tmp_path):
     assert set(motions.load_motions(folder, ROBOT)) == set(library)
 
 
+def test_cached_libraries_of_an_older_generator_are_made_again(library, emb, tmp_path, monkeypatch):
+    from hexjax.wbc.motions import library as library_io
+
+    made = []
+    monkeypatch.setattr(library_io, "generate", lambda *a: made.append(1) or library)
+    meta = {"config": TINY.to_json(), "seed": 3, "version": clip_io.FORMAT_VERSION}
+    stale = {k: dataclasses.replace(v, meta=meta) for k, v in library.items()}  # no "generator"
+    motions.save_motions(stale, tmp_path / ROBOT)
+    motions.load_or_generate(emb, TINY, seed=3, root=tmp_path)
+    assert made == [1]  # the stale cache was replaced...
+    current = {
+        k: dataclasses.replace(v, meta=meta | {"generator": library_io.GENERATOR_VERSION})
+        for k, v in library.items()
+    }
+    motions.save_motions(current, tmp_path / ROBOT)
+    motions.load_or_generate(emb, TINY, seed=3, root=tmp_path)
+    assert made == [1]  # ...and a current one is read, not made again
+
+
 def test_wrong_version_or_robot_raise(walk, tmp_path, monkeypatch):
     path = tmp_path / "walk.npz"
     motions.save(walk, path)

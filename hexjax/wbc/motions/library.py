@@ -35,6 +35,9 @@ from hexjax.wbc.motions.postures import (
 )
 
 MOTIONS_ENV = "HEXJAX_MOTIONS"
+# Bump when the generator's output changes for an unchanged config (cached libraries made by an
+# older generator are then made again). 2: soles of legs without an ankle roll keep roll free.
+GENERATOR_VERSION = 2
 Motions = dict[str, MotionLibrary | MotionClip]
 
 
@@ -71,7 +74,12 @@ def generate(emb: Embodiment, cfg: MotionConfig = MotionConfig(), seed: int = 0)
         RobotModelError: the robot is not legged (wheeled robots have no reference motions).
     """
     solver = IKSolver(emb, cfg.ik)
-    meta = {"config": cfg.to_json(), "seed": int(seed), "version": FORMAT_VERSION}
+    meta = {
+        "config": cfg.to_json(),
+        "seed": int(seed),
+        "version": FORMAT_VERSION,
+        "generator": GENERATOR_VERSION,
+    }
     motions: Motions = {}
     postures = stand_postures(emb, cfg.stand, seed)
     motions["stand"] = MotionLibrary.stack(
@@ -132,7 +140,12 @@ def load_or_generate(
 ) -> Motions:
     """The cached library if it was made with this config, seed and version; else a new one."""
     folder = library_path(emb.name, root)
-    wanted = {"config": cfg.to_json(), "seed": int(seed), "version": FORMAT_VERSION}
+    wanted = {
+        "config": cfg.to_json(),
+        "seed": int(seed),
+        "version": FORMAT_VERSION,
+        "generator": GENERATOR_VERSION,
+    }
     try:
         motions = load_motions(folder, emb.name)
         if all({k: e.meta.get(k) for k in wanted} == wanted for e in motions.values()):
