@@ -179,6 +179,23 @@ def plot_curves(history: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def _check_same_actions(previous: dict, cfg: TrainConfig, run: Path) -> None:
+    """Refuse to resume with another meaning of the policy's actions than the run was trained
+    with (the network would go on from parameters made for the other one)."""
+    from hexjax.errors import CheckpointError
+
+    trained = previous["config"].get("tracking", {}).get("reference_feedforward")
+    wanted = cfg.tracking.reference_feedforward
+    if cfg.skill != "kneel" and trained is not None and trained != wanted:
+        flag = (
+            "--tracking.reference-feedforward" if trained else "--tracking.no-reference-feedforward"
+        )
+        raise CheckpointError(
+            f"{run} was trained with reference_feedforward={trained}; resume it with {flag}, or "
+            "train a new run"
+        )
+
+
 def train(cfg: TrainConfig) -> dict:
     """Train (or resume) one skill into ``cfg.out``; returns the final evaluation metrics."""
     from hexjax import embodiment
@@ -193,6 +210,7 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.resume:
         previous = checkpoint.read_sidecar(run)
         checkpoint.check_run(previous, run, cfg.robot, cfg.skill)
+        _check_same_actions(previous, cfg, run)
         start, restore = checkpoint.restore(run, previous)
         wall_before = float(previous.get("wall_time_s", 0.0))
         if (run / "metrics.json").is_file():  # records past the checkpoint are trained again

@@ -140,6 +140,12 @@ def test_resume_refuses_missing_runs_and_other_skills(tmp_path):
         train_wbc.train(dataclasses.replace(default_config("stand"), out=run, resume=True))
     with pytest.raises(CheckpointError, match="skill 'walk', not 'kneel'"):  # kneel resumes too
         train_wbc.train(dataclasses.replace(default_config("kneel"), out=run, resume=True))
+    # A format-1 run (no format_version, no reference_feedforward): trained without feed-forward.
+    sidecar = json.loads((run / "run.json").read_text())
+    del sidecar["config"]["tracking"]["reference_feedforward"]
+    (run / "run.json").write_text(json.dumps(sidecar))
+    with pytest.raises(CheckpointError, match="--tracking.no-reference-feedforward"):
+        train_wbc.train(dataclasses.replace(default_config("walk"), out=run, resume=True))
 
 
 # --- checkpoints -------------------------------------------------------------------------------
