@@ -93,6 +93,8 @@ def release(run: Path, to: Path, overwrite: bool = False) -> dict:
     steps = _steps(run) if (run / CHECKPOINTS).is_dir() else []
     if not steps:
         raise CheckpointError(f"{run} has no checkpoint yet; train it (or --resume) first")
+    if to.exists() and not to.is_dir():
+        raise ConfigError(f"--to {to} is a file; pass a folder such as ckpts/ROBOT/SKILL")
     if to.exists() and any(to.iterdir()):
         if not overwrite:
             raise ConfigError(f"{to} already holds a release; pass --overwrite to replace it")

@@ -51,5 +51,8 @@ def test_release_refuses_an_existing_release_and_runs_without_checkpoints(tmp_pa
     (empty / "run.json").write_text("{}")
     with pytest.raises(CheckpointError, match="no checkpoint yet"):
         release.release(empty, tmp_path / "x")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ConfigError, match="is a file"):
+        release.release(run, tmp_path / "file")
     assert release.main([str(tmp_path / "nothing"), "--to", str(tmp_path / "y")]) == 2
     assert "not a run folder" in capsys.readouterr().err
