@@ -56,13 +56,19 @@ def replay_server(tmp_path, compact, episode_from_qpos, waving_qpos):
 )
 def test_robot_is_drawn_in_headless_chromium(replay_server, tmp_path):
     url, _ = replay_server
-    image = np.asarray(screenshot(url, tmp_path / "shot.png")).astype(int)
-    assert image.shape == (WINDOW[1], WINDOW[0], 3)
-    # The 3D view left of the GUI panel, clear of the toast (top left) and axes (bottom left).
-    view = image[160:620, 200:620]
-    r, g, b = view[..., 0], view[..., 1], view[..., 2]
-    blue_legs = (b - r > 60) & (b > 120)  # compact's legs, rgba (0.2, 0.45, 0.8)
-    orange_arms = (r - b > 60) & (g > 80) & (r > 150)  # compact's arms
+    # A loaded machine can end Chromium's virtual-time budget before the scene has arrived over
+    # the websocket: up to three loads, each with a longer budget, until the legs are drawn.
+    for attempt in range(3):
+        shot = screenshot(url, tmp_path / f"shot{attempt}.png", budget_ms=8000 * (attempt + 1))
+        image = np.asarray(shot).astype(int)
+        assert image.shape == (WINDOW[1], WINDOW[0], 3)
+        # The 3D view left of the GUI panel, clear of the toast (top left) and axes (bottom left).
+        view = image[160:620, 200:620]
+        r, g, b = view[..., 0], view[..., 1], view[..., 2]
+        blue_legs = (b - r > 60) & (b > 120)  # compact's legs, rgba (0.2, 0.45, 0.8)
+        orange_arms = (r - b > 60) & (g > 80) & (r > 150)  # compact's arms
+        if blue_legs.sum() > 300:
+            break
     assert blue_legs.sum() > 300, "the robot's legs are not in the screenshot"
     assert orange_arms.sum() > 100, "the robot's arms are not in the screenshot"
     assert view.std() > 10, "the canvas is uniform"
