@@ -56,6 +56,16 @@ def upper_joint_names(emb: Embodiment) -> tuple[str, ...]:
     return tuple(j for part in UPPER_PARTS for j in emb.parts[part])
 
 
+def to_unit(target: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """Absolute joint targets -> the normalised [-1, 1] action entries the env carries."""
+    return jnp.clip(2.0 * (target - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+
+
+def from_unit(action: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
+    """Normalised [-1, 1] action entries -> absolute joint targets in [lo, hi]."""
+    return lo + 0.5 * (action + 1.0) * (hi - lo)
+
+
 @struct.dataclass
 class Command:
     """What the whole-body controller is asked to do. Any leading batch shape is allowed."""
@@ -344,15 +354,11 @@ class SkillEnv(HumanoidEnv):
         target = (
             carry.command.upper + self.command_config.upper_residual_scale * action[self._upper_act]
         )
-        span = self._upper_hi - self._upper_lo
-        normalised = jnp.clip(2.0 * (target - self._upper_lo) / span - 1.0, -1.0, 1.0)
-        return action.at[self._upper_act].set(normalised)
+        return action.at[self._upper_act].set(to_unit(target, self._upper_lo, self._upper_hi))
 
     def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
         ctrl = super()._ctrl(action)
-        upper = self._upper_lo + 0.5 * (action[self._upper_act] + 1.0) * (
-            self._upper_hi - self._upper_lo
-        )
+        upper = from_unit(action[self._upper_act], self._upper_lo, self._upper_hi)
         return ctrl.at[self._upper_act].set(upper)
 
     # --- brax Env interface --------------------------------------------------------------------
@@ -414,6 +420,8 @@ __all__ = [
     "SkillEnv",
     "SkillInfo",
     "make_command",
+    "from_unit",
     "mode_index",
+    "to_unit",
     "upper_joint_names",
 ]

@@ -54,8 +54,10 @@ from hexjax.wbc.skills.command import (
     SkillCarry,
     SkillEnv,
     SkillInfo,
+    from_unit,
     heading_mat,
     quat_to_mat,
+    to_unit,
 )
 
 TRACKED_SITES: tuple[str, ...] = ("left_foot", "right_foot")
@@ -187,7 +189,6 @@ class TrackingEnv(SkillEnv):
         self._track_qadr = jnp.asarray(embodiment.qpos_adr(tracked))
         self._track_dadr = jnp.asarray(embodiment.dof_adr(tracked))
         self._fed_act = jnp.asarray(embodiment.actuator_ids(tracked))  # every joint is actuated
-        self._fed_qadr = self._track_qadr
         self._fed_lo = self._ctrl_lo[self._fed_act]
         self._fed_hi = self._ctrl_hi[self._fed_act]
         self._sites = jnp.asarray([embodiment.site_id(s) for s in TRACKED_SITES])
@@ -247,18 +248,17 @@ class TrackingEnv(SkillEnv):
         if not self.tracking.reference_feedforward:
             return applied
         k = frame_index(self.ref, self._advance_phase(carry))
-        reference = self.ref.qpos[carry.clip, k][self._fed_qadr]
+        reference = self.ref.qpos[carry.clip, k][self._track_qadr]
         target = reference + self.config.action_scale * applied[self._fed_act]
-        span = self._fed_hi - self._fed_lo
-        normalised = jnp.clip(2.0 * (target - self._fed_lo) / span - 1.0, -1.0, 1.0)
-        return applied.at[self._fed_act].set(normalised)
+        return applied.at[self._fed_act].set(to_unit(target, self._fed_lo, self._fed_hi))
 
     def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
         ctrl = super()._ctrl(action)
         if not self.tracking.reference_feedforward:
             return ctrl
-        fed = self._fed_lo + 0.5 * (action[self._fed_act] + 1.0) * (self._fed_hi - self._fed_lo)
-        return ctrl.at[self._fed_act].set(fed)
+        return ctrl.at[self._fed_act].set(
+            from_unit(action[self._fed_act], self._fed_lo, self._fed_hi)
+        )
 
     # --- what the robot does vs the reference --------------------------------------------------
     def base_velocity(self, data) -> Float[Array, " 3"]:
