@@ -57,8 +57,16 @@ class PPOConfig:
     policy_obs_key: str = "state"
     value_obs_key: str = "state"
     init_noise_std: float = 1.0
-    # Evaluation.
+    # Evaluation. brax splits training into num_evals - 1 equal parts (the untrained policy is
+    # the first point); after each part hexjax checkpoints and reports progress.
     num_evals: int = 10
+    # False skips brax's evaluator (num_eval_envs fresh episodes of episode_length sequential
+    # steps at every point, a fixed cost however many envs train). Progress and checkpoints still
+    # come at each point, with the metrics of the training episodes instead: brax's
+    # ``episode/sum_reward``, ``episode/length``, ``episode/<env metric>``, each the mean over the
+    # last 100 training episodes to end (stochastic policy, randomised envs). brax PPO only: the
+    # AMP trainer (kneel) has its own loop and evaluates at its num_evals points regardless.
+    run_evals: bool = True
     num_eval_envs: int = 128
     deterministic_eval: bool = False
     seed: int = 0
@@ -130,10 +138,38 @@ def ppo_train_kwargs(cfg: PPOConfig) -> dict[str, Any]:
         "normalize_observations": cfg.normalize_observations,
         "network_factory": make_network_factory(cfg),
         "num_evals": cfg.num_evals,
+        "run_evals": cfg.run_evals,
+        # Without evaluations the training episodes are the only episode returns there are.
+        "log_training_metrics": not cfg.run_evals,
         "num_eval_envs": cfg.num_eval_envs,
         "deterministic_eval": cfg.deterministic_eval,
         "seed": cfg.seed,
     }
+
+
+def _fold_training_episodes(progress_fn: ProgressFn) -> ProgressFn:
+    """One call per point carrying the training episodes, from brax's two kinds of call.
+
+    With ``log_training_metrics`` brax calls ``progress_fn`` from inside every training step
+    (a host callback) with ``episode/*`` metrics only, counting steps its own way (no
+    ``action_repeat``, none from a resumed run), and separately at each point with ``training/*``
+    losses. The first kind is kept, not passed on; its latest values join the second, less
+    ``episode/sps`` and the ``episode/<loss>`` copies of ``training/<loss>``.
+    """
+    latest: list[Mapping[str, Any]] = [{}]  # replaced whole: the callback may run on another thread
+
+    def progress(step: int, metrics: Mapping[str, Any]) -> None:
+        if metrics and all(name.startswith("episode/") for name in metrics):
+            latest[0] = dict(metrics)
+            return
+        episodes = {
+            name: value
+            for name, value in latest[0].items()
+            if name != "episode/sps" and f"training/{name.removeprefix('episode/')}" not in metrics
+        }
+        progress_fn(step, {**metrics, **episodes})
+
+    return progress
 
 
 def train_ppo(
@@ -145,7 +181,9 @@ def train_ppo(
     """Train ``env`` with brax PPO. Returns brax's ``(make_policy, params, final_metrics)``.
 
     ``env`` is a single (unbatched) brax ``Env``; brax adds the vmap, episode and auto-reset
-    wrappers. ``progress_fn(step, metrics)`` is called after each evaluation. ``brax_kwargs`` are
+    wrappers. ``progress_fn(step, metrics)`` is called at each of brax's points: with its
+    ``eval/*`` metrics, or with ``cfg.run_evals`` off with the training episodes' ``episode/*``
+    (see :func:`_fold_training_episodes`); ``training/*`` losses either way. ``brax_kwargs`` are
     the arguments that are not hyper-parameters (``randomization_fn``, ``restore_params``,
     ``policy_params_fn``, ...) and go to ``brax.training.agents.ppo.train`` unchanged.
     """
@@ -155,10 +193,13 @@ def train_ppo(
     clash = sorted(set(kwargs) & set(brax_kwargs))
     if clash:
         raise ConfigError(f"{clash} are PPOConfig fields: set them in the config, not as arguments")
+    progress_fn = progress_fn or (lambda step, metrics: None)
+    if not cfg.run_evals:
+        progress_fn = _fold_training_episodes(progress_fn)
     ensure_device_put_replicated()
     return brax_ppo.train(
         environment=env,
-        progress_fn=progress_fn or (lambda step, metrics: None),
+        progress_fn=progress_fn,
         **kwargs,
         **brax_kwargs,
     )

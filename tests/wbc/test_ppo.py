@@ -10,7 +10,13 @@ from brax.training.agents.ppo import train as brax_ppo
 from toy_envs import PointMassReach
 
 from hexjax.errors import ConfigError, UnknownNameError
-from hexjax.wbc.ppo import PPOConfig, make_network_factory, ppo_train_kwargs, train_ppo
+from hexjax.wbc.ppo import (
+    PPOConfig,
+    _fold_training_episodes,
+    make_network_factory,
+    ppo_train_kwargs,
+    train_ppo,
+)
 
 TINY = PPOConfig(
     num_timesteps=20_000,
@@ -72,3 +78,36 @@ def test_tiny_ppo_reaches_the_target():
     assert max(rewards) >= TINY.num_timesteps
     assert last > 18.0, rewards
     assert last > first + 10.0, rewards
+
+
+def test_run_evals_off_asks_brax_for_training_episode_metrics():
+    on = ppo_train_kwargs(TINY)
+    assert on["run_evals"] is True and on["log_training_metrics"] is False
+    off = ppo_train_kwargs(dataclasses.replace(TINY, run_evals=False))
+    assert off["run_evals"] is False and off["log_training_metrics"] is True
+    assert off["num_evals"] == TINY.num_evals  # the points (and checkpoints) stay
+
+
+def test_training_episodes_fold_into_the_call_at_each_point():
+    calls = []
+    progress = _fold_training_episodes(lambda step, metrics: calls.append((step, metrics)))
+    progress(5, {"training/total_loss": 1.0})  # a point before any episode ended
+    assert calls == [(5, {"training/total_loss": 1.0})]
+    # brax's per-training-step logger: kept, not passed on; the latest one wins.
+    progress(40, {"episode/sps": 9.0, "episode/sum_reward": 1.0, "episode/total_loss": 7.0})
+    progress(80, {"episode/sps": 9.0, "episode/sum_reward": 3.0, "episode/length": 30.0})
+    assert len(calls) == 1
+    progress(128, {"training/total_loss": 2.0, "training/sps": 100.0})
+    assert calls[1] == (
+        128,
+        {
+            "training/total_loss": 2.0,
+            "training/sps": 100.0,
+            "episode/sum_reward": 3.0,
+            "episode/length": 30.0,
+        },
+    )
+    # The loss copies are dropped only where brax's point reports the loss itself.
+    progress(160, {"episode/sps": 9.0, "episode/total_loss": 7.0})
+    progress(256, {"training/sps": 1.0})
+    assert calls[2] == (256, {"training/sps": 1.0, "episode/total_loss": 7.0})
