@@ -4,7 +4,8 @@ stand and walk train with brax PPO (``hexjax.wbc.ppo``), kneel with AMP
 (``hexjax.wbc.amp_train``). ``--help`` lists every field of the skill's :class:`TrainConfig`
 (the defaults depend on ``--skill``; recipes in ``train/`` hold the released settings).
 
-The run folder gets step-numbered orbax checkpoints (one at every evaluation) and a JSON sidecar
+The run folder gets step-numbered orbax checkpoints (one at every ``num_evals`` point, evaluated
+by brax or not: ``PPOConfig.run_evals``) and a JSON sidecar
 (``hexjax.wbc.checkpoint``), ``metrics.json``, ``curves.png`` and, after a final evaluation,
 ``eval.json``. An existing folder is refused unless ``--overwrite`` (start again) or ``--resume``
 (continue from its latest checkpoint; see :data:`RESUME_HELP` for what comes back).
@@ -46,6 +47,21 @@ def parse(argv: list[str], default: TrainConfig | None = None) -> TrainConfig:
     return tyro.cli(TrainConfig, default=default, args=argv, description=description)
 
 
+# What the trainers report per episode, best first: brax's evaluator (``eval/*``, fresh episodes
+# of the current policy), else its training episodes (``episode/*``, PPOConfig.run_evals off:
+# the last 100 to end, exploring and randomised), else AMP's per-step rewards (``reward/*``).
+REWARD_KEYS = ("eval/episode_reward", "episode/sum_reward", "reward/total")
+LENGTH_KEYS = ("eval/avg_episode_length", "episode/length")
+TERM_PREFIXES = ("eval/episode_reward/", "episode/reward/")
+
+
+def _source(key: str) -> str:
+    """A curve's label: where its episodes come from, or the key itself."""
+    if key.startswith("eval/"):
+        return "evaluation episodes"
+    return "training episodes" if key.startswith("episode/") else key
+
+
 class _Progress:
     """A tqdm bar over env steps, with steps/s and ETA, fed from trainer callbacks."""
 
@@ -61,10 +77,11 @@ class _Progress:
         self.bar.update(max(step - self.done, 0))
         self.done = max(step, self.done)
         rate = (self.done - self.start) / max(time.time() - self.t0, 1e-9)
-        reward = metrics.get("eval/episode_reward", metrics.get("reward/total"))
         postfix = {"steps/s": f"{rate:,.0f}"}
-        if reward is not None:
-            postfix["reward"] = f"{float(reward):.3g}"
+        for label, keys in (("reward", REWARD_KEYS), ("length", LENGTH_KEYS)):
+            value = next((metrics[k] for k in keys if k in metrics), None)
+            if value is not None:
+                postfix[label] = f"{float(value):.3g}"
         self.bar.set_postfix(postfix)
 
     def close(self) -> float:
@@ -91,7 +108,7 @@ def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, 
         record = {"step": float(start + step), **_scalars(metrics)}
         history.append(record)
         progress.update(start + step, record)
-        # Kept at every evaluation, so a run stopped from outside still has its curve.
+        # Kept at every point, so a run stopped from outside still has its curve.
         (run / "metrics.json").write_text(json.dumps(history, indent=1))
 
     def on_params(step: int, make_policy, params) -> None:
@@ -151,24 +168,38 @@ def _amp_restore(run: Path, start: int, params):
     return AMPRestore(step=start, params=params, learner=learner)
 
 
+Series = list[tuple[str, list[tuple[float, float]]]]  # (label, [(env step, value)]) per curve
+
+
+def curve_series(history: list[dict]) -> tuple[Series, Series, Series]:
+    """The curves of :func:`plot_curves` (reward, reward terms, episode length), each labelled
+    with where its episodes come from (:data:`REWARD_KEYS`)."""
+
+    def points(key: str) -> list[tuple[float, float]]:
+        return [(h["step"], h[key]) for h in history if key in h]
+
+    reward = [(_source(k), points(k)) for k in (*REWARD_KEYS, "reward/task", "reward/style")]
+    terms = [
+        (f"{k.removeprefix(prefix)} ({_source(k)})", points(k))
+        for prefix in TERM_PREFIXES
+        for k in sorted({k for h in history for k in h if k.startswith(prefix)})
+    ]
+    length = [(_source(k), points(k)) for k in LENGTH_KEYS]
+    return tuple([(label, p) for label, p in panel if p] for panel in (reward, terms, length))
+
+
 def plot_curves(history: list[dict], path: Path, title: str) -> None:
-    """Episode reward and the per-term rewards against env steps (matplotlib, Agg)."""
+    """:func:`curve_series` against env steps, one panel each (matplotlib, Agg)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    steps = [h["step"] for h in history]
-    for key in ("eval/episode_reward", "reward/total", "reward/task", "reward/style"):
-        points = [(s, h[key]) for s, h in zip(steps, history, strict=True) if key in h]
-        if points:
-            axes[0].plot(*zip(*points, strict=True), marker="o", label=key)
-    terms = sorted({k for h in history for k in h if k.startswith("eval/episode_reward/")})
-    for key in terms:
-        points = [(s, h[key]) for s, h in zip(steps, history, strict=True) if key in h]
-        axes[1].plot(*zip(*points, strict=True), label=key.rsplit("/", 1)[-1])
-    for ax, name in zip(axes, ("reward", "reward terms (per episode)"), strict=True):
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    names = ("reward", "reward terms (per episode)", "episode length")
+    for ax, name, panel in zip(axes, names, curve_series(history), strict=True):
+        for label, points in panel:
+            ax.plot(*zip(*points, strict=True), marker=".", label=label)
         ax.set_xlabel("env steps")
         ax.set_title(name)
         if ax.lines:

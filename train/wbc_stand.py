@@ -1,8 +1,10 @@
-"""Recipe: the stand skill as released, sized for one GPU call (about 5 minutes on an H100).
+"""Recipe: the stand skill as released, sized for one GPU call (about 5 minutes on an H100 with
+brax's evaluator inside training, ~160 s of it; now skipped, not yet re-timed).
 
 Tracking of the stand postures (selected by commanded torso height) while the arms and waist
 follow random targets under pushes, latency and domain randomisation; 8192 envs, 16 M steps,
-the walk recipe's PPO and physics step.
+the walk recipe's PPO and physics step. As there, training runs no evaluation of its own (six
+checkpoints, curves of the training episodes); ``train_wbc`` closes with the MJX evaluation.
 
     python train/wbc_stand.py --robot compact --out runs/compact_stand [any train_wbc flag]
 """

@@ -1,12 +1,15 @@
-"""Recipe: the walk skill as released, sized for one GPU call (about 8 minutes on an H100).
+"""Recipe: the walk skill as released, sized for one GPU call (about 8 minutes on an H100 while
+brax's evaluator ran three times inside training, ~160 s of it; now skipped, not yet re-timed).
 
 DeepMimic tracking of the walk library with command-velocity tracking, upper-body targets,
 pushes, latency and domain randomisation (the defaults of ``hexjax.wbc.skills.registry``, leg
 actions as residuals around the reference); 8192 envs, 20-step unrolls, 24 M env steps with
 5 MJX physics steps per 20 ms control step (``sim_dt`` 0.004, as MuJoCo Playground's humanoids:
 90k env steps/s on an H100, 2.2 x the 0.002 default, and PD tracking of the reference behaves
-the same at both). Go on with ``--resume --ppo.num-timesteps N``. Target: >= 95 % of 20 s
-episodes without a fall and forward-velocity error <= 0.1 m/s.
+the same at both). Training runs no evaluation of its own (``PPOConfig.run_evals`` off): its
+curves are the training episodes', with six checkpoints; ``train_wbc`` closes with the MJX
+evaluation of the last one (``eval.json``). Go on with ``--resume --ppo.num-timesteps N``.
+Target: >= 95 % of 20 s episodes without a fall and forward-velocity error <= 0.1 m/s.
 
     python train/wbc_walk.py --robot compact --out runs/compact_walk [any train_wbc flag]
 """
@@ -30,7 +33,11 @@ PPO = PPOConfig(
     learning_rate=3e-4,
     entropy_cost=5e-3,
     discounting=0.97,
-    num_evals=3,  # each evaluation is 1000 sequential control steps: ~54 s on an H100
+    # brax's evaluator is off: each evaluation is 1000 sequential control steps (~54 s on an
+    # H100, whatever the batch). Checkpoints and progress (training-episode metrics) still come
+    # at every point: num_evals - 1 = 6 of them, one every sixth of training.
+    num_evals=7,
+    run_evals=False,
     num_eval_envs=256,
 )
 

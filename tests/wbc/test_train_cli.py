@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from test_skills import kneel_clip, walk_library
+from toy_envs import PointMassReach
 
 from hexjax import embodiment, eval_wbc, train_wbc
 from hexjax.errors import CheckpointError, ConfigError, UnknownNameError
@@ -173,6 +174,77 @@ def test_corrupt_checkpoints_raise_checkpoint_errors_naming_the_file(tmp_path):
     (run / "run.json").write_text("{not json")
     with pytest.raises(CheckpointError, match=r"run\.json is corrupt"):
         checkpoint.load_policy(run)
+
+
+# --- brax PPO without its evaluator, on a toy env (no MJX) --------------------------------------
+class _ReachWithTerms(PointMassReach):
+    """The toy reach task with its reward logged as one term, as the hexjax envs log theirs."""
+
+    def reset(self, rng):
+        state = super().reset(rng)
+        return state.replace(metrics={"reward/reach": jnp.zeros(())})
+
+    def step(self, state, action):
+        state = super().step(state, action)
+        return state.replace(metrics={"reward/reach": state.reward})
+
+
+def test_ppo_without_evaluations_checkpoints_and_records_training_episodes(tmp_path):
+    ppo = PPOConfig(
+        num_timesteps=3 * 2 * 1280,  # three points of two training steps of 1280 env steps
+        num_envs=32,
+        episode_length=30,  # each env runs 40 steps per training step: episodes end in each
+        unroll_length=10,
+        batch_size=32,
+        num_minibatches=4,
+        policy_hidden_layer_sizes=(16,),
+        value_hidden_layer_sizes=(16,),
+        num_evals=4,  # the untrained policy, then three points
+        run_evals=False,
+    )
+    cfg = dataclasses.replace(default_config("walk"), ppo=ppo, domain_randomization=False)
+    run = checkpoint.prepare_run(tmp_path / "run", overwrite=False, resume=False)
+    history: list[dict] = []
+    progress = train_wbc._Progress(ppo.num_timesteps, 0, enabled=False)
+    train_wbc._train_ppo(_ReachWithTerms(), cfg, run, 0, None, progress, history)
+
+    points = [2560.0, 5120.0, 7680.0]
+    assert [h["step"] for h in history] == points  # one record per point, none per step
+    assert sorted(int(p.name) for p in (run / "checkpoints").iterdir()) == points
+    assert json.loads((run / "metrics.json").read_text()) == history
+    for record in history:
+        assert not any(k.startswith("eval/") for k in record)
+        assert record["episode/length"] == 30.0  # the toy task never ends an episode early
+        # 30 steps of 1 - distance (at most 1, at least 1 - 3 * sqrt(2) per step).
+        assert -98.0 < record["episode/sum_reward"] < 30.0
+        assert record["episode/reward/reach"] == pytest.approx(record["episode/sum_reward"])
+        assert "training/total_loss" in record
+        assert "episode/sps" not in record and "episode/total_loss" not in record
+
+    reward, terms, length = train_wbc.curve_series(history)
+    assert [label for label, _ in reward] == ["training episodes"]
+    assert [label for label, _ in terms] == ["reach (training episodes)"]
+    assert [label for label, _ in length] == ["training episodes"]
+    assert [s for s, _ in reward[0][1]] == points
+    train_wbc.plot_curves(history, run / "curves.png", "toy reach")
+    assert (run / "curves.png").stat().st_size > 0
+
+
+def test_curves_label_evaluation_episodes_and_amp_rewards():
+    history = [
+        {"step": 1.0, "eval/episode_reward": 5.0, "eval/episode_reward/pose": 2.0},
+        {"step": 2.0, "eval/episode_reward": 6.0, "eval/avg_episode_length": 40.0},
+        {"step": 3.0, "reward/total": 0.5, "reward/style": 0.2},
+    ]
+    reward, terms, length = train_wbc.curve_series(history)
+    assert reward == [
+        ("evaluation episodes", [(1.0, 5.0), (2.0, 6.0)]),
+        ("reward/total", [(3.0, 0.5)]),
+        ("reward/style", [(3.0, 0.2)]),
+    ]
+    assert terms == [("pose (evaluation episodes)", [(1.0, 2.0)])]
+    assert length == [("evaluation episodes", [(2.0, 40.0)])]
+    assert train_wbc.curve_series([]) == ([], [], [])
 
 
 # --- a tiny run end to end ---------------------------------------------------------------------
