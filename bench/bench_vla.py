@@ -6,7 +6,8 @@
 For each config:
   * ``sample_actions`` latency, jitted, one observation, the config's chunk (100 steps), for each
     ``--flow-steps`` (4 and 10) and each ``--dtypes`` (float32; bfloat16 with parameters stored
-    in bfloat16), the history cache carried from call to call as in a rollout;
+    in bfloat16) and each ``--unroll`` (the Euler loop as a scan, or written out), the history
+    cache carried from call to call as in a rollout;
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
     counted analytically, top-1 MoE, over the card's dense bf16 peak);
@@ -111,35 +112,39 @@ def _rollout(compiled, params, obs, cache):
     return call
 
 
-def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None):
-    policy = HexPolicy(dataclasses.replace(cfg, compute_dtype=dtype, remat=False))
+def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(False,)):
     p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
     obs = cfg.fake_obs(1)
-    sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
     rows = []
-    for steps in flow_steps:
-        lowered = sample.lower(p, obs, policy.init_cache(1), jax.random.key(0), num_steps=steps)
-        t0 = time.perf_counter()
-        compiled = lowered.compile()
-        compile_s = time.perf_counter() - t0
-        call = _rollout(compiled, p, obs, policy.init_cache(1))
-        timed(call, 3)  # warm-up
-        t = timed(call, iters)
-        if trace:  # three calls under the profiler: bench/trace_summary.py reads them
-            with jax.profiler.trace(
-                f"{trace}/{cfg.name}_{dtype}_{steps}", create_perfetto_trace=True
-            ):
-                timed(call, 3)
-        rows.append(
-            {
-                "dtype": dtype,
-                "flow_steps": steps,
-                "compile_s": compile_s,
-                "latency_ms_median": 1e3 * statistics.median(t),
-                "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
-                "program_bytes": program_bytes(compiled),
-            }
-        )
+    for unrolled in unroll:
+        action = dataclasses.replace(cfg.action, unroll_flow=unrolled)
+        variant = dataclasses.replace(cfg, compute_dtype=dtype, remat=False, action=action)
+        policy = HexPolicy(variant)
+        sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
+        for steps in flow_steps:
+            cache = policy.init_cache(1)
+            lowered = sample.lower(p, obs, cache, jax.random.key(0), num_steps=steps)
+            t0 = time.perf_counter()
+            compiled = lowered.compile()
+            compile_s = time.perf_counter() - t0
+            call = _rollout(compiled, p, obs, policy.init_cache(1))
+            timed(call, 3)  # warm-up
+            t = timed(call, iters)
+            if trace:  # three calls under the profiler: bench/trace_summary.py reads them
+                folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
+                with jax.profiler.trace(folder, create_perfetto_trace=True):
+                    timed(call, 3)
+            rows.append(
+                {
+                    "dtype": dtype,
+                    "flow_steps": steps,
+                    "unroll_flow": unrolled,
+                    "compile_s": compile_s,
+                    "latency_ms_median": 1e3 * statistics.median(t),
+                    "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
+                    "program_bytes": program_bytes(compiled),
+                }
+            )
     return rows
 
 
@@ -195,7 +200,7 @@ def run(name, args, save=lambda partial: None):
     if not args.skip_inference:
         for dtype in args.dtypes:
             result["inference"] += bench_inference(
-                cfg, params, dtype, args.flow_steps, args.iters, args.trace
+                cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll
             )
         result["peak_bytes_after_inference"] = peak_bytes(device)
         save(result)
@@ -225,7 +230,8 @@ def print_table(results):
         )
         for row in r["inference"]:
             print(
-                f"  sample_actions {row['dtype']:9s} {row['flow_steps']:2d} steps: "
+                f"  sample_actions {row['dtype']:9s} {row['flow_steps']:2d} steps"
+                f"{' unrolled' if row.get('unroll_flow') else '         '}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90), "
                 f"program {_gib(row['program_bytes'])} GiB, compile {row['compile_s']:.0f} s"
             )
@@ -255,6 +261,8 @@ class Args:
 
     config: tuple[str, ...] = ("tiny",)  # presets: tiny, small, paper
     flow_steps: tuple[int, ...] = (4, 10)
+    # Euler loop as a scan (False) and/or written out (True: action.unroll_flow), per variant.
+    unroll: tuple[bool, ...] = (False,)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

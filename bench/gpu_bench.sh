@@ -3,8 +3,9 @@
 #   env      env vs bare MJX: compact, batch 1, 1024, 4096 (the foundation's table; 6 programs)
 #   skill    the walk skill env and its DR wrappers (compact, 8192 envs) at sim_dt 0.002, 0.004
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
-#   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps), summarised
-#            by bench/trace_summary.py: kernels per call and GPU busy time vs latency
+#   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
+#            loop as a scan and written out), summarised by bench/trace_summary.py: kernels per
+#            call and GPU busy time vs latency
 #   camera   head-camera images/s at batch 1, 64, 1024
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting)
 # Default: STAGES="env trace experts" (the rest was measured on 2026-12-12, see BENCHMARKS.md).
@@ -12,7 +13,7 @@
 # EXPERTS_S) and writes JSON as rows finish, so a stage that runs out of time still returns what
 # it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs
 # needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed table) and one JSON
-# per stage (at most 8 files).
+# per stage (at most 10 files).
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
 #     .whl        bash ../shared/gpu/fetch_wheels.sh
@@ -64,11 +65,12 @@ if wanted vla; then
     --json "$OUT/bench_vla_paper.json"
 fi
 if wanted trace; then
-  stage "${TRACE_S:-120}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
-    --skip-training --iters 10 --trace /tmp/vla_trace --json "$OUT/bench_vla_trace.json"
-  for STEPS in 4 10; do
-    stage 60 python3 bench/trace_summary.py "/tmp/vla_trace/small_bfloat16_$STEPS" --calls 3 \
-      --json "$OUT/trace_small_bf16_$STEPS.json"
+  stage "${TRACE_S:-180}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
+    --skip-training --iters 20 --unroll False True --trace /tmp/vla_trace \
+    --json "$OUT/bench_vla_trace.json"
+  for RUN in 4 10 4_unrolled 10_unrolled; do
+    stage 60 python3 bench/trace_summary.py "/tmp/vla_trace/small_bfloat16_$RUN" --calls 3 \
+      --json "$OUT/trace_small_bf16_$RUN.json"
   done
 fi
 if wanted camera; then

@@ -161,6 +161,9 @@ class ActionConfig:
     time_buckets: int = 1000  # lambda -> floor(lambda * 1000) for the time embedding (release)
     noise_repeats: int = 8  # fresh (noise, lambda) draws per sample in training (release)
     flow_steps: int = 4  # Euler steps at inference, from lambda = 0 (release; paper silent)
+    # Inference only, same numbers: write the Euler steps out instead of looping over them (see
+    # hexjax.vla.flow.euler_sample). Off: one copy of the DiT in the program, fast compiles.
+    unroll_flow: bool = False
 
     @property
     def num_blocks(self) -> int:

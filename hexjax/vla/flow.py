@@ -39,12 +39,19 @@ def target_velocity(noise: jax.Array, data: jax.Array) -> jax.Array:
 
 
 def euler_sample(
-    velocity: Callable[[jax.Array, jax.Array], jax.Array], x0: jax.Array, num_steps: int
+    velocity: Callable[[jax.Array, jax.Array], jax.Array],
+    x0: jax.Array,
+    num_steps: int,
+    *,
+    unroll: bool = False,
 ) -> jax.Array:
     """Integrate ``x' = velocity(x, lambda)`` from ``x0`` at lambda = 0 to lambda = 1.
 
     ``velocity`` gets lambda as a (B,) array (B = x0.shape[0]). The loop is a ``lax.scan``, so the
-    model is compiled once whatever ``num_steps``.
+    model is compiled once whatever ``num_steps``. ``unroll`` writes the steps out one after the
+    other instead: a program ``num_steps`` times longer to compile, but with no device-side loop
+    between the steps, so that at batch 1 (where the GPU waits on kernel launches, not on
+    arithmetic) the whole denoise can be captured and launched as one command buffer.
     """
     dt = 1.0 / num_steps
     batch = x0.shape[0]
@@ -53,5 +60,10 @@ def euler_sample(
         lam = jnp.full((batch,), i * dt, jnp.float32)
         return x + dt * velocity(x, lam), None
 
+    if unroll:
+        x = x0
+        for i in range(num_steps):
+            x, _ = step(x, float(i))
+        return x
     x, _ = jax.lax.scan(step, x0, jnp.arange(num_steps, dtype=jnp.float32))
     return x

@@ -218,7 +218,8 @@ class HexPolicy:
             return v * dim_mask  # padded dims stay exactly zero
 
         x0 = jax.random.normal(rng, (b, t, flat)) * dim_mask
-        actions = euler_sample(velocity, x0, num_steps or cfg.action.flow_steps)
+        steps = num_steps or cfg.action.flow_steps
+        actions = euler_sample(velocity, x0, steps, unroll=cfg.action.unroll_flow)
         return PolicyOutput(
             actions=actions.reshape(b, t, cfg.num_parts, cfg.action_dim),
             future_states=upp.future_states,

@@ -53,3 +53,24 @@ def test_sampler_recovers_a_gaussian_mixture():
     assert abs(float(x1[left].mean()) + 2.0) < 0.05 and abs(float(x1[~left].mean()) - 1.5) < 0.05
     assert abs(float(x1[left].std()) - 0.3) < 0.05 and abs(float(x1[~left].std()) - 0.5) < 0.05
     assert float(jnp.mean(jnp.abs(x1) < 0.5)) < 0.02  # nothing at the average
+
+
+def test_unrolled_euler_equals_the_scan_and_has_no_loop():
+    """``unroll=True`` gives the scan's numbers with the steps written out: its program holds
+    no scan, the default's holds one."""
+
+    def velocity(x, lam):  # depends on x and lambda: any step out of order changes the result
+        return jnp.sin(3.0 * x) * (1.0 + lam[:, None])
+
+    x0 = jax.random.normal(jax.random.key(1), (3, 4))
+    looped = euler_sample(velocity, x0, 5)
+    unrolled = euler_sample(velocity, x0, 5, unroll=True)
+    np.testing.assert_allclose(unrolled, looped, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(euler_sample(velocity, x0, 4, unroll=True), looped, atol=1e-3)
+
+    def primitives(unroll):
+        jaxpr = jax.make_jaxpr(lambda x: euler_sample(velocity, x, 5, unroll=unroll))(x0)
+        return {eqn.primitive.name for eqn in jaxpr.jaxpr.eqns}
+
+    assert "scan" in primitives(False)
+    assert "scan" not in primitives(True)

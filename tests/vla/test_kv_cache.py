@@ -86,6 +86,16 @@ def test_cached_sampler_equals_uncached(sample, tiny_policy, tiny_params):
     assert np.abs(np.asarray(got - other)).max() > 1e-2
 
 
+def test_unrolled_sampler_equals_the_looped_one(sample, tiny_policy, tiny_params):
+    """``action.unroll_flow`` changes the program, not the numbers."""
+    cfg = dataclasses.replace(TINY, action=dataclasses.replace(TINY.action, unroll_flow=True))
+    unrolled = jit(HexPolicy(cfg).sample_actions, static_argnames="num_steps")
+    obs, cache = TINY.fake_obs(2), tiny_policy.init_cache(2)
+    got = unrolled(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
+    want = sample(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
 # ----- how often the memories are projected ---------------------------------------------------
 
 
