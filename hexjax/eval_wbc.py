@@ -42,6 +42,7 @@ class EvalArgs:
     ckpt: Path  # a run folder written by python -m hexjax.train_wbc
     backend: Literal["mjx", "mujoco"] = "mjx"
     robot: str | None = None  # refuse a checkpoint of another robot
+    step: int | None = None  # the checkpoint to evaluate (default: the newest)
     eval: EvalConfig = EvalConfig()
     out: Path | None = None  # metrics JSON (default: <ckpt>/eval.json or eval_mujoco.json)
 
@@ -272,7 +273,7 @@ def evaluate(args: EvalArgs) -> dict[str, float]:
 
     from hexjax.wbc import checkpoint
 
-    policy = checkpoint.load_policy(args.ckpt, robot=args.robot)
+    policy = checkpoint.load_policy(args.ckpt, robot=args.robot, step=args.step)
     eval_cfg = args.eval
     if args.backend == "mjx":
         env, _, kneel = _eval_env(policy.sidecar, policy.run)

@@ -52,6 +52,17 @@ def latest_step(run: str | Path, item_names: tuple[str, ...]) -> int | None:
         manager.close()
 
 
+def saved_steps(run: str | Path, item_names: tuple[str, ...]) -> list[int]:
+    """Every saved step of ``run``, oldest first (empty without a checkpoint folder)."""
+    if not (Path(run) / CHECKPOINTS).is_dir():
+        return []
+    manager = checkpoint_manager(run, item_names, create=False)
+    try:
+        return sorted(int(s) for s in manager.all_steps())
+    finally:
+        manager.close()
+
+
 # --- run folders --------------------------------------------------------------------------------
 def check_run_folder(
     out: str | Path, overwrite: bool, resume: bool, sidecar: str = SIDECAR

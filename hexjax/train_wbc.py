@@ -89,6 +89,24 @@ class _Progress:
         return (self.done - self.start) / max(time.time() - self.t0, 1e-9)
 
 
+class _RunClock:
+    """The run's wall time (earlier calls included, compiles included) and, after every
+    checkpoint, a sidecar that says how far the run got: a run stopped from outside (a time
+    limit) still tells its step and wall time to ``--resume``, ``eval_wbc`` and the release."""
+
+    def __init__(self, run: Path, sidecar: dict, wall_before: float):
+        self.run, self.sidecar, self.t0, self.before = run, sidecar, time.time(), wall_before
+
+    def seconds(self) -> float:
+        return self.before + time.time() - self.t0
+
+    def saved(self, step: int) -> None:
+        from hexjax.wbc import checkpoint
+
+        self.sidecar |= {"step": step, "wall_time_s": self.seconds()}
+        checkpoint.write_sidecar(self.run, self.sidecar)
+
+
 def _scalars(metrics: dict) -> dict[str, float]:
     out = {}
     for k, v in metrics.items():
@@ -99,13 +117,13 @@ def _scalars(metrics: dict) -> dict[str, float]:
     return out
 
 
-def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, history):
+def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, history, clock):
     from hexjax.sim.randomize import domain_randomizer
     from hexjax.wbc import checkpoint
     from hexjax.wbc.ppo import train_ppo
 
     def on_progress(step: int, metrics) -> None:
-        record = {"step": float(start + step), **_scalars(metrics)}
+        record = {"step": float(start + step), "wall_time_s": clock.seconds(), **_scalars(metrics)}
         history.append(record)
         progress.update(start + step, record)
         # Kept at every point, so a run stopped from outside still has its curve.
@@ -114,6 +132,7 @@ def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, 
     def on_params(step: int, make_policy, params) -> None:
         if step > 0:
             checkpoint.save(run, start + step, params)
+            clock.saved(start + step)
             progress.update(start + step, {})
 
     _, params, _ = train_ppo(
@@ -127,17 +146,18 @@ def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, 
     return params
 
 
-def _train_amp(env, cfg: TrainConfig, run: Path, restore, progress, history):
+def _train_amp(env, cfg: TrainConfig, run: Path, restore, progress, history, clock):
     from hexjax.sim.randomize import domain_randomizer
     from hexjax.wbc import checkpoint
     from hexjax.wbc.amp_train import train_amp
 
     def on_progress(step: int, record) -> None:
-        history.append({**_scalars(record), "step": float(step)})
+        history.append({**_scalars(record), "step": float(step), "wall_time_s": clock.seconds()})
         progress.update(step, record)
 
     def on_checkpoint(step: int, params, learner) -> None:
         checkpoint.save(run, step, params, learner)
+        clock.saved(step)
         (run / "metrics.json").write_text(json.dumps(history, indent=1))
 
     result = train_amp(
@@ -268,13 +288,14 @@ def train(cfg: TrainConfig) -> dict:
     checkpoint.write_sidecar(run, sidecar)
 
     t0 = time.time()
+    clock = _RunClock(run, sidecar, wall_before)
     progress = _Progress(cfg.ppo.num_timesteps, start, cfg.progress)
     if cfg.ppo.num_timesteps <= start:
         print(f"{run}: already trained to step {start}; evaluating only")
     elif spec.trainer == "ppo":  # both trainers checkpoint into `run` as they go
-        _train_ppo(env, cfg, run, start, restore, progress, history)
+        _train_ppo(env, cfg, run, start, restore, progress, history, clock)
     else:
-        _train_amp(env, cfg, run, _amp_restore(run, start, restore), progress, history)
+        _train_amp(env, cfg, run, _amp_restore(run, start, restore), progress, history, clock)
     steps_per_s = progress.close()
     step = checkpoint.latest_step(run) or start
     wall = time.time() - t0

@@ -189,6 +189,10 @@ def latest_step(run: Path) -> int | None:
     return runs.latest_step(run, ITEMS)
 
 
+def saved_steps(run: Path) -> list[int]:
+    return runs.saved_steps(run, ITEMS)
+
+
 def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> tuple[int, tuple]:
     """``(step, (normalizer, policy, value))`` from a run's latest (or given) checkpoint."""
     import orbax.checkpoint as ocp
@@ -199,6 +203,8 @@ def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> t
         raise CheckpointError(
             f"no checkpoint under {folder}; the run never saved one: retrain with --overwrite"
         )
+    if (saved := saved_steps(run)) and step not in saved:
+        raise CheckpointError(f"{folder} has no step {step}; its saved steps are {saved}")
     templates = _templates(sidecar)
     # Abstract targets on this process's first device: a checkpoint written on a GPU restores on a
     # CPU (orbax refuses a device topology it cannot see unless told where the arrays go).
@@ -350,6 +356,7 @@ __all__ = [
     "restore",
     "restore_learner",
     "save",
+    "saved_steps",
     "to_jsonable",
     "write_sidecar",
 ]

@@ -56,3 +56,11 @@ def test_release_refuses_an_existing_release_and_runs_without_checkpoints(tmp_pa
         release.release(run, tmp_path / "file")
     assert release.main([str(tmp_path / "nothing"), "--to", str(tmp_path / "y")]) == 2
     assert "not a run folder" in capsys.readouterr().err
+
+
+def test_a_chosen_step_loads_and_an_unsaved_one_is_refused_with_the_saved_list(tmp_path):
+    run = _trained_run(tmp_path)
+    assert checkpoint.saved_steps(run) == [7, 9]
+    assert checkpoint.load_policy(run, step=7).step == 7
+    with pytest.raises(CheckpointError, match=r"no step 8; its saved steps are \[7, 9\]"):
+        checkpoint.load_policy(run, step=8)

@@ -206,10 +206,17 @@ def test_ppo_without_evaluations_checkpoints_and_records_training_episodes(tmp_p
     run = checkpoint.prepare_run(tmp_path / "run", overwrite=False, resume=False)
     history: list[dict] = []
     progress = train_wbc._Progress(ppo.num_timesteps, 0, enabled=False)
-    train_wbc._train_ppo(_ReachWithTerms(), cfg, run, 0, None, progress, history)
+    sidecar = {"step": 0, "wall_time_s": 100.0}  # 100 s from an earlier call of this run
+    clock = train_wbc._RunClock(run, sidecar, wall_before=100.0)
+    train_wbc._train_ppo(_ReachWithTerms(), cfg, run, 0, None, progress, history, clock)
 
     points = [2560.0, 5120.0, 7680.0]
     assert [h["step"] for h in history] == points  # one record per point, none per step
+    walls = [h["wall_time_s"] for h in history]  # the run's clock: earlier calls included
+    assert 100.0 < walls[0] < walls[1] < walls[2] < clock.seconds()
+    # after each checkpoint the sidecar says how far the run got (the last one: 7680)
+    written = json.loads((run / "run.json").read_text())
+    assert written["step"] == 7680 and walls[1] < written["wall_time_s"] <= walls[2]
     assert sorted(int(p.name) for p in (run / "checkpoints").iterdir()) == points
     assert json.loads((run / "metrics.json").read_text()) == history
     for record in history:
