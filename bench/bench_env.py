@@ -27,6 +27,7 @@ from rich.console import Console
 from rich.table import Table
 
 from hexjax import embodiment
+from hexjax.errors import HexjaxError
 from hexjax.sim.env import EnvConfig, HumanoidEnv
 
 
@@ -129,11 +130,17 @@ def bench_skill(name: str, batch: int, args: Args) -> list[dict]:
 
 
 def main(args: Args) -> list[dict]:
-    rows = [
-        bench_robot(r, b, args.steps, args.repeats, args.sim_dt)
-        for r in args.robots
-        for b in args.batches
-    ]
+    rows = []
+    for r in args.robots:
+        for b in args.batches:  # each row is kept as it finishes: a time limit keeps the rest
+            rows.append(bench_robot(r, b, args.steps, args.repeats, args.sim_dt))
+            row = rows[-1]
+            print(
+                f"{r} batch {b}: bare {row['bare_steps_per_s']:,.0f}, env "
+                f"{row['env_steps_per_s']:,.0f} steps/s ({row['ratio']:.2f} x bare)",
+                flush=True,
+            )
+            _write(args.json, rows)
     table = Table(title=f"env steps/s (1 step = ctrl_dt of physics) on {rows[0]['device']}")
     for col in ("robot", "batch", "bare mjx", "hexjax env", "env / bare"):
         table.add_column(col, justify="right")
@@ -164,4 +171,7 @@ def _write(path: str | None, rows: list[dict]) -> None:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    try:
+        main(tyro.cli(Args))
+    except HexjaxError as err:  # e.g. a robot whose model is not on this machine
+        raise SystemExit(f"error: {err}") from None

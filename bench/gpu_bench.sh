@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One GPU call for the benchmarks the GPU has to answer. STAGES picks them, in this order:
-#   env      env vs bare MJX: compact, batch 1, 1024, 4096 (the foundation's table; 6 programs)
+#   env      env vs bare MJX: compact, batch 1, 1024, 4096 (the foundation's table; 9 programs, one call)
 #   skill    the walk skill env and its DR wrappers (compact, 8192 envs) at sim_dt 0.002, 0.004
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
 #   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
@@ -8,7 +8,7 @@
 #            call and GPU busy time vs latency
 #   camera   head-camera images/s at batch 1, 64, 1024
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting)
-# Default: STAGES="env trace experts" (the rest was measured on 2026-12-12, see BENCHMARKS.md).
+# Default: STAGES="env trace experts" (env alone needs most of a 600 s call) (the rest was measured on 2026-12-12, see BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S, PAPER_S, TRACE_S, CAMERA_S,
 # EXPERTS_S) and writes JSON as rows finish, so a stage that runs out of time still returns what
 # it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs
@@ -36,7 +36,7 @@ stage() {  # stage SECONDS CMD...: run with a time limit, log its output without
   shift
   echo "=== $* (limit ${limit} s) ===" | tee -a "$LOG"
   local t0=$SECONDS
-  timeout "$limit" "$@" 2>&1 | grep -v -i warp | tee -a "$LOG"
+  timeout "$limit" "$@" 2>&1 | grep --line-buffered -v -i warp | tee -a "$LOG"
   echo "=== exit ${PIPESTATUS[0]} after $((SECONDS - t0)) s ===" | tee -a "$LOG"
 }
 wanted() { [[ " $STAGES " == *" $1 "* ]]; }
@@ -47,7 +47,8 @@ flax.__version__, 'optax', optax.__version__, 'mujoco', mujoco.__version__, 'bra
 brax.__version__, jax.devices())" 2>&1 | grep -v -i warp | tee -a "$LOG"
 
 if wanted env; then
-  stage "${ENV_S:-300}" python3 bench/bench_env.py --robots compact --batches 1 1024 4096 \
+  # 9 programs (reset, bare MJX, env per batch): 330 s on an H100 did not finish them all
+  stage "${ENV_S:-540}" python3 bench/bench_env.py --robots compact --batches 1 1024 4096 \
     --steps 50 --json "$OUT/bench_env.json"
 fi
 if wanted skill; then
