@@ -1,5 +1,6 @@
-"""Recipe: the stand skill as released, sized for one GPU call (about 5 minutes on an H100 with
-brax's evaluator inside training, ~160 s of it; now skipped, not yet re-timed).
+"""Recipe: the stand skill as released, sized for one GPU call (about 5 minutes on an H100:
+three minutes of training at the walk recipe's ~99k env steps/s, set-up and compiles; not yet
+timed as a whole).
 
 Tracking of the stand postures (selected by commanded torso height) while the arms and waist
 follow random targets under pushes, latency and domain randomisation; 8192 envs, 16 M steps,

@@ -1,5 +1,4 @@
-"""Recipe: the walk skill as released, sized for one GPU call (about 8 minutes on an H100 while
-brax's evaluator ran three times inside training, ~160 s of it; now skipped, not yet re-timed).
+"""Recipe: the walk skill as released, sized for one GPU call (about 6 minutes on an H100).
 
 DeepMimic tracking of the walk library with command-velocity tracking, upper-body targets,
 pushes, latency and domain randomisation (the defaults of ``hexjax.wbc.skills.registry``, leg
@@ -8,7 +7,10 @@ actions as residuals around the reference); 8192 envs, 20-step unrolls, 24 M env
 90k env steps/s on an H100, 2.2 x the 0.002 default, and PD tracking of the reference behaves
 the same at both). Training runs no evaluation of its own (``PPOConfig.run_evals`` off): its
 curves are the training episodes', with six checkpoints; ``train_wbc`` closes with the MJX
-evaluation of the last one (``eval.json``). Go on with ``--resume --ppo.num-timesteps N``.
+evaluation of the last one (``eval.json``). Measured on an H100 (2026-12-12): 98.6k env steps/s
+in training, 20.3 M steps after 431 s of wall time, of which about 100 s were set-up and 75 s
+the training epoch's compile (it was compiled twice then, 45 s more: fixed in hexjax.compat).
+Go on with ``--resume --ppo.num-timesteps N``.
 Target: >= 95 % of 20 s episodes without a fall and forward-velocity error <= 0.1 m/s.
 
     python train/wbc_walk.py --robot compact --out runs/compact_walk [any train_wbc flag]
