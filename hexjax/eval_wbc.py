@@ -229,7 +229,12 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float]:
     """Metrics from per-step traces of shape (N episodes, T steps, ...)."""
     fell = np.cumsum(trace["done"].astype(int), axis=1) > 0  # (N, T) latched
     alive = ~fell
-    out = {"episodes": float(fell.shape[0]), "fall_rate": float(np.mean(fell[:, -1]))}
+    out = {
+        "episodes": float(fell.shape[0]),
+        "fall_rate": float(np.mean(fell[:, -1])),
+        # time up before the fall (the whole episode without one): progress while every falls
+        "mean_time_up_s": float(np.mean(alive.sum(axis=1)) * dt),
+    }
     if kneel:
         h, mode = trace["height_error"], trace["mode"]
         tol = 0.05
