@@ -95,8 +95,8 @@ def main(args: Args) -> dict:
             rows.append(row)
             print(
                 f"step {step:>11,d}  wall {'-' if wall is None else f'{wall:7.0f} s'} ({clock})  "
-                f"fall rate {metrics['fall_rate']:.3f}  up {metrics.get('mean_time_up_s', 0):5.1f} s"
-                "  forward-velocity error "
+                f"fall rate {metrics['fall_rate']:.3f}  "
+                f"up {metrics.get('mean_time_up_s', math.nan):5.1f} s  forward-velocity error "
                 f"{metrics.get('forward_velocity_error', math.nan):.3f} m/s"
                 + ("  <- meets the criteria" if row["meets"] else ""),
                 flush=True,
