@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Literal
 
 from brax import envs
 from brax.training import networks
@@ -56,6 +56,11 @@ class PPOConfig:
     # asymmetric actor-critic (the critic may see privileged simulator state).
     policy_obs_key: str = "state"
     value_obs_key: str = "state"
+    # Action distribution. "tanh_normal" (brax's and MuJoCo Playground's default): the policy
+    # network outputs the std too (softplus, about 0.69 before tanh at initialisation) and
+    # init_noise_std is not used. "normal": a Gaussian with a learned state-independent std that
+    # starts at init_noise_std (the env clips actions to [-1, 1]).
+    distribution: Literal["tanh_normal", "normal"] = "tanh_normal"
     init_noise_std: float = 1.0
     # Evaluation. brax splits training into num_evals - 1 equal parts (the untrained policy is
     # the first point); after each part hexjax checkpoints and reports progress.
@@ -95,6 +100,19 @@ class PPOConfig:
             raise ConfigError(f"PPOConfig.learning_rate must be > 0, got {self.learning_rate}")
         if not 0.0 < self.discounting <= 1.0:
             raise ConfigError(f"PPOConfig.discounting must be in (0, 1], got {self.discounting}")
+        if self.distribution not in ("tanh_normal", "normal"):
+            raise ConfigError(
+                "PPOConfig.distribution must be 'tanh_normal' or 'normal', "
+                f"got {self.distribution!r}"
+            )
+        if self.distribution == "tanh_normal" and self.init_noise_std != 1.0:
+            raise ConfigError(
+                f"PPOConfig.init_noise_std={self.init_noise_std} has no effect with the "
+                "'tanh_normal' distribution (its network outputs the std); pass "
+                "--ppo.distribution normal to start from that std, or leave init_noise_std at 1.0"
+            )
+        if self.init_noise_std <= 0:
+            raise ConfigError(f"PPOConfig.init_noise_std must be > 0, got {self.init_noise_std}")
         if self.activation not in networks.ACTIVATION:
             raise UnknownNameError("activation", self.activation, networks.ACTIVATION)
 
@@ -113,6 +131,7 @@ def make_network_factory(cfg: PPOConfig) -> Callable[..., ppo_networks.PPONetwor
         activation=networks.ACTIVATION[cfg.activation],
         policy_obs_key=cfg.policy_obs_key,
         value_obs_key=cfg.value_obs_key,
+        distribution_type=cfg.distribution,
         init_noise_std=cfg.init_noise_std,
     )
 

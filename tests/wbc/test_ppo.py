@@ -111,3 +111,25 @@ def test_training_episodes_fold_into_the_call_at_each_point():
     progress(160, {"episode/sps": 9.0, "episode/total_loss": 7.0})
     progress(256, {"training/sps": 1.0})
     assert calls[2] == (256, {"training/sps": 1.0, "episode/total_loss": 7.0})
+
+
+def test_gaussian_policy_starts_from_init_noise_std_and_tanh_refuses_it():
+    """``distribution="normal"``: a learned state-independent std that starts at
+    ``init_noise_std``; brax's tanh_normal outputs its std from the network, so a non-default
+    ``init_noise_std`` there would silently do nothing and is refused."""
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    cfg = dataclasses.replace(TINY, distribution="normal", init_noise_std=0.4)
+    nets = make_network_factory(cfg)(4, 2)
+    policy = nets.policy_network.init(jax.random.key(0))
+    assert jnp.allclose(policy["params"]["std_param"]["value"], 0.4)
+    tanh = make_network_factory(TINY)(4, 2).policy_network.init(jax.random.key(0))
+    assert "std_param" not in tanh["params"]
+    norm = running_statistics.init_state(jax.ShapeDtypeStruct((4,), jnp.float32))
+    act = ppo_networks.make_inference_fn(nets)((norm, policy), deterministic=True)
+    assert act(jnp.ones((3, 4)), jax.random.key(1))[0].shape == (3, 2)
+    with pytest.raises(ConfigError, match="--ppo.distribution normal"):
+        dataclasses.replace(TINY, init_noise_std=0.5)
+    with pytest.raises(ConfigError, match="tanh_normal' or 'normal'"):
+        dataclasses.replace(TINY, distribution="beta")
