@@ -248,7 +248,8 @@ def _check_same_actions(previous: dict, cfg: TrainConfig, run: Path) -> None:
 
 
 def train(cfg: TrainConfig) -> dict:
-    """Train (or resume) one skill into ``cfg.out``; returns the final evaluation metrics."""
+    """Train (or resume) one skill into ``cfg.out``; returns the final evaluation metrics (none
+    with ``final_eval`` off)."""
     from hexjax import embodiment
     from hexjax.eval_wbc import EvalArgs, evaluate, print_metrics
     from hexjax.wbc import checkpoint
@@ -313,6 +314,8 @@ def train(cfg: TrainConfig) -> dict:
         f"({steps_per_s:,.0f} env steps/s)"
     )
 
+    if not cfg.final_eval:
+        return {}
     metrics = evaluate(EvalArgs(ckpt=run, backend="mjx", eval=cfg.eval))
     print_metrics(metrics, f"{cfg.robot}/{cfg.skill} evaluation (MJX)")
     return metrics

@@ -266,14 +266,18 @@ def test_train_resume_and_evaluate_with_both_backends(tmp_path, walk_motions):
     assert (out / "curves.png").stat().st_size > 0 and (out / "checkpoints" / "64").is_dir()
     assert TRACKING_KEYS <= set(json.loads((out / "eval.json").read_text()))
 
+    (out / "eval.json").unlink()
     resumed = _tiny_args(out, walk_motions, **{"ppo.num-timesteps": 128}) + ["--resume"]
-    assert train_wbc.main(resumed) == 0
+    assert train_wbc.main([*resumed, "--no-final-eval"]) == 0
     assert checkpoint.latest_step(out) == 128  # continued from 64, not from scratch
     assert json.loads((out / "run.json").read_text())["step"] == 128
+    assert not (out / "eval.json").exists()  # --no-final-eval: trained, not evaluated
 
     evals = EvalConfig(episodes=2, seconds=1.5, max_cpu_episodes=1)
-    for backend in ("mjx", "mujoco"):
-        metrics = eval_wbc.evaluate(eval_wbc.EvalArgs(ckpt=out, backend=backend, eval=evals))
+    for backend, step in (("mjx", 64), ("mujoco", None)):  # mjx: the older checkpoint
+        args = eval_wbc.EvalArgs(ckpt=out, backend=backend, eval=evals, step=step)
+        metrics = eval_wbc.evaluate(args)
+        assert metrics["step"] == (step or 128)
         assert TRACKING_KEYS <= set(metrics) and metrics["backend"] == backend
         assert 0.0 <= metrics["fall_rate"] <= 1.0 and np.isfinite(metrics["pose_rms_error"])
     assert (out / "eval_mujoco.json").is_file()

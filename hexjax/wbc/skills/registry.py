@@ -89,6 +89,7 @@ class TrainConfig:
     motions: Path | None = None  # a motion .npz (library or clip); None: generate them
     motion_seed: int = 0
     eval: EvalConfig = EvalConfig()
+    final_eval: bool = True  # evaluate the last checkpoint in MJX after training (eval.json)
     progress: bool = True  # show a progress bar
 
     def __post_init__(self):
