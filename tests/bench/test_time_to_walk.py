@@ -2,25 +2,10 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import pytest
-
-SCRIPT = Path(__file__).parents[2] / "bench" / "bench_time_to_walk.py"
-
-
-@pytest.fixture(scope="module")
-def t2w():
-    spec = importlib.util.spec_from_file_location("bench_time_to_walk", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve annotations through the module
-    spec.loader.exec_module(module)
-    return module
-
 
 HISTORY = [
     {"step": 0.0, "wall_time_s": 40.0},
