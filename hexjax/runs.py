@@ -105,9 +105,18 @@ def prepare_run(out: str | Path, overwrite: bool, resume: bool, sidecar: str = S
 
 
 # --- provenance ---------------------------------------------------------------------------------
+GIT_COMMIT_ENV = "HEXJAX_GIT_COMMIT"
+
+
 def git_commit(cwd: str | Path | None = None) -> str:
     """``HEAD``'s commit hash of the git checkout holding ``cwd`` (default: this package's
-    source), or ``"unknown"`` where there is none (no git, not a checkout, no commit yet)."""
+    source), or ``"unknown"`` where there is none (no git, not a checkout, no commit yet).
+
+    ``$HEXJAX_GIT_COMMIT``, when set, wins: the GPU machine runs on a copy of the working tree
+    whose own git history is not the one the run came from, so the call passes the commit.
+    """
+    if os.environ.get(GIT_COMMIT_ENV):
+        return os.environ[GIT_COMMIT_ENV]
     where = Path(__file__).resolve().parent if cwd is None else Path(cwd)
     try:
         return subprocess.run(

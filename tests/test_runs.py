@@ -155,3 +155,11 @@ def test_runs_imports_no_subpackage():
         elif isinstance(node, ast.ImportFrom) and node.module:
             names |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
     assert not [n for n in names if n.startswith(("hexjax.wbc", "hexjax.vla"))], names
+
+
+def test_git_commit_from_the_environment_wins(monkeypatch):
+    """The GPU machine's copy of the tree has another history: the call names the commit."""
+    monkeypatch.setenv(runs.GIT_COMMIT_ENV, "a409d6c")
+    assert runs.git_commit() == "a409d6c"
+    monkeypatch.setenv(runs.GIT_COMMIT_ENV, "")
+    assert re.fullmatch(r"[0-9a-f]{40}", runs.git_commit())
