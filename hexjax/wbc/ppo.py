@@ -166,6 +166,46 @@ def ppo_train_kwargs(cfg: PPOConfig) -> dict[str, Any]:
     }
 
 
+class IdleEvalEnv(envs.Env):
+    """The env brax's evaluator is built on when it never runs (``run_evals`` off, or no
+    evaluations): brax's ``ppo.train`` builds its ``Evaluator`` whatever ``run_evals`` says, and
+    the evaluator compiles and runs a reset of its env on construction (18 s on the 2-core CPU
+    for the walk env, and as much again on the GPU). This one has the real env's sizes and
+    model (brax's wrappers read them, its domain randomisation swaps the model) and a reset
+    with nothing to compile; stepping it is an error, since nothing should."""
+
+    def __init__(self, env: envs.Env):
+        self._env = env
+        self.sys = getattr(env, "sys", None)  # the domain-randomisation wrapper swaps it
+
+    @property
+    def observation_size(self):
+        return self._env.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self._env.action_size
+
+    @property
+    def backend(self) -> str:
+        return self._env.backend
+
+    def reset(self, rng) -> envs.State:
+        import jax.numpy as jnp
+
+        size = self.observation_size
+        obs = (
+            {k: jnp.zeros(v) for k, v in size.items()}
+            if isinstance(size, Mapping)
+            else jnp.zeros(size)
+        )
+        zero = jnp.zeros(())
+        return envs.State(pipeline_state=zero, obs=obs, reward=zero, done=zero)
+
+    def step(self, state, action):
+        raise RuntimeError("IdleEvalEnv stands in for an evaluator that never runs")
+
+
 def _fold_training_episodes(progress_fn: ProgressFn) -> ProgressFn:
     """One call per point carrying the training episodes, from brax's two kinds of call.
 
@@ -215,6 +255,8 @@ def train_ppo(
     progress_fn = progress_fn or (lambda step, metrics: None)
     if not cfg.run_evals:
         progress_fn = _fold_training_episodes(progress_fn)
+    if (not cfg.run_evals or cfg.num_evals == 0) and "eval_env" not in brax_kwargs:
+        brax_kwargs["eval_env"] = IdleEvalEnv(env)  # brax builds its evaluator regardless
     ensure_device_put_replicated()
     return brax_ppo.train(
         environment=env,

@@ -11,6 +11,7 @@ from toy_envs import PointMassReach
 
 from hexjax.errors import ConfigError, UnknownNameError
 from hexjax.wbc.ppo import (
+    IdleEvalEnv,
     PPOConfig,
     _fold_training_episodes,
     make_network_factory,
@@ -133,3 +134,34 @@ def test_gaussian_policy_starts_from_init_noise_std_and_tanh_refuses_it():
         dataclasses.replace(TINY, init_noise_std=0.5)
     with pytest.raises(ConfigError, match="tanh_normal' or 'normal'"):
         dataclasses.replace(TINY, distribution="beta")
+
+
+class _Captured(Exception):
+    pass
+
+
+def _brax_kwargs(monkeypatch, cfg: PPOConfig) -> dict:
+    """The keyword arguments train_ppo hands to brax (brax itself is not run)."""
+    captured = {}
+
+    def spy(**kwargs):
+        captured.update(kwargs)
+        raise _Captured
+
+    monkeypatch.setattr(brax_ppo, "train", spy)
+    with pytest.raises(_Captured):
+        train_ppo(PointMassReach(), cfg)
+    return captured
+
+
+def test_an_evaluator_that_never_runs_is_built_on_an_idle_env(monkeypatch):
+    """brax builds (and compiles a reset for) its evaluator even when it never evaluates."""
+    idle = _brax_kwargs(monkeypatch, dataclasses.replace(TINY, run_evals=False))["eval_env"]
+    assert isinstance(idle, IdleEvalEnv)
+    assert _brax_kwargs(monkeypatch, dataclasses.replace(TINY, num_evals=0))["eval_env"] is not None
+    assert "eval_env" not in _brax_kwargs(monkeypatch, TINY)  # evaluations run on the real env
+    state = idle.reset(jax.random.key(0))
+    assert state.obs.shape == (PointMassReach().observation_size,)
+    assert idle.action_size == 2
+    with pytest.raises(RuntimeError, match="never runs"):
+        idle.step(state, jnp.zeros(2))
