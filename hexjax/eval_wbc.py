@@ -232,7 +232,7 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float]:
     out = {
         "episodes": float(fell.shape[0]),
         "fall_rate": float(np.mean(fell[:, -1])),
-        # time up before the fall (the whole episode without one): progress while every falls
+        # time up before the fall (the whole episode without one): progress while all episodes fall
         "mean_time_up_s": float(np.mean(alive.sum(axis=1)) * dt),
     }
     if kneel:
