@@ -25,7 +25,6 @@ from typing import Literal
 
 import tyro
 
-CLOCK_KEYS = ("wall_time_s",)  # the run's own clock (train_wbc records it with every point)
 BRAX_CLOCK_KEYS = ("training/walltime", "eval/walltime")  # older runs: brax's clocks, summed
 
 
@@ -50,7 +49,7 @@ def wall_at(history: list[dict], step: int) -> tuple[float | None, str]:
     record = next((h for h in history if int(h.get("step", -1)) == step), None)
     if record is None:
         return None, "unknown"
-    if all(k in record for k in CLOCK_KEYS):
+    if "wall_time_s" in record:  # the run's own clock (train_wbc records it with every point)
         return float(record["wall_time_s"]), "run"
     if "training/walltime" in record:
         return sum(float(record.get(k, 0.0)) for k in BRAX_CLOCK_KEYS), "brax"

@@ -43,13 +43,8 @@ def checkpoint_manager(
 
 def latest_step(run: str | Path, item_names: tuple[str, ...]) -> int | None:
     """The newest saved step of ``run`` (None when it has no checkpoint folder or no step)."""
-    if not (Path(run) / CHECKPOINTS).is_dir():
-        return None
-    manager = checkpoint_manager(run, item_names, create=False)
-    try:
-        return manager.latest_step()
-    finally:
-        manager.close()
+    steps = saved_steps(run, item_names)
+    return steps[-1] if steps else None
 
 
 def saved_steps(run: str | Path, item_names: tuple[str, ...]) -> list[int]:

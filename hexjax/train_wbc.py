@@ -288,7 +288,6 @@ def train(cfg: TrainConfig) -> dict:
     }
     checkpoint.write_sidecar(run, sidecar)
 
-    t0 = time.time()
     clock = _RunClock(run, sidecar, wall_before)
     progress = _Progress(cfg.ppo.num_timesteps, start, cfg.progress)
     if cfg.ppo.num_timesteps <= start:
@@ -299,7 +298,7 @@ def train(cfg: TrainConfig) -> dict:
         _train_amp(env, cfg, run, _amp_restore(run, start, restore), progress, history, clock)
     steps_per_s = progress.close()
     step = checkpoint.latest_step(run) or start
-    wall = time.time() - t0
+    wall = clock.seconds() - wall_before  # this call's part
     (run / "metrics.json").write_text(json.dumps(history, indent=1))
     plot_curves(history, run / "curves.png", f"{cfg.robot} {cfg.skill}")
     sidecar |= {

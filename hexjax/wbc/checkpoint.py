@@ -198,12 +198,14 @@ def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> t
     import orbax.checkpoint as ocp
 
     folder = Path(run) / CHECKPOINTS
-    step = latest_step(run) if step is None else step
+    saved = saved_steps(run)  # one look at the folder serves both checks
+    if step is None:
+        step = saved[-1] if saved else None
     if step is None:
         raise CheckpointError(
             f"no checkpoint under {folder}; the run never saved one: retrain with --overwrite"
         )
-    if (saved := saved_steps(run)) and step not in saved:
+    if saved and step not in saved:
         raise CheckpointError(f"{folder} has no step {step}; its saved steps are {saved}")
     templates = _templates(sidecar)
     # Abstract targets on this process's first device: a checkpoint written on a GPU restores on a
