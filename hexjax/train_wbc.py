@@ -230,21 +230,26 @@ def plot_curves(history: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def _check_same_actions(previous: dict, cfg: TrainConfig, run: Path) -> None:
-    """Refuse to resume with another meaning of the policy's actions than the run was trained
-    with (the network would go on from parameters made for the other one)."""
+# Tracking switches that change what the policy's inputs or outputs mean: a run resumes only
+# with the values it was trained with (the network would go on from parameters made for others).
+POLICY_SWITCHES = ("reference_feedforward", "observe_reference")
+
+
+def _check_same_policy_io(previous: dict, cfg: TrainConfig, run: Path) -> None:
+    """Refuse to resume with other policy inputs or outputs than the run was trained with."""
     from hexjax.errors import CheckpointError
 
-    trained = previous["config"].get("tracking", {}).get("reference_feedforward")
-    wanted = cfg.tracking.reference_feedforward
-    if cfg.skill != "kneel" and trained is not None and trained != wanted:
-        flag = (
-            "--tracking.reference-feedforward" if trained else "--tracking.no-reference-feedforward"
-        )
-        raise CheckpointError(
-            f"{run} was trained with reference_feedforward={trained}; resume it with {flag}, or "
-            "train a new run"
-        )
+    if cfg.skill == "kneel":
+        return
+    trained_cfg = previous["config"].get("tracking", {})
+    for name in POLICY_SWITCHES:
+        trained, wanted = trained_cfg.get(name), getattr(cfg.tracking, name)
+        if trained is not None and trained != wanted:
+            flag = f"--tracking.{'' if trained else 'no-'}{name.replace('_', '-')}"
+            raise CheckpointError(
+                f"{run} was trained with {name}={trained}; resume it with {flag}, or train a "
+                "new run"
+            )
 
 
 def train(cfg: TrainConfig) -> dict:
@@ -262,7 +267,7 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.resume:
         previous = checkpoint.read_sidecar(run)
         checkpoint.check_run(previous, run, cfg.robot, cfg.skill)
-        _check_same_actions(previous, cfg, run)
+        _check_same_policy_io(previous, cfg, run)
         start, restore = checkpoint.restore(run, previous)
         wall_before = float(previous.get("wall_time_s", 0.0))
         if (run / "metrics.json").is_file():  # records past the checkpoint are trained again

@@ -39,7 +39,9 @@ from hexjax.wbc.amp_state import LEARNER_ITEMS
 
 SIDECAR = "run.json"
 CHECKPOINTS = runs.CHECKPOINTS
-FORMAT_VERSION = 2  # 2: tracking actions are residuals around the reference (feed-forward)
+# 2: tracking actions are residuals around the reference (feed-forward); 3: tracking policies
+# observe the reference (TrackingConfig.observe_reference)
+FORMAT_VERSION = 3
 
 
 # --- run folders (the policy lives in hexjax.runs) ---
@@ -117,11 +119,15 @@ def _upgrade(sidecar: dict) -> dict:
     """Sidecars of older formats, read as they were trained.
 
     Format 1 predates ``TrackingConfig.reference_feedforward``: its tracking policies output
-    offsets from the stand pose, so the switch is set off rather than taking the new default.
+    offsets from the stand pose. Formats 1 and 2 predate ``observe_reference``: their policies'
+    observations end before the reference. Each switch is set off rather than taking the new
+    default.
     """
-    if sidecar.get("format_version", 1) < 2 and "tracking" in sidecar["config"]:
-        tracking = sidecar["config"]["tracking"]
-        sidecar["config"]["tracking"] = {"reference_feedforward": False} | tracking
+    version = sidecar.get("format_version", 1)
+    if "tracking" in sidecar["config"]:
+        older = {"reference_feedforward": False} if version < 2 else {}
+        older |= {"observe_reference": False} if version < 3 else {}
+        sidecar["config"]["tracking"] = older | sidecar["config"]["tracking"]
     return sidecar
 
 

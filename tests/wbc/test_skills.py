@@ -160,6 +160,22 @@ def test_perfect_tracking_earns_the_paper_weights_and_a_displaced_pose_loses_the
     np.testing.assert_allclose(float(displaced["pose"]), expected, rtol=1e-5)
     assert float(displaced["end_effector"]) < 0.15  # the foot moved with the knee
 
+    # The root is part of the pose: tilting it by 0.2 rad costs the squared chord 2 - 2 cos 0.2.
+    qpos[knee] -= 0.1
+    quat = qpos[_root_qadr(emb) + 3 : _root_qadr(emb) + 7]
+    tilt = np.zeros(4)
+    mujoco.mju_mulQuat(tilt, np.array([np.cos(0.1), np.sin(0.1), 0.0, 0.0]), quat)  # world x
+    qpos[_root_qadr(emb) + 3 : _root_qadr(emb) + 7] = tilt
+    tilted = env._reward_terms(data, _mj_data(emb, qpos, qvel), jnp.zeros(env.action_size), info)
+    expected = 0.65 * np.exp(-weights.pose_scale * (2 - 2 * np.cos(0.2)))
+    np.testing.assert_allclose(float(tilted["pose"]), expected, rtol=1e-4)
+    errors = env.tracking_errors(_mj_data(emb, qpos, qvel), carry)
+    np.testing.assert_allclose(float(errors["tilt"]), 2 - 2 * np.cos(0.2), rtol=1e-4)
+    assert float(errors["pose"]) < 1e-10  # the joints are on the reference
+    # Tilted as a rigid body about its root, the robot swings its feet out from under its centre
+    # of mass: the COM term (relative to the feet) sees it; relative to the root it barely would.
+    assert float(tilted["com"]) < 0.1 - 1e-3
+
 
 def test_tracked_joints_leave_out_the_commanded_upper_body(emb, walk_env):
     upper = set(upper_joint_names(emb))
@@ -186,7 +202,8 @@ def test_rsi_resets_start_at_different_phases_on_the_reference(emb, walk_env, wa
         )
         from_stand += err > walk_env.config.reset_noise + 1e-5
     assert from_stand < len(phases)  # most start on the reference (stand_start_prob = 0.1)
-    sin_cos = np.asarray(walk_resets.obs)[:, -5:-3]  # phase features precede the base velocity
+    start = walk_env.observation_size - walk_env._extra_obs_size() + walk_env.command_obs_size
+    sin_cos = np.asarray(walk_resets.obs)[:, start : start + 2]  # the phase follows the command
     np.testing.assert_allclose(sin_cos[:, 0], np.sin(2 * np.pi * phases), atol=1e-5)
 
 
@@ -204,6 +221,21 @@ def test_command_conditioning_picks_the_nearest_clip(emb, walk_env, walk_resets)
     start = walk_env.observation_size - walk_env._extra_obs_size()
     np.testing.assert_allclose(obs[:, start : start + 3], np.eye(3)[[WALK] * 8])
     np.testing.assert_allclose(obs[:, start + 3 : start + 6], carry.command.velocity, atol=1e-6)
+    # So is the reference: the selected clip's command last, after the gap to its next frame.
+    clip_commands = np.asarray(walk_env.ref.commands)[np.asarray(carry.clip)]
+    np.testing.assert_allclose(obs[:, -3:], clip_commands, atol=1e-6)
+    joints = len(walk_env.tracked_joints)
+    qpos = np.asarray(walk_resets.pipeline_state.qpos)[:, np.asarray(walk_env._track_qadr)]
+    frames = walk_env.ref.qpos.shape[1]
+    for n in range(8):
+        phase = (float(carry.phase[n]) + walk_env.dt / float(walk_env.ref.period[0])) % 1.0
+        k = min(int(phase * frames), frames - 1)  # the next frame of a cyclic clip
+        target = np.asarray(walk_env.ref.qpos[int(carry.clip[n]), k])[
+            np.asarray(walk_env._track_qadr)
+        ]
+        np.testing.assert_allclose(obs[n, -3 - joints : -3], target - qpos[n], atol=1e-5)
+    blind = TrackingEnv(emb, walk_library(emb), TrackingConfig(observe_reference=False))
+    assert blind.observation_size == walk_env.observation_size - joints - 3
 
 
 # --- upper-body commands -----------------------------------------------------------------------
@@ -263,12 +295,12 @@ def test_leg_actions_are_residuals_around_the_next_reference_frame(emb, walk_env
     np.testing.assert_allclose(ctrl(off, 0.0), emb.default_ctrl[legs], atol=1e-6)
 
 
-def test_runs_of_format_1_load_without_the_reference_feedforward(tmp_path):
+def test_runs_of_older_formats_load_with_the_policy_io_they_were_trained_with(tmp_path):
     from hexjax.wbc import checkpoint
 
     config = checkpoint.to_jsonable(registry.default_config("walk"))
-    del config["tracking"]["reference_feedforward"]
-    for version, want in ((1, False), (2, True)):
+    del config["tracking"]["reference_feedforward"], config["tracking"]["observe_reference"]
+    for version, feedforward, observe in ((1, False, False), (2, True, False), (3, True, True)):
         (tmp_path / "run.json").write_text(
             json.dumps(
                 {"robot": ROBOT, "skill": "walk", "config": config, "format_version": version}
@@ -276,7 +308,8 @@ def test_runs_of_format_1_load_without_the_reference_feedforward(tmp_path):
         )
         sidecar = checkpoint.read_sidecar(tmp_path)
         cfg = checkpoint.from_jsonable(registry.TrainConfig, sidecar["config"])
-        assert cfg.tracking.reference_feedforward is want
+        assert cfg.tracking.reference_feedforward is feedforward
+        assert cfg.tracking.observe_reference is observe
 
 
 # --- kneel (AMP) ---------------------------------------------------------------------------------

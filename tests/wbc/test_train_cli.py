@@ -147,6 +147,12 @@ def test_resume_refuses_missing_runs_and_other_skills(tmp_path):
     (run / "run.json").write_text(json.dumps(sidecar))
     with pytest.raises(CheckpointError, match="--tracking.no-reference-feedforward"):
         train_wbc.train(dataclasses.replace(default_config("walk"), out=run, resume=True))
+    # A format-2 run observed no reference.
+    sidecar["format_version"] = 2
+    del sidecar["config"]["tracking"]["observe_reference"]
+    (run / "run.json").write_text(json.dumps(sidecar))
+    with pytest.raises(CheckpointError, match="--tracking.no-observe-reference"):
+        train_wbc.train(dataclasses.replace(default_config("walk"), out=run, resume=True))
 
 
 # --- checkpoints -------------------------------------------------------------------------------

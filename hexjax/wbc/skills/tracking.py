@@ -5,9 +5,15 @@ robot with the reference clip the command selects (the library's nearest grid po
 current phase:
 
 * DeepMimic terms (paper weights and kernel scales, :class:`hexjax.wbc.rewards.RewardConfig`):
-  joint positions and velocities, foot positions and the centre of mass. Positions are relative to
-  the root in its heading frame, so a walking robot that drifts sideways from the reference is
-  judged on its posture, and the clip's own position in the world does not matter.
+  joint positions and velocities, foot positions and the centre of mass. As in DeepMimic, the
+  pose term counts the root's orientation too: its tilt (gravity in the root frame, the squared
+  chord between the robot's and the reference's, about the squared angle) is added to the joint
+  errors, so leaning away from the reference costs what bending a joint as far does. Foot
+  positions are relative to the root in its heading frame, so a walking robot that drifts sideways
+  from the reference is judged on its posture, and the clip's own position in the world does not
+  matter. The centre of mass is taken relative to the midpoint of the feet, in the same frame: its
+  offset from the support is what balance depends on (relative to the root it barely moves, and
+  the term would reward nothing).
 * Command velocity tracking (``vx, vy, yaw_rate`` in the heading frame): the reference only exists
   at the library's grid points, and this term makes the policy move at commanded speeds between
   them.
@@ -19,6 +25,11 @@ current phase:
 
 Episodes start from a random phase of the reference with its velocities (reference-state
 initialisation) and end early on a fall or when the tracking error grows past a bound.
+
+Besides the phase, the policy observes the reference it is scored against
+(``observe_reference``): the gap from its tracked joints to the reference's next frame, and the
+command of the clip the command selected. Commands between the library's grid points switch
+clips at the midpoints, which the policy could otherwise only learn from the reward.
 
 Actions of the tracked joints are, by default, residuals around the reference pose
 (``reference_feedforward``): the PD target is the clip's next frame plus ``action_scale`` times the
@@ -90,6 +101,7 @@ class TrackingConfig:
     observe_base_velocity: bool = True  # heading-frame base velocity in the obs (a state estimate)
     contact_height: float = 0.02  # a foot site below this height (m) counts as in contact
     reference_feedforward: bool = True  # tracked-joint actions: residuals around the reference
+    observe_reference: bool = True  # the reference's next joint targets and clip command in obs
 
     def __post_init__(self):
         if self.max_pose_error <= 0 or self.max_ee_error <= 0:
@@ -105,7 +117,8 @@ class Reference:
     qpos: Float[Array, "K T nq"]
     qvel: Float[Array, "K T nv"]
     ee: Float[Array, "K T E 3"]  # tracked sites relative to the root, heading frame
-    com: Float[Array, "K T 3"]  # centre of mass relative to the root, heading frame
+    com: Float[Array, "K T 3"]  # centre of mass relative to the feet midpoint, heading frame
+    gravity: Float[Array, "K T 3"]  # unit gravity in the root frame (the root's tilt)
     commands: Float[Array, "K 3"]  # walk commands (vx, vy, yaw_rate), zeros for stands
     heights: Float[Array, " K"]  # mean torso height of each clip (m): how stands are selected
     period: Float[Array, " K"]  # clip duration (s)
@@ -120,6 +133,11 @@ def root_relative(
     """World points -> the root's heading frame, origin at the root."""
     rot = heading_mat(root_quat)  # (..., 3, 3)
     return jnp.einsum("...ji,...nj->...ni", rot, points - root_pos[..., None, :])
+
+
+def root_gravity(root_quat: Float[Array, "... 4"]) -> Float[Array, "... 3"]:
+    """Gravity's direction in the root frame: the root's tilt (``(0, 0, -1)`` upright)."""
+    return -quat_to_mat(root_quat)[..., 2, :]
 
 
 def _site_index(library, emb: Embodiment, role: str) -> int:
@@ -143,11 +161,13 @@ def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
     root_pos = qpos[..., root_qadr : root_qadr + 3]  # (K, T, 3)
     root_quat = qpos[..., root_qadr + 3 : root_qadr + 7]  # (K, T, 4)
     com = jnp.asarray(library.com, jnp.float32)[..., None, :]  # (K, T, 1, 3)
+    ee = root_relative(site_pos, root_pos, root_quat)
     return Reference(
         qpos=qpos,
         qvel=jnp.asarray(library.qvel, jnp.float32),
-        ee=root_relative(site_pos, root_pos, root_quat),
-        com=root_relative(com, root_pos, root_quat)[..., 0, :],
+        ee=ee,
+        com=root_relative(com, root_pos, root_quat)[..., 0, :] - jnp.mean(ee, axis=-2),
+        gravity=root_gravity(root_quat),
         commands=jnp.asarray(library.commands, jnp.float32).reshape(qpos.shape[0], 3),
         heights=jnp.asarray(torso.mean(axis=1), jnp.float32),
         period=jnp.full((qpos.shape[0],), qpos.shape[1] * float(library.dt), jnp.float32),
@@ -280,7 +300,8 @@ class TrackingEnv(SkillEnv):
             "q": data.qpos[self._track_qadr],
             "qd": data.qvel[self._track_dadr],
             "ee": rel[:-1],
-            "com": rel[-1],
+            "com": rel[-1] - jnp.mean(rel[:-1], axis=0),
+            "gravity": root_gravity(root_quat),
         }
 
     def reference_state(self, carry: SkillCarry) -> dict[str, jax.Array]:
@@ -290,13 +311,16 @@ class TrackingEnv(SkillEnv):
             "qd": self.ref.qvel[carry.clip, k][self._track_dadr],
             "ee": self.ref.ee[carry.clip, k],
             "com": self.ref.com[carry.clip, k],
+            "gravity": self.ref.gravity[carry.clip, k],
         }
 
     def tracking_errors(self, data, carry: SkillCarry) -> dict[str, jax.Array]:
-        """Pose error (sum of squares, rad^2) and mean foot position error (m)."""
+        """Joint pose error (sum of squares, rad^2), root tilt error (squared chord between the
+        gravity directions, about rad^2) and mean foot position error (m)."""
         now, ref = self.tracking_state(data), self.reference_state(carry)
         return {
             "pose": jnp.sum(jnp.square(now["q"] - ref["q"])),
+            "tilt": jnp.sum(jnp.square(now["gravity"] - ref["gravity"])),
             "ee": jnp.mean(jnp.linalg.norm(now["ee"] - ref["ee"], axis=-1)),
         }
 
@@ -311,8 +335,8 @@ class TrackingEnv(SkillEnv):
         now, ref = self.tracking_state(data), self.reference_state(carry)
         terms = rewards.deepmimic_terms(
             cfg,
-            now["q"],
-            ref["q"],
+            jnp.concatenate([now["q"], now["gravity"]]),  # DeepMimic's pose includes the root
+            jnp.concatenate([ref["q"], ref["gravity"]]),
             now["qd"],
             ref["qd"],
             now["ee"],
@@ -350,7 +374,8 @@ class TrackingEnv(SkillEnv):
         )
 
     def _extra_obs_size(self) -> int:
-        return self.command_obs_size + 2 + 3 * self.tracking.observe_base_velocity
+        size = self.command_obs_size + 2 + 3 * self.tracking.observe_base_velocity
+        return size + (len(self.tracked_joints) + 3) * self.tracking.observe_reference
 
     def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
         carry = info.skill
@@ -358,6 +383,10 @@ class TrackingEnv(SkillEnv):
         parts = [self.command_obs(carry.command), jnp.stack([jnp.sin(angle), jnp.cos(angle)])]
         if self.tracking.observe_base_velocity:
             parts.append(self.base_velocity(data))
+        if self.tracking.observe_reference:
+            k = frame_index(self.ref, self._advance_phase(carry))
+            target = self.ref.qpos[carry.clip, k][self._track_qadr]
+            parts += [target - data.qpos[self._track_qadr], self.ref.commands[carry.clip]]
         return jnp.concatenate(parts)
 
 
@@ -375,6 +404,7 @@ __all__ = [
     "TrackingEnv",
     "frame_index",
     "make_reference",
+    "root_gravity",
     "root_relative",
     "nearest",
     "select_clip",
