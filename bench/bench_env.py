@@ -2,7 +2,10 @@
 
 One "env step" is one control step: ``n_substeps`` physics steps (ctrl_dt / sim_dt), so both
 columns count the same physics. Each measurement runs ``steps`` control steps inside one jitted
-``lax.scan`` (dispatch amortised), after a warm-up call that compiles it.
+``lax.scan`` (dispatch amortised), after a warm-up call. The base rows' programs (a reset, and
+bare MJX and the env per batch) are compiled first, all at once on a thread pool
+(``--compile-workers``); on the 2-core CPU that gains little (115 s -> 107 s for 5 programs), on a
+16-core GPU host the compiles are what filled a 600 s call.
 
     python bench/bench_env.py --robots g1 compact --batches 1 1024 4096 --json out.json
     python bench/bench_env.py --batches 1 8 --steps 20          # a quick CPU check
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import jax
@@ -41,10 +45,11 @@ class Args:
     skill: str | None = None  # also time this WBC skill's training env (stand, walk, kneel)
     motions: str | None = None  # the skill's motion library (default: generate it with mink)
     sim_dt: float | None = None  # physics step override (EnvConfig.sim_dt); None: the model's
+    compile_workers: int = 8  # programs compiled at once (each robot: a reset, 2 per batch)
 
 
 def _time(fn, *args, repeats: int) -> float:
-    jax.block_until_ready(fn(*args))  # compile + warm-up
+    jax.block_until_ready(fn(*args))  # warm-up (and the compile, for a function not yet compiled)
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()
@@ -53,39 +58,80 @@ def _time(fn, *args, repeats: int) -> float:
     return best
 
 
-def bench_robot(name: str, batch: int, steps: int, repeats: int, sim_dt=None) -> dict:
+@dataclass
+class RobotPrograms:
+    """One robot's programs: a batched reset at the largest batch (smaller batches take its first
+    rows) and, per batch, ``steps`` control steps of bare MJX and of the env, as jitted functions
+    with the shapes to lower them for."""
+
+    name: str
+    env: HumanoidEnv
+    reset: object
+    keys: jax.Array
+    runs: dict  # (batch, "bare" | "env") -> (jitted function, argument shapes)
+
+
+def robot_programs(name: str, batches, steps: int, sim_dt=None) -> RobotPrograms:
     emb = embodiment.load(name)
     env = HumanoidEnv(emb, EnvConfig(sim_dt=sim_dt))
     sys = env.sys
     n_sub = env._n_substeps
     ctrl = jnp.asarray(emb.default_ctrl)
 
-    def bare_step(d, _):
+    def bare_step(d):
         d = d.replace(ctrl=ctrl)
-        return jax.lax.fori_loop(0, n_sub, lambda _, x: mjx.step(sys, x), d), None
+        return jax.lax.fori_loop(0, n_sub, lambda _, x: mjx.step(sys, x), d)
 
     @jax.jit
     def bare(d):
-        return jax.lax.scan(jax.vmap(lambda x, u: bare_step(x, u)), d, None, length=steps)[0]
+        return jax.lax.scan(lambda x, _: (jax.vmap(bare_step)(x), None), d, None, length=steps)[0]
 
     @jax.jit
     def with_env(s):
-        act = jnp.zeros((batch, env.action_size))
+        act = jnp.zeros((s.obs.shape[0], env.action_size))
         return jax.lax.scan(lambda x, _: (jax.vmap(env.step)(x, act), None), s, None, length=steps)[
             0
         ]
 
-    keys = jax.random.split(jax.random.PRNGKey(0), batch)
-    states = jax.jit(jax.vmap(env.reset))(keys)
-    t_bare = _time(bare, states.pipeline_state, repeats=repeats)
-    t_env = _time(with_env, states, repeats=repeats)
+    keys = jax.random.split(jax.random.PRNGKey(0), max(batches))
+    reset = jax.jit(jax.vmap(env.reset))
+    shapes = jax.eval_shape(reset, keys)
+    runs = {}
+    for b in batches:
+        state = jax.tree.map(
+            lambda a, b=b: jax.ShapeDtypeStruct((b, *a.shape[1:]), a.dtype), shapes
+        )
+        runs[(b, "bare")] = (bare, state.pipeline_state)
+        runs[(b, "env")] = (with_env, state)
+    return RobotPrograms(name, env, reset, keys, runs)
+
+
+def compile_all(programs: list[RobotPrograms], workers: int) -> dict:
+    """Compile every robot's reset and runs at once on a thread pool (XLA compiles outside the
+    GIL): on a GPU each program takes 10-70 s to compile, and compiling them one after another
+    took most of a 600 s call. Returns ``{(robot, key): compiled}`` with key "reset" or a run's."""
+    jobs = {}
+    for p in programs:
+        jobs[(p.name, "reset")] = (p.reset, p.keys)
+        jobs |= {(p.name, key): run for key, run in p.runs.items()}
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        futures = {k: pool.submit(lambda f, x: f.lower(x).compile(), *v) for k, v in jobs.items()}
+        return {k: f.result() for k, f in futures.items()}
+
+
+def bench_robot(
+    p: RobotPrograms, compiled: dict, batch: int, steps: int, repeats: int, states
+) -> dict:
+    first = jax.tree.map(lambda a: a[:batch], states)
+    t_bare = _time(compiled[(p.name, (batch, "bare"))], first.pipeline_state, repeats=repeats)
+    t_env = _time(compiled[(p.name, (batch, "env"))], first, repeats=repeats)
     return {
-        "robot": name,
+        "robot": p.name,
         "batch": batch,
         "bare_steps_per_s": batch * steps / t_bare,
         "env_steps_per_s": batch * steps / t_env,
         "ratio": t_bare / t_env,
-        "sim_dt": float(sys.opt.timestep),
+        "sim_dt": float(p.env.sys.opt.timestep),
         "device": jax.devices()[0].device_kind,
     }
 
@@ -130,13 +176,18 @@ def bench_skill(name: str, batch: int, args: Args) -> list[dict]:
 
 
 def main(args: Args) -> list[dict]:
+    programs = [robot_programs(r, args.batches, args.steps, args.sim_dt) for r in args.robots]
+    start = time.perf_counter()
+    compiled = compile_all(programs, args.compile_workers)
+    print(f"compiled {len(compiled)} programs in {time.perf_counter() - start:.0f} s", flush=True)
     rows = []
-    for r in args.robots:
+    for p in programs:
+        states = compiled[(p.name, "reset")](p.keys)
         for b in args.batches:  # each row is kept as it finishes: a time limit keeps the rest
-            rows.append(bench_robot(r, b, args.steps, args.repeats, args.sim_dt))
+            rows.append(bench_robot(p, compiled, b, args.steps, args.repeats, states))
             row = rows[-1]
             print(
-                f"{r} batch {b}: bare {row['bare_steps_per_s']:,.0f}, env "
+                f"{p.name} batch {b}: bare {row['bare_steps_per_s']:,.0f}, env "
                 f"{row['env_steps_per_s']:,.0f} steps/s ({row['ratio']:.2f} x bare)",
                 flush=True,
             )

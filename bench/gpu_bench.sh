@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One GPU call for the benchmarks the GPU has to answer. STAGES picks them, in this order:
-#   env      env vs bare MJX: compact, batch 1, 1024, 4096 (the foundation's table; 9 programs, one call)
+#   env      env vs bare MJX: compact, batch 1, 1024, 4096 (the foundation's table; 7 programs,
+#            compiled at once)
 #   skill    the walk skill env and its DR wrappers (compact, 8192 envs) at sim_dt 0.002, 0.004
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
 #   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
@@ -8,7 +9,7 @@
 #            call and GPU busy time vs latency
 #   camera   head-camera images/s at batch 1, 64, 1024
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting)
-# Default: STAGES=env, which needs most of a 600 s call by itself; still to measure after it, one
+# Default: STAGES=env, which may need most of a 600 s call by itself; still to measure after it, one
 # call each: STAGES=trace and STAGES=experts (the rest was measured on 2026-12-12, BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S, PAPER_S, TRACE_S, CAMERA_S,
 # EXPERTS_S) and writes JSON as rows finish, so a stage that runs out of time still returns what
@@ -48,7 +49,8 @@ flax.__version__, 'optax', optax.__version__, 'mujoco', mujoco.__version__, 'bra
 brax.__version__, jax.devices())" 2>&1 | grep -v -i warp | tee -a "$LOG"
 
 if wanted env; then
-  # 9 programs (reset, bare MJX, env per batch): 330 s on an H100 did not finish them all
+  # 7 programs (a reset; bare MJX and env per batch), compiled on a thread pool: one after
+  # another, 330 s on an H100 did not finish them
   stage "${ENV_S:-540}" python3 bench/bench_env.py --robots compact --batches 1 1024 4096 \
     --steps 50 --json "$OUT/bench_env.json"
 fi
