@@ -84,15 +84,20 @@ class _Progress:
                 postfix[label] = f"{float(value):.3g}"
         self.bar.set_postfix(postfix)
 
+    def rate(self) -> float:
+        """This call's env steps/s so far (compiles included)."""
+        return (self.done - self.start) / max(time.time() - self.t0, 1e-9)
+
     def close(self) -> float:
         self.bar.close()
-        return (self.done - self.start) / max(time.time() - self.t0, 1e-9)
+        return self.rate()
 
 
 class _RunClock:
     """The run's wall time (earlier calls included, compiles included) and, after every
     checkpoint, a sidecar that says how far the run got: a run stopped from outside (a time
-    limit) still tells its step and wall time to ``--resume``, ``eval_wbc`` and the release."""
+    limit) still tells its step, wall time, metrics and env steps/s to ``--resume``,
+    ``eval_wbc`` and the release."""
 
     def __init__(self, run: Path, sidecar: dict, wall_before: float):
         self.run, self.sidecar, self.t0, self.before = run, sidecar, time.time(), wall_before
@@ -101,9 +106,17 @@ class _RunClock:
         return self.before + time.time() - self.t0
 
     def saved(self, step: int) -> None:
+        """After a checkpoint (trainers save it before they report that point's metrics)."""
+        self._write(step=step, wall_time_s=self.seconds())
+
+    def recorded(self, record: dict, steps_per_s: float) -> None:
+        """After a point's metrics: the newest ones, and this call's env steps/s so far."""
+        self._write(metrics=record, env_steps_per_s=steps_per_s)
+
+    def _write(self, **fields) -> None:
         from hexjax.wbc import checkpoint
 
-        self.sidecar |= {"step": step, "wall_time_s": self.seconds()}
+        self.sidecar |= fields
         checkpoint.write_sidecar(self.run, self.sidecar)
 
 
@@ -128,10 +141,11 @@ def _train_ppo(env, cfg: TrainConfig, run: Path, start: int, restore, progress, 
         progress.update(start + step, record)
         # Kept at every point, so a run stopped from outside still has its curve.
         (run / "metrics.json").write_text(json.dumps(history, indent=1))
+        clock.recorded(record, progress.rate())
 
     def on_params(step: int, make_policy, params) -> None:
         if step > 0:
-            checkpoint.save(run, start + step, params)
+            checkpoint.save(run, start + step, params, keep=cfg.keep_checkpoints)
             clock.saved(start + step)
             progress.update(start + step, {})
 
@@ -154,9 +168,10 @@ def _train_amp(env, cfg: TrainConfig, run: Path, restore, progress, history, clo
     def on_progress(step: int, record) -> None:
         history.append({**_scalars(record), "step": float(step), "wall_time_s": clock.seconds()})
         progress.update(step, record)
+        clock.recorded(history[-1], progress.rate())
 
     def on_checkpoint(step: int, params, learner) -> None:
-        checkpoint.save(run, step, params, learner)
+        checkpoint.save(run, step, params, learner, keep=cfg.keep_checkpoints)
         clock.saved(step)
         (run / "metrics.json").write_text(json.dumps(history, indent=1))
 

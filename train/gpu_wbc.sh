@@ -8,8 +8,9 @@
 # evaluate walk in C MuJoCo too (sim-to-sim), then tar the run folder (checkpoints, sidecar,
 # motions, metrics, eval) into one file. $OUT receives <robot>_<skill>.tar.gz and
 # <robot>_<skill>_curves.png per skill, plus summary.json (eval metrics, env steps/s, wall times):
-# at most 7 files, none in a folder. The walk recipe alone takes about 8 minutes on an H100 (its
-# call on 2026-12-12: 496 s), so train one skill per call (`train/gpu_wbc.sh compact walk`).
+# at most 7 files, none in a folder. One 600 s call holds about 42 M env steps of the walk recipe
+# on an H100 (TRAIN_S=505: 41.9 M steps on 2026-12-13); the recipe's 75 M take a second call with
+# RESUME=1, so train one skill per call (`train/gpu_wbc.sh compact walk`).
 #
 # Environment: TRAIN_S=seconds stops each skill's training (and its closing evaluation) after that
 # long; the run keeps the checkpoints and metrics.json of its evaluations so far and can go on with
@@ -48,6 +49,11 @@ for SKILL in $SKILLS; do
     python3 -m hexjax.eval_wbc --ckpt "$RUN" --backend mujoco --eval.episodes 8
   fi
   echo "$ROBOT $SKILL took $(( $(date +%s) - T0 )) s"
+  if [ ! -f "$RUN/curves.png" ] && [ -f "$RUN/metrics.json" ]; then  # stopped by TRAIN_S
+    python3 -c "import json, sys, pathlib; from hexjax.train_wbc import plot_curves; \
+run = pathlib.Path(sys.argv[1]); plot_curves(json.loads((run / 'metrics.json').read_text()), \
+run / 'curves.png', sys.argv[2])" "$RUN" "$ROBOT $SKILL"
+  fi
   if [ -f "$RUN/curves.png" ]; then cp "$RUN/curves.png" "$OUT/${ROBOT}_${SKILL}_curves.png"; fi
   tar czf "$OUT/${ROBOT}_${SKILL}.tar.gz" -C "$RUNS" "${ROBOT}_${SKILL}"
 done

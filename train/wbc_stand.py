@@ -1,5 +1,5 @@
 """Recipe: the stand skill as released, sized for one GPU call (about 5 minutes on an H100:
-three minutes of training at the walk recipe's ~99k env steps/s, set-up and compiles; not yet
+three minutes of training at the walk recipe's ~100k env steps/s, set-up and compiles; not yet
 timed as a whole).
 
 Tracking of the stand postures (selected by commanded torso height) while the arms and waist
@@ -22,7 +22,7 @@ from wbc_walk import PPO, coarse_physics  # noqa: E402  (one recipe for the trac
 
 
 def recipe() -> TrainConfig:
-    ppo = dataclasses.replace(PPO, num_timesteps=16_000_000)
+    ppo = dataclasses.replace(PPO, num_timesteps=16_000_000, num_evals=7)
     return coarse_physics(dataclasses.replace(default_config("stand"), ppo=ppo))
 
 

@@ -1,17 +1,22 @@
-"""Recipe: the walk skill as released, sized for one GPU call (about 6 minutes on an H100).
+"""Recipe: the walk skill as released: 74 M env steps, about 14 minutes on an H100 in two GPU calls.
 
 DeepMimic tracking of the walk library with command-velocity tracking, upper-body targets,
-pushes, latency and domain randomisation (the defaults of ``hexjax.wbc.skills.registry``, leg
-actions as residuals around the reference); 8192 envs, 20-step unrolls, 24 M env steps with
-5 MJX physics steps per 20 ms control step (``sim_dt`` 0.004, as MuJoCo Playground's humanoids:
-90k env steps/s on an H100, 2.2 x the 0.002 default, and PD tracking of the reference behaves
-the same at both). Training runs no evaluation of its own (``PPOConfig.run_evals`` off): its
-curves are the training episodes', with six checkpoints; ``train_wbc`` closes with the MJX
-evaluation of the last one (``eval.json``). Measured on an H100 (2026-12-12): 98.6k env steps/s
-in training, 20.3 M steps after 431 s of wall time, of which about 100 s were set-up and 75 s
-the training epoch's compile (it was compiled twice then, 45 s more: fixed in hexjax.compat).
-Go on with ``--resume --ppo.num-timesteps N``.
-Target: >= 95 % of 20 s episodes without a fall and forward-velocity error <= 0.1 m/s.
+pushes, latency and domain randomisation (the defaults of ``hexjax.wbc.skills.registry``: leg
+actions as residuals around the reference, the reference in the observation); 8192 envs,
+20-step unrolls, 5 MJX physics steps per 20 ms control step (``sim_dt`` 0.004, as MuJoCo
+Playground's humanoids: 2.2 x the env steps/s of the 0.002 default, and PD tracking of the
+reference behaves the same at both). Training runs no evaluation of its own
+(``PPOConfig.run_evals`` off): its curves are the training episodes', with a checkpoint every
+2.5 M steps; ``train_wbc`` closes with the MJX evaluation of the last one (``eval.json``).
+
+Measured on an H100 80GB HBM3 (2026-12-13, ``train/gpu_wbc.sh`` with ``TRAIN_S``): the first call
+reached 41.9 M steps in 482 s of wall time (set-up and compile about 100 s, then 107k env
+steps/s), ``--resume`` in a second call 73.9 M steps at 852 s. Training episodes lasted 143
+control steps (of 1000) at 18 M, 675 at 39 M and 894 at 74 M. The 73.9 M checkpoint
+(``ckpts/compact/walk``) meets the walking criteria in MJX: 64 episodes of 20 s under random
+commands, arm targets and pushes, fall rate 0.016, forward-velocity error 0.088 m/s; in C MuJoCo
+(8 episodes) no fall, 0.101 m/s. One call holds about 42 M steps: go on with
+``--resume --ppo.num-timesteps N``.
 
     python train/wbc_walk.py --robot compact --out runs/compact_walk [any train_wbc flag]
 """
@@ -25,7 +30,7 @@ from hexjax.wbc.ppo import PPOConfig
 from hexjax.wbc.skills.registry import TrainConfig, default_config
 
 PPO = PPOConfig(
-    num_timesteps=24_000_000,
+    num_timesteps=75_000_000,
     num_envs=8192,
     episode_length=1000,
     unroll_length=20,
@@ -37,8 +42,8 @@ PPO = PPOConfig(
     discounting=0.97,
     # brax's evaluator is off: each evaluation is 1000 sequential control steps (~54 s on an
     # H100, whatever the batch). Checkpoints and progress (training-episode metrics) still come
-    # at every point: num_evals - 1 = 6 of them, one every sixth of training.
-    num_evals=7,
+    # at every point: num_evals - 1 = 30 of them, one every 2.5 M steps.
+    num_evals=31,
     run_evals=False,
     num_eval_envs=256,
 )
@@ -54,7 +59,9 @@ def coarse_physics(cfg: TrainConfig) -> TrainConfig:
 
 
 def recipe() -> TrainConfig:
-    return coarse_physics(dataclasses.replace(default_config("walk"), ppo=PPO))
+    # 12 checkpoints (30 M steps, ~23 MB) for bench_time_to_walk to find where the criteria are met
+    cfg = dataclasses.replace(default_config("walk"), ppo=PPO, keep_checkpoints=12)
+    return coarse_physics(cfg)
 
 
 if __name__ == "__main__":

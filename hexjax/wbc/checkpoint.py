@@ -150,8 +150,11 @@ def check_run(sidecar: Mapping[str, Any], run: Path, robot: str | None, skill: s
 ITEMS = ("params", "normalizer", *LEARNER_ITEMS)
 
 
-def _manager(run: Path, create: bool = True):
-    return runs.checkpoint_manager(run, ITEMS, keep=3, create=create)
+KEEP = 3  # checkpoints a run keeps by default (the newest; TrainConfig.keep_checkpoints)
+
+
+def _manager(run: Path, create: bool = True, keep: int = KEEP):
+    return runs.checkpoint_manager(run, ITEMS, keep=keep, create=create)
 
 
 def save(
@@ -159,8 +162,10 @@ def save(
     step: int,
     params: tuple[Any, Any, Any],
     learner: Mapping[str, Any] | None = None,
+    keep: int = KEEP,
 ) -> None:
-    """Save brax's ``(normalizer, policy, value)`` params at ``step``.
+    """Save brax's ``(normalizer, policy, value)`` params at ``step``; the run keeps its newest
+    ``keep`` checkpoints.
 
     ``learner``: the AMP trainer's ``learner_state`` (all of ``LEARNER_ITEMS``), saved as one
     orbax item each, so that PPO checkpoints keep their two-item layout.
@@ -181,7 +186,7 @@ def save(
         items |= {
             name: serialization.to_state_dict(jax.device_get(learner[name])) for name in learner
         }
-    manager = _manager(run)
+    manager = _manager(run, keep=keep)
     manager.save(
         int(step),
         args=ocp.args.Composite(**{k: ocp.args.StandardSave(v) for k, v in items.items()}),

@@ -156,6 +156,18 @@ def test_resume_refuses_missing_runs_and_other_skills(tmp_path):
 
 
 # --- checkpoints -------------------------------------------------------------------------------
+def test_a_run_keeps_its_newest_checkpoints(tmp_path):
+    run = _fake_run(tmp_path / "run")  # step 7, saved with the default keep
+    normalizer, params = checkpoint._templates(checkpoint.read_sidecar(run))
+    for step in (8, 9, 10):
+        checkpoint.save(run, step, (normalizer, params["policy"], params["value"]), keep=5)
+    assert checkpoint.saved_steps(run) == [7, 8, 9, 10]
+    checkpoint.save(run, 11, (normalizer, params["policy"], params["value"]), keep=2)
+    assert checkpoint.saved_steps(run) == [10, 11]
+    with pytest.raises(ConfigError, match="keep_checkpoints must be >= 1"):
+        TrainConfig(keep_checkpoints=0)
+
+
 def test_load_policy_round_trips_and_refuses_another_robot(tmp_path, capsys):
     run = _fake_run(tmp_path / "run")
     policy = checkpoint.load_policy(run, robot="compact", skill="walk")
@@ -223,6 +235,7 @@ def test_ppo_without_evaluations_checkpoints_and_records_training_episodes(tmp_p
     # after each checkpoint the sidecar says how far the run got (the last one: 7680)
     written = json.loads((run / "run.json").read_text())
     assert written["step"] == 7680 and walls[1] < written["wall_time_s"] <= walls[2]
+    assert written["metrics"] == history[-1] and written["env_steps_per_s"] > 0  # the last point's
     assert sorted(int(p.name) for p in (run / "checkpoints").iterdir()) == points
     assert json.loads((run / "metrics.json").read_text()) == history
     for record in history:

@@ -90,10 +90,13 @@ class TrainConfig:
     motion_seed: int = 0
     eval: EvalConfig = EvalConfig()
     final_eval: bool = True  # evaluate the last checkpoint in MJX after training (eval.json)
+    keep_checkpoints: int = 3  # the newest checkpoints a run keeps (bench_time_to_walk reads all)
     progress: bool = True  # show a progress bar
 
     def __post_init__(self):
         get(self.skill)
+        if self.keep_checkpoints < 1:
+            raise ConfigError(f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
 
 
 def default_config(skill: str) -> TrainConfig:

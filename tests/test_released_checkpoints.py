@@ -1,0 +1,54 @@
+"""The checkpoints committed under ckpts/: complete manifests, and skills that still do their job.
+
+Each released whole-body skill is loaded as a user loads it and run in plain C MuJoCo (the
+sim-to-sim path of ``eval_wbc --backend mujoco``) for a few short episodes under random commands,
+arm targets and pushes, with the code as it is now: a change to the env, the observation or the
+controller that breaks a trained policy fails here.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from hexjax.eval_wbc import EvalArgs, evaluate
+from hexjax.wbc import checkpoint
+from hexjax.wbc.skills.registry import EvalConfig
+
+CKPTS = Path(__file__).resolve().parents[1] / "ckpts"
+RELEASES = sorted(
+    p.parent for p in CKPTS.glob("*/*/manifest.json") if p.parent.parent.name != "vla"
+)
+
+
+def test_the_walk_controller_is_released():
+    assert CKPTS / "compact" / "walk" in RELEASES
+
+
+@pytest.mark.parametrize("release", RELEASES, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_manifest_names_what_trained_the_release(release):
+    manifest = json.loads((release / "manifest.json").read_text())
+    assert manifest["kind"] == "wbc"
+    assert (manifest["robot"], manifest["skill"]) == (release.parent.name, release.name)
+    assert re.fullmatch(r"[0-9a-f]{40}", manifest["git_commit"])
+    assert manifest["card"].startswith("NVIDIA") and manifest["wall_time_s"] > 0
+    assert manifest["config"]["robot"] == manifest["robot"]
+    # One checkpoint, the manifest's step, and the evaluations it reports.
+    assert checkpoint.saved_steps(release) == [manifest["step"]]
+    assert manifest["metrics"]["eval"]["step"] == manifest["step"]
+
+
+@pytest.mark.parametrize("release", RELEASES, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_released_skill_keeps_the_robot_up_in_c_mujoco(release, tmp_path):
+    manifest = json.loads((release / "manifest.json").read_text())
+    short = EvalConfig(episodes=2, seconds=6.0, seed=7, max_cpu_episodes=2)
+    out = tmp_path / "eval.json"
+    metrics = evaluate(EvalArgs(ckpt=release, backend="mujoco", eval=short, out=out))
+    assert json.loads(out.read_text()) == metrics  # written where asked, not into ckpts/
+    assert metrics["step"] == manifest["step"] and metrics["episodes"] == 2
+    assert metrics["fall_rate"] == 0.0
+    if manifest["skill"] == "walk":
+        assert metrics["forward_velocity_error"] < 0.2  # released: 0.10 over 8 x 20 s
