@@ -120,7 +120,10 @@ class WholeBodyController:
                     skill_command = env.posture_command(
                         command, command.mode == KNEEL, info.skill.clip
                     )
-                info = info.replace(skill=info.skill.replace(command=skill_command))
+                # The skill's own clip for this command: after a switch the carry holds the
+                # previous skill's clip, an index into another library.
+                clip = env._clip_for(skill_command, info.skill.clip)
+                info = info.replace(skill=info.skill.replace(command=skill_command, clip=clip))
                 action = policy(env._observation(data, info))
                 applied = env.compose_action(action, info.skill)
                 skill = env.advance(info.skill, key, sample=False)

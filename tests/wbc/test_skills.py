@@ -410,6 +410,26 @@ def test_controller_switches_the_active_policy_at_each_mode_change(walk_resets):
     assert np.isfinite(np.asarray(ctrl)).all()
 
 
+def test_a_skill_switched_to_reads_the_clip_its_command_selects(walk_resets):
+    controller, emb = _controller()
+    size = controller.envs[WALK].action_size
+    # A walk policy whose leg action is the observed reference clip's forward velocity.
+    controller = WholeBodyController(
+        dict(zip(("stand", "walk", "kneel"), controller.envs, strict=True)),
+        {
+            "stand": _constant(0.1, size),
+            "walk": lambda obs: jnp.full(size, obs[-3]),
+            "kneel": _constant(0.2, size),
+        },
+    )
+    data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
+    state = controller.init(make_command(emb, "stand"), jax.random.PRNGKey(0))  # stand clip 0
+    walk = make_command(emb, "walk", (0.4, 0.0, 0.0))  # selects walk clip 1 (vx 0.5)
+    _, state = jax.jit(controller.act)(state, data, walk)
+    legs = emb.actuator_ids(emb.parts["left_leg"])
+    np.testing.assert_allclose(float(state.info.last_action[legs[0]]), 0.5, atol=1e-6)
+
+
 def test_controller_keeps_kneeling_until_the_robot_is_back_up(walk_resets):
     controller, emb = _controller()
     data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
