@@ -44,7 +44,9 @@ class EvalArgs:
     robot: str | None = None  # refuse a checkpoint of another robot
     step: int | None = None  # the checkpoint to evaluate (default: the newest)
     eval: EvalConfig = EvalConfig()
-    out: Path | None = None  # metrics JSON (default: <ckpt>/eval.json or eval_mujoco.json)
+    # metrics JSON (default: <ckpt>/eval.json or eval_mujoco.json; none for a release under
+    # ckpts/, whose evaluations are the released ones)
+    out: Path | None = None
 
 
 def _eval_env(sidecar: dict, run: Path):
@@ -297,9 +299,19 @@ def evaluate(args: EvalArgs) -> dict[str, float]:
         "seconds": eval_cfg.seconds,
         **summarize(trace, kneel, env.dt),
     }
-    out = args.out or policy.run / ("eval.json" if args.backend == "mjx" else "eval_mujoco.json")
-    Path(out).write_text(json.dumps(metrics, indent=2))
+    out = args.out
+    if out is None and not is_release(policy.run):
+        out = policy.run / ("eval.json" if args.backend == "mjx" else "eval_mujoco.json")
+    if out is not None:
+        Path(out).write_text(json.dumps(metrics, indent=2))
     return metrics
+
+
+def is_release(run: Path) -> bool:
+    """A folder written by ``hexjax.release`` (it holds a manifest)."""
+    from hexjax.release import MANIFEST
+
+    return (Path(run) / MANIFEST).is_file()
 
 
 def print_metrics(metrics: dict, title: str) -> None:
@@ -324,6 +336,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print_metrics(metrics, f"{metrics['robot']}/{metrics['skill']} ({args.backend})")
+    if args.out is None and is_release(args.ckpt):
+        print(
+            f"{args.ckpt} is a release: its evaluation files are left as released; "
+            "--out FILE keeps these metrics"
+        )
     return 0
 
 

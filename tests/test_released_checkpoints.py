@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from hexjax import eval_wbc
 from hexjax.eval_wbc import EvalArgs, evaluate
 from hexjax.wbc import checkpoint
 from hexjax.wbc.skills.registry import EvalConfig
@@ -52,3 +53,14 @@ def test_released_skill_keeps_the_robot_up_in_c_mujoco(release, tmp_path):
     assert metrics["fall_rate"] == 0.0
     if manifest["skill"] == "walk":
         assert metrics["forward_velocity_error"] < 0.2  # released: 0.10 over 8 x 20 s
+
+
+def test_evaluating_a_release_leaves_its_files_as_released(capsys):
+    release = RELEASES[0]
+    before = {p: p.read_bytes() for p in release.iterdir() if p.is_file()}
+    assert eval_wbc.main(
+        ["--ckpt", str(release), "--backend", "mujoco", "--eval.episodes", "1",
+         "--eval.seconds", "1"]
+    ) == 0  # fmt: skip
+    assert {p: p.read_bytes() for p in release.iterdir() if p.is_file()} == before
+    assert "--out FILE" in capsys.readouterr().out

@@ -21,7 +21,10 @@ from wbc_walk import PPO, SIM_DT  # noqa: E402
 
 
 def recipe() -> TrainConfig:
-    ppo = dataclasses.replace(PPO, num_timesteps=16_000_000, num_envs=4096, batch_size=128)
+    # num_evals: the AMP trainer evaluates at each point (the walk recipe's 31 are checkpoints only)
+    ppo = dataclasses.replace(
+        PPO, num_timesteps=16_000_000, num_envs=4096, batch_size=128, num_evals=7
+    )
     amp = AMPConfig(disc_batch_size=4096, disc_updates_per_iteration=8, replay_size=500_000)
     cfg = dataclasses.replace(default_config("kneel"), ppo=ppo, amp=amp)
     env = dataclasses.replace(cfg.kneel.env, sim_dt=SIM_DT)

@@ -1,4 +1,4 @@
-"""Recipe: the walk skill as released: 74 M env steps, about 14 minutes on an H100 in two GPU calls.
+"""Recipe: the walk skill as released: 75 M env steps, about 14 minutes on an H100 in two calls.
 
 DeepMimic tracking of the walk library with command-velocity tracking, upper-body targets,
 pushes, latency and domain randomisation (the defaults of ``hexjax.wbc.skills.registry``: leg
@@ -12,11 +12,11 @@ reference behaves the same at both). Training runs no evaluation of its own
 Measured on an H100 80GB HBM3 (2026-12-13, ``train/gpu_wbc.sh`` with ``TRAIN_S``): the first call
 reached 41.9 M steps in 482 s of wall time (set-up and compile about 100 s, then 107k env
 steps/s), ``--resume`` in a second call 73.9 M steps at 852 s. Training episodes lasted 143
-control steps (of 1000) at 18 M, 675 at 39 M and 894 at 74 M. The 73.9 M checkpoint
-(``ckpts/compact/walk``) meets the walking criteria in MJX: 64 episodes of 20 s under random
-commands, arm targets and pushes, fall rate 0.016, forward-velocity error 0.088 m/s; in C MuJoCo
-(8 episodes) no fall, 0.101 m/s. One call holds about 42 M steps: go on with
-``--resume --ppo.num-timesteps N``.
+control steps (of 1000) at 18 M, 675 at 39 M and 894 at 74 M. The 73.9 M checkpoint, where
+call 2's time limit stopped it (``ckpts/compact/walk``), meets the walking criteria in MJX: 64
+episodes of 20 s under random commands, arm targets and pushes, fall rate 0.016, forward-velocity
+error 0.088 m/s; in C MuJoCo (8 episodes) no fall, 0.101 m/s. One call holds about 42 M steps:
+go on with ``--resume --ppo.num-timesteps N``.
 
     python train/wbc_walk.py --robot compact --out runs/compact_walk [any train_wbc flag]
 """

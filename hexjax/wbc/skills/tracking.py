@@ -261,15 +261,18 @@ class TrackingEnv(SkillEnv):
         )
 
     # --- actions: residuals around the reference -----------------------------------------------
+    def next_reference(self, carry: SkillCarry) -> Float[Array, " J"]:
+        """The tracked joints of the reference's frame at the next control step."""
+        k = frame_index(self.ref, self._advance_phase(carry))
+        return self.ref.qpos[carry.clip, k][self._track_qadr]
+
     def compose_action(self, action: Float[Array, " A"], carry: SkillCarry) -> Float[Array, " A"]:
         """Tracked-joint entries -> normalised absolute targets: the reference pose at the next
         control step plus ``action_scale`` times the action (with ``reference_feedforward``)."""
         applied = super().compose_action(action, carry)
         if not self.tracking.reference_feedforward:
             return applied
-        k = frame_index(self.ref, self._advance_phase(carry))
-        reference = self.ref.qpos[carry.clip, k][self._track_qadr]
-        target = reference + self.config.action_scale * applied[self._fed_act]
+        target = self.next_reference(carry) + self.config.action_scale * applied[self._fed_act]
         return applied.at[self._fed_act].set(to_unit(target, self._fed_lo, self._fed_hi))
 
     def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
@@ -384,9 +387,8 @@ class TrackingEnv(SkillEnv):
         if self.tracking.observe_base_velocity:
             parts.append(self.base_velocity(data))
         if self.tracking.observe_reference:
-            k = frame_index(self.ref, self._advance_phase(carry))
-            target = self.ref.qpos[carry.clip, k][self._track_qadr]
-            parts += [target - data.qpos[self._track_qadr], self.ref.commands[carry.clip]]
+            gap = self.next_reference(carry) - data.qpos[self._track_qadr]
+            parts += [gap, self.ref.commands[carry.clip]]
         return jnp.concatenate(parts)
 
 
