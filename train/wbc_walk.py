@@ -15,7 +15,7 @@ steps/s), ``--resume`` in a second call 73.9 M steps at 852 s. Training episodes
 control steps (of 1000) at 18 M, 675 at 39 M and 894 at 74 M. The 73.9 M checkpoint, where
 call 2's time limit stopped it (``ckpts/compact/walk``), meets the walking criteria in MJX: 64
 episodes of 20 s under random commands, arm targets and pushes, fall rate 0.016, forward-velocity
-error 0.088 m/s; in C MuJoCo (8 episodes) no fall, 0.101 m/s. One call holds about 42 M steps:
+error 0.088 m/s; in C MuJoCo (32 episodes) no fall, 0.084 m/s. One call holds about 42 M steps:
 go on with ``--resume --ppo.num-timesteps N``.
 
     python train/wbc_walk.py --robot compact --out runs/compact_walk [any train_wbc flag]
