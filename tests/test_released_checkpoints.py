@@ -52,7 +52,7 @@ def test_released_skill_keeps_the_robot_up_in_c_mujoco(release, tmp_path):
     assert metrics["step"] == manifest["step"] and metrics["episodes"] == 2
     assert metrics["fall_rate"] == 0.0
     if manifest["skill"] == "walk":
-        assert metrics["forward_velocity_error"] < 0.2  # released: 0.10 over 8 x 20 s
+        assert metrics["forward_velocity_error"] < 0.2  # released: 0.084 over 32 x 20 s
 
 
 def test_evaluating_a_release_leaves_its_files_as_released(capsys):
