@@ -206,6 +206,12 @@ def train_amp(
     devices) share the env batch (``hexjax.wbc.devices``); ``num_envs`` must split over them.
     """
     pc = cfg.ppo
+    if pc.learning_rate_schedule != "constant" or pc.bootstrap_on_timeout:
+        raise ConfigError(
+            "the AMP trainer keeps a constant learning rate and treats time limits as terminal: "
+            "leave --ppo.learning-rate-schedule constant and --ppo.no-bootstrap-on-timeout for "
+            "the kneel skill"
+        )
     expert_pairs = jnp.asarray(expert_pairs, jnp.float32)
     if expert_pairs.ndim != 2 or expert_pairs.shape[-1] % 2:
         raise ConfigError(

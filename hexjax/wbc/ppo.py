@@ -41,12 +41,20 @@ class PPOConfig:
     num_minibatches: int = 32
     num_updates_per_batch: int = 4  # epochs over each batch
     learning_rate: float = 3e-4
+    # "constant", or brax's "adaptive_kl": after each minibatch update the rate is divided by 1.5
+    # when the policy's KL passes 2 x desired_kl and multiplied by 1.5 below desired_kl / 2
+    # (within 1e-5..1e-2; the schedule of legged_gym / rsl_rl). brax PPO only.
+    learning_rate_schedule: Literal["constant", "adaptive_kl"] = "constant"
+    desired_kl: float = 0.01
     max_grad_norm: float | None = 1.0
     entropy_cost: float = 5e-3
     discounting: float = 0.97
     gae_lambda: float = 0.95
     clipping_epsilon: float = 0.2
     reward_scaling: float = 1.0
+    # Bootstrap the value at episode_length truncations instead of treating them as terminal
+    # (the episode hits its time limit without failing). brax PPO only.
+    bootstrap_on_timeout: bool = False
     normalize_observations: bool = True
     # Networks (hexjax names; brax takes them through the network factory).
     policy_hidden_layer_sizes: tuple[int, ...] = (512, 256, 128)
@@ -111,6 +119,13 @@ class PPOConfig:
                 "'tanh_normal' distribution (its network outputs the std); pass "
                 "--ppo.distribution normal to start from that std, or leave init_noise_std at 1.0"
             )
+        if self.learning_rate_schedule not in ("constant", "adaptive_kl"):
+            raise ConfigError(
+                "PPOConfig.learning_rate_schedule must be 'constant' or 'adaptive_kl', "
+                f"got {self.learning_rate_schedule!r}"
+            )
+        if self.desired_kl <= 0:
+            raise ConfigError(f"PPOConfig.desired_kl must be > 0, got {self.desired_kl}")
         if self.init_noise_std <= 0:
             raise ConfigError(f"PPOConfig.init_noise_std must be > 0, got {self.init_noise_std}")
         if self.activation not in networks.ACTIVATION:
@@ -148,6 +163,11 @@ def ppo_train_kwargs(cfg: PPOConfig) -> dict[str, Any]:
         "num_minibatches": cfg.num_minibatches,
         "num_updates_per_batch": cfg.num_updates_per_batch,
         "learning_rate": cfg.learning_rate,
+        "learning_rate_schedule": "ADAPTIVE_KL"
+        if cfg.learning_rate_schedule == "adaptive_kl"
+        else None,
+        "desired_kl": cfg.desired_kl,
+        "bootstrap_on_timeout": cfg.bootstrap_on_timeout,
         "max_grad_norm": cfg.max_grad_norm,
         "entropy_cost": cfg.entropy_cost,
         "discounting": cfg.discounting,

@@ -330,3 +330,10 @@ def test_kneel_trains_then_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     assert steps == [32.0, 64.0, 96.0, 128.0]
     learner = checkpoint.restore_learner(out, 128)
     assert _adam_count(learner["disc_optimizer"]) == 4  # 4 iterations x 1 step, across the resume
+
+
+def test_train_amp_refuses_the_brax_only_ppo_options():
+    for option in ({"learning_rate_schedule": "adaptive_kl"}, {"bootstrap_on_timeout": True}):
+        cfg = AMPConfig(ppo=dataclasses.replace(PPOConfig(), **option))
+        with pytest.raises(ConfigError, match="constant learning rate"):
+            train_amp(None, np.zeros((4, 6)), cfg, lambda step, metrics: None)

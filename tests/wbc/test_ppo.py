@@ -81,6 +81,28 @@ def test_tiny_ppo_reaches_the_target():
     assert last > first + 10.0, rewards
 
 
+def test_adaptive_kl_schedule_moves_the_learning_rate():
+    seen = []
+    cfg = dataclasses.replace(
+        TINY,
+        num_timesteps=5_000,
+        learning_rate_schedule="adaptive_kl",
+        desired_kl=1e-6,
+        num_evals=3,
+    )
+    kwargs = ppo_train_kwargs(cfg)
+    assert kwargs["learning_rate_schedule"] == "ADAPTIVE_KL" and kwargs["desired_kl"] == 1e-6
+    assert ppo_train_kwargs(TINY)["learning_rate_schedule"] is None  # constant: brax's default
+    train_ppo(PointMassReach(), cfg, lambda step, m: seen.append(m.get("training/learning_rate")))
+    rates = [float(r) for r in seen if r is not None]
+    # Every update overshoots a KL of 1e-6: the rate falls by 1.5 x per minibatch step.
+    assert rates and rates[-1] < TINY.learning_rate / 10
+    with pytest.raises(ConfigError, match="learning_rate_schedule"):
+        PPOConfig(learning_rate_schedule="cosine")
+    with pytest.raises(ConfigError, match="desired_kl"):
+        PPOConfig(desired_kl=0.0)
+
+
 def test_run_evals_off_asks_brax_for_training_episode_metrics():
     on = ppo_train_kwargs(TINY)
     assert on["run_evals"] is True and on["log_training_metrics"] is False
