@@ -4,8 +4,9 @@ One "env step" is one control step: ``n_substeps`` physics steps (ctrl_dt / sim_
 columns count the same physics. Each measurement runs ``steps`` control steps inside one jitted
 ``lax.scan`` (dispatch amortised), after a warm-up call. The base rows' programs (a reset, and
 bare MJX and the env per batch) are compiled first, all at once on a thread pool
-(``--compile-workers``); on the 2-core CPU that gains little (115 s -> 107 s for 5 programs), on a
-16-core GPU host the compiles are what filled a 600 s call.
+(``--compile-workers``): on the GPU host (16 cores), compiled one after another, they did not
+finish in 330 s; on the 2-core CPU compiling them at once gains little (115 s -> 107 s for 5
+programs), and on the GPU host it is unmeasured.
 
     python bench/bench_env.py --robots g1 compact --batches 1 1024 4096 --json out.json
     python bench/bench_env.py --batches 1 8 --steps 20          # a quick CPU check
