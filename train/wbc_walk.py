@@ -10,7 +10,7 @@ reference behaves the same at both). Training runs no evaluation of its own
 2.5 M steps; ``train_wbc`` closes with the MJX evaluation of the last one (``eval.json``).
 
 Measured on an H100 80GB HBM3 (2026-12-13, ``train/gpu_wbc.sh`` with ``TRAIN_S``): the first call
-reached 41.9 M steps in 482 s of wall time (set-up and compile about 100 s, then 107k env
+reached 41.9 M steps in 482 s of wall time (set-up and compile about 80 s, then 107k env
 steps/s), ``--resume`` in a second call 73.9 M steps at 852 s. Training episodes lasted 143
 control steps (of 1000) at 18 M, 675 at 39 M and 894 at 74 M. The 73.9 M checkpoint, where
 call 2's time limit stopped it (``ckpts/compact/walk``), meets the walking criteria in MJX: 64
