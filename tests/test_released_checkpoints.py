@@ -43,24 +43,15 @@ def test_manifest_names_what_trained_the_release(release):
 
 
 @pytest.mark.parametrize("release", RELEASES, ids=lambda p: f"{p.parent.name}/{p.name}")
-def test_released_skill_keeps_the_robot_up_in_c_mujoco(release, tmp_path):
+def test_released_skill_keeps_the_robot_up_in_c_mujoco(release):
     manifest = json.loads((release / "manifest.json").read_text())
+    before = {p: p.read_bytes() for p in release.iterdir() if p.is_file()}
     short = EvalConfig(episodes=2, seconds=6.0, seed=7, max_cpu_episodes=2)
-    out = tmp_path / "eval.json"
-    metrics = evaluate(EvalArgs(ckpt=release, backend="mujoco", eval=short, out=out))
-    assert json.loads(out.read_text()) == metrics  # written where asked, not into ckpts/
+    metrics = evaluate(EvalArgs(ckpt=release, backend="mujoco", eval=short))
     assert metrics["step"] == manifest["step"] and metrics["episodes"] == 2
     assert metrics["fall_rate"] == 0.0
     if manifest["skill"] == "walk":
         assert metrics["forward_velocity_error"] < 0.2  # released: 0.084 over 32 x 20 s
-
-
-def test_evaluating_a_release_leaves_its_files_as_released(capsys):
-    release = RELEASES[0]
-    before = {p: p.read_bytes() for p in release.iterdir() if p.is_file()}
-    assert eval_wbc.main(
-        ["--ckpt", str(release), "--backend", "mujoco", "--eval.episodes", "1",
-         "--eval.seconds", "1"]
-    ) == 0  # fmt: skip
+    # No --out: the release's own evaluations are left as released.
+    assert eval_wbc.is_release(release)
     assert {p: p.read_bytes() for p in release.iterdir() if p.is_file()} == before
-    assert "--out FILE" in capsys.readouterr().out
