@@ -108,21 +108,20 @@ class PPOConfig:
             raise ConfigError(f"PPOConfig.learning_rate must be > 0, got {self.learning_rate}")
         if not 0.0 < self.discounting <= 1.0:
             raise ConfigError(f"PPOConfig.discounting must be in (0, 1], got {self.discounting}")
-        if self.distribution not in ("tanh_normal", "normal"):
-            raise ConfigError(
-                "PPOConfig.distribution must be 'tanh_normal' or 'normal', "
-                f"got {self.distribution!r}"
-            )
+        for name, choices in (
+            ("distribution", ("tanh_normal", "normal")),
+            ("learning_rate_schedule", ("constant", "adaptive_kl")),
+        ):
+            if getattr(self, name) not in choices:
+                raise ConfigError(
+                    f"PPOConfig.{name} must be {' or '.join(map(repr, choices))}, "
+                    f"got {getattr(self, name)!r}"
+                )
         if self.distribution == "tanh_normal" and self.init_noise_std != 1.0:
             raise ConfigError(
                 f"PPOConfig.init_noise_std={self.init_noise_std} has no effect with the "
                 "'tanh_normal' distribution (its network outputs the std); pass "
                 "--ppo.distribution normal to start from that std, or leave init_noise_std at 1.0"
-            )
-        if self.learning_rate_schedule not in ("constant", "adaptive_kl"):
-            raise ConfigError(
-                "PPOConfig.learning_rate_schedule must be 'constant' or 'adaptive_kl', "
-                f"got {self.learning_rate_schedule!r}"
             )
         if self.desired_kl <= 0:
             raise ConfigError(f"PPOConfig.desired_kl must be > 0, got {self.desired_kl}")
