@@ -10,6 +10,11 @@ phase), so a switch hands the new skill a consistent history. Stand and walk swi
 kneel skill hands over only after it has brought the robot back up (torso height within
 ``stand_tolerance`` of standing): until then it keeps running with the posture command "stand",
 because the stand and walk policies were never trained to get up from a kneel.
+
+A controller may hold a subset of the skills (a robot without a trained kneel, say): a mode
+without a skill runs the stand skill (or, without one, the first skill held), and
+``WholeBodyController.modes`` says which are real, so that a caller can refuse a task that needs
+the others.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from flax import struct
 from jaxtyping import Array, Float, Int
 from mujoco import mjx
 
-from hexjax.errors import ConfigError
+from hexjax.errors import ConfigError, UnknownNameError
 from hexjax.wbc.skills.command import KNEEL, MODES, Command, SkillEnv, SkillInfo
 from hexjax.wbc.skills.kneel import KneelEnv
 
@@ -37,7 +42,7 @@ class ControllerState:
 
 
 class WholeBodyController:
-    """Holds one (env, policy) per mode; ``act`` and ``step`` are pure and jit-able."""
+    """Holds one (env, policy) per skill; ``act`` and ``step`` are pure and jit-able."""
 
     def __init__(
         self,
@@ -45,22 +50,32 @@ class WholeBodyController:
         policies: Mapping[str, Policy],
         stand_tolerance: float = 0.05,
     ):
-        missing = [m for m in MODES if m not in envs or m not in policies]
-        if missing:
-            raise ConfigError(
-                f"the controller needs an env and a policy for every mode; missing {missing}"
-            )
+        unknown = sorted((set(envs) | set(policies)) - set(MODES))
+        if unknown:
+            raise UnknownNameError("skill", unknown[0], MODES)
+        unpaired = sorted(set(envs) ^ set(policies))
+        if unpaired:
+            raise ConfigError(f"each skill needs both an env and a policy; {unpaired} has one")
+        if not envs:
+            raise ConfigError(f"the controller needs at least one skill of {list(MODES)}")
         robots = {env.embodiment.name for env in envs.values()}
         if len(robots) != 1:
             raise ConfigError(f"all skills must be of one robot, got {sorted(robots)}")
-        self.envs = [envs[m] for m in MODES]
-        self.policies = [policies[m] for m in MODES]
+        self.modes = tuple(m for m in MODES if m in envs)  # the skills held, in MODES order
+        self.envs = [envs[m] for m in self.modes]
+        self.policies = [policies[m] for m in self.modes]
         self.stand_tolerance = stand_tolerance
         self.physics = self.envs[0]
+        fallback = "stand" if "stand" in envs else self.modes[0]
+        runs = [m if m in envs else fallback for m in MODES]
+        # Per requested mode (index into MODES): the mode that runs; per mode, its branch.
+        self._runs = jnp.asarray([MODES.index(m) for m in runs], jnp.int32)
+        self._branch = jnp.asarray([self.modes.index(m) for m in runs], jnp.int32)
 
     @classmethod
     def from_checkpoints(cls, runs: Mapping[str, str | Path], robot: str | None = None):
-        """Load one trained run per mode (``{"stand": dir, "walk": dir, "kneel": dir}``)."""
+        """Load one trained run per skill (``{"stand": dir, "walk": dir, "kneel": dir}``, or a
+        subset of them)."""
         from hexjax import embodiment
         from hexjax.wbc import checkpoint
         from hexjax.wbc.skills import registry
@@ -74,6 +89,18 @@ class WholeBodyController:
             motions = registry.load_run_motions(policy.run, emb, mode)
             envs[mode], policies[mode] = registry.make_env(emb, cfg, motions), policy.apply
         return cls(envs, policies)
+
+    @classmethod
+    def from_release(cls, folder: str | Path, robot: str | None = None):
+        """The skills released in ``folder`` (``ckpts/<robot>``: one sub-folder per skill)."""
+        folder = Path(folder)
+        runs = {m: folder / m for m in MODES if (folder / m).is_dir()}
+        if not runs:
+            raise ConfigError(
+                f"{folder} holds no skill folder ({', '.join(MODES)}); pass a folder like "
+                "ckpts/compact, with one released run per skill (python -m hexjax.release)"
+            )
+        return cls.from_checkpoints(runs, robot)
 
     # --- state ---------------------------------------------------------------------------------
     def init(self, command: Command, key: jax.Array) -> ControllerState:
@@ -92,10 +119,13 @@ class WholeBodyController:
             skill=carry,
             first=carry,
         )
-        return ControllerState(info=info, active=jnp.asarray(command.mode, jnp.int32))
+        return ControllerState(info=info, active=self._runs[command.mode])
 
     def _next_active(self, active: jax.Array, requested: jax.Array, data) -> jax.Array:
-        kneel_env = self.envs[KNEEL]
+        requested = self._runs[requested]
+        if "kneel" not in self.modes:
+            return requested.astype(jnp.int32)
+        kneel_env = self.envs[self.modes.index("kneel")]
         standing = jnp.abs(kneel_env.torso_height(data) - kneel_env.stand_height) < (
             self.stand_tolerance
         )
@@ -131,7 +161,8 @@ class WholeBodyController:
 
             return run
 
-        ctrl, applied, skill = jax.lax.switch(active, [branch(i) for i in range(len(MODES))], info)
+        branches = [branch(i) for i in range(len(self.modes))]
+        ctrl, applied, skill = jax.lax.switch(self._branch[active], branches, info)
         info = info.replace(
             rng=key_next,
             step=info.step + 1,

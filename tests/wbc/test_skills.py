@@ -441,6 +441,34 @@ def test_controller_keeps_kneeling_until_the_robot_is_back_up(walk_resets):
     assert int(held.active) == KNEEL and int(released.active) == STAND
 
 
+def test_a_controller_without_a_kneel_skill_stands_when_asked_to_kneel(walk_resets):
+    full, emb = _controller()
+    envs = dict(zip(("stand", "walk", "kneel"), full.envs, strict=True))
+    size = envs["walk"].action_size
+    policies = {"stand": _constant(0.1, size), "walk": _constant(-0.1, size)}
+    controller = WholeBodyController({m: envs[m] for m in policies}, policies)
+    assert controller.modes == ("stand", "walk")
+    data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
+    state = controller.init(make_command(emb, "kneel"), jax.random.PRNGKey(0))
+    assert int(state.active) == STAND
+    legs = emb.actuator_ids(emb.parts["left_leg"])
+    for mode, leg_action in (("kneel", 0.1), ("walk", -0.1), ("kneel", 0.1)):
+        _, state = jax.jit(controller.act)(state, data, make_command(emb, mode))
+        assert int(state.active) == (WALK if mode == "walk" else STAND)
+        np.testing.assert_allclose(float(state.info.last_action[legs[0]]), leg_action, atol=1e-6)
+
+
+def test_controller_refuses_unknown_or_unpaired_skills_and_an_empty_release(tmp_path):
+    full, _ = _controller()
+    size = full.envs[WALK].action_size
+    with pytest.raises(UnknownNameError, match="run"):
+        WholeBodyController({"run": full.envs[WALK]}, {"run": _constant(0.0, size)})
+    with pytest.raises(ConfigError, match="both an env and a policy"):
+        WholeBodyController({"walk": full.envs[WALK]}, {})
+    with pytest.raises(ConfigError, match="hexjax.release"):
+        WholeBodyController.from_release(tmp_path)
+
+
 @pytest.mark.slow
 def test_controller_steps_physics_through_stand_walk_kneel_transitions(walk_resets):
     controller, emb = _controller()

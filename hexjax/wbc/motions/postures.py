@@ -31,7 +31,9 @@ from hexjax.wbc.motions.kinematics import build_clip
 class StandConfig:
     """The standing-posture library: a grid plus ``n_random`` postures drawn from the seed."""
 
-    heights: tuple[float, ...] = (0.0, -0.1, -0.2)  # pelvis height change, in leg lengths
+    # pelvis height change, in leg lengths; the deepest is the box-convey squat (0.33 of the hip
+    # height, 0.38 leg lengths on compact and g1)
+    heights: tuple[float, ...] = (0.0, -0.13, -0.26, -0.39)
     pitches: tuple[float, ...] = (0.0, 0.25, 0.5)  # rad, pelvis pitched forward
     waist_yaws: tuple[float, ...] = (-0.5, 0.0, 0.5)  # rad, waist yaw (if the robot has one)
     n_random: int = 5  # extra postures drawn uniformly within the grid's ranges

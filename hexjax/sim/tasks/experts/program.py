@@ -45,6 +45,13 @@ class Goal:
     mode: Int[Array, ""] = 0  # leg skill, index into locomotion.MODES (2: kneel)
 
 
+# A goal that does not name its leg skill walks while its base command moves faster than this (m/s
+# or rad/s), else stands: a trained stand skill ignores base velocity, and the walk skill's
+# slowest clips step in place.
+MOVING = 0.05
+WALK = locomotion.MODES.index("walk")
+
+
 @struct.dataclass
 class ExpertCarry:
     phase: Int[Array, ""]
@@ -78,7 +85,8 @@ class View:
         return jnp.arctan2(r[1, 0], r[0, 0])
 
     def goal(self, **kw) -> Goal:
-        """A goal that keeps what it does not mention (grip) or rests (the rest)."""
+        """A goal that keeps what it does not mention (grip) or rests (the rest); without a
+        ``mode`` it walks while ``velocity`` moves the base, else stands."""
         base = dict(
             hand=self.hands,
             hand_on=jnp.zeros(2, bool),
@@ -95,7 +103,10 @@ class View:
         flags = ("hand_on", "rot_on", "done")
         kinds = {k: bool for k in flags} | {"mode": jnp.int32}
         base.update({k: jnp.asarray(v, kinds.get(k, jnp.float32)) for k, v in kw.items()})
-        return Goal(**{"mode": jnp.zeros((), jnp.int32), **base})
+        if "mode" not in base:  # walk while the base moves, else stand (see MOVING)
+            moving = jnp.max(jnp.abs(base["velocity"])) > MOVING
+            base["mode"] = jnp.where(moving, WALK, 0).astype(jnp.int32)
+        return Goal(**base)
 
 
 @dataclass(frozen=True)
