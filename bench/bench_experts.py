@@ -2,9 +2,12 @@
 
     python bench/bench_experts.py --envs 256 --out $OUT/experts.json
     python bench/bench_experts.py --tasks pour --robots compact wheeled
+    python bench/bench_experts.py --controllers 'ckpts/{robot}' --variants default
 
 Every (task, robot) pair the registry supports, every variant (``--variants default`` for the
-seen setting only). The camera is off: success does not depend on it.
+seen setting only). The camera is off: success does not depend on it. The legs run on the
+kinematic base unless ``--controllers`` names the released whole-body controllers (``{robot}`` is
+replaced by the robot's name); pairs whose robot has no such folder are left out.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ def main() -> None:
     parser.add_argument("--robots", nargs="*", default=None)
     parser.add_argument("--variants", nargs="*", default=None)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--controllers", default=None, help="e.g. 'ckpts/{robot}'")
     parser.add_argument("--out", default=os.path.join(os.environ.get("OUT", "."), "experts.json"))
     args = parser.parse_args()
 
@@ -36,12 +40,16 @@ def main() -> None:
         for robot in registry.robots(task):
             if args.robots and robot not in args.robots:
                 continue
+            controllers = args.controllers and Path(args.controllers.format(robot=robot))
+            if controllers and not controllers.is_dir():
+                continue
             for variant in args.variants or registry.variants(task):
                 if variant not in registry.variants(task):
                     continue
                 start = time.time()
                 try:
-                    env = registry.make_env(task, robot, TaskConfig(variant=variant))
+                    config = TaskConfig(variant=variant)
+                    env = registry.make_env(task, robot, config, controllers=controllers)
                     expert = experts.make(env)
                     run = jax.jit(
                         lambda k, env=env, ex=expert: experts.rollout(env, ex, k, args.envs)
@@ -50,6 +58,7 @@ def main() -> None:
                     info = final.info["task"]
                     row = dict(
                         task=task, robot=robot, variant=variant, envs=args.envs,
+                        legs=str(controllers) if controllers else "kinematic",
                         success=float(info.success.mean()),
                         fell=float(final.done.mean()),
                         seconds=time.time() - start, device=str(jax.devices()[0]),

@@ -38,6 +38,9 @@ class EvalVLAConfig:
     episode_s: float | None = None  # None: the task's length
     out: Path | None = None  # folder for eval.json and saved episodes
     save_episodes: int = 0  # record the first N episodes to MCAP (needs --out)
+    # Released whole-body controllers (a folder like ckpts/compact) for the legs; None: the
+    # kinematic base
+    controllers: Path | None = None
 
 
 def run(cfg: EvalVLAConfig) -> dict:
@@ -58,7 +61,7 @@ def run(cfg: EvalVLAConfig) -> dict:
         overrides["replan_every"] = cfg.replan_every
     vla = rollout.VLA.from_checkpoint(cfg.ckpt, cfg.step, **overrides)
     task_cfg = TaskConfig(variant=cfg.variant, camera=vla.camera(), episode_s=cfg.episode_s)
-    env = registry.make_env(cfg.task, cfg.robot, task_cfg)
+    env = registry.make_env(cfg.task, cfg.robot, task_cfg, controllers=cfg.controllers)
     vla.check(env)
     record = cfg.save_episodes > 0
     run_batch = jax.jit(lambda k: rollout.rollout(env, vla, k, cfg.batch, record=record))
@@ -84,6 +87,7 @@ def run(cfg: EvalVLAConfig) -> dict:
         "fall_rate": float(np.mean(fell)),
         "reached_stage": {s: float((reached >= i).mean()) for i, s in enumerate(env.task.stages)},
         "ckpt": str(Path(cfg.ckpt).absolute()),
+        "legs": str(Path(cfg.controllers).absolute()) if cfg.controllers else "kinematic",
         "rollout": dataclasses.asdict(vla.config),
         "device_kind": jax.devices()[0].device_kind,
         "saved_episodes": saved,

@@ -31,6 +31,9 @@ class MakeDataConfig:
     image_size: tuple[int, int] = (96, 96)  # (height, width) of the head camera
     episode_s: float | None = None  # None: the task's length
     only_success: bool = False  # drop episodes the expert failed
+    # Released whole-body controllers (a folder like ckpts/compact) for the legs; None: the
+    # kinematic base
+    controllers: Path | None = None
     overwrite: bool = False
 
 
@@ -85,7 +88,7 @@ def run(cfg: MakeDataConfig) -> dict:
         camera=camera.CameraConfig(width=w, height=h),
         episode_s=cfg.episode_s,
     )
-    env = registry.make_env(cfg.task, cfg.robot, task_cfg)
+    env = registry.make_env(cfg.task, cfg.robot, task_cfg, controllers=cfg.controllers)
     expert = experts.make(env)
     rollout = jax.jit(lambda key: experts.rollout(env, expert, key, cfg.batch))
     out = Path(cfg.out)
@@ -107,8 +110,9 @@ def run(cfg: MakeDataConfig) -> dict:
                     continue
                 path = out / f"{cfg.task}_{cfg.robot}_{len(written):05d}.mcap"
                 episode = episode_from_records(
-                    records, env, i, seed=cfg.seed, batch=batch_index, column=i, expert_success=ok
-                )
+                    records, env, i, seed=cfg.seed, batch=batch_index, column=i,
+                    expert_success=ok, legs=str(cfg.controllers or "kinematic"),
+                )  # fmt: skip
                 data.write_episode(path, episode, overwrite=cfg.overwrite)
                 written.append(str(path))
                 bar.update(1)

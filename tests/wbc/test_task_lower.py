@@ -14,6 +14,7 @@ from hexjax.errors import ConfigError
 from hexjax.sim.tasks import locomotion, registry
 from hexjax.sim.tasks.base import TaskAction, TaskConfig
 from hexjax.sim.tasks.lower import ControllerLegs
+from hexjax.wbc.controller import WholeBodyController
 
 FREE_LEGS = TaskConfig(kinematic_base=False)
 
@@ -29,6 +30,20 @@ def test_a_controller_of_another_robot_is_refused():
     scene = registry.make("mirror_pose", "tall").scene.embodiment
     with pytest.raises(ConfigError, match="compact"):
         ControllerLegs(controller, scene)
+
+
+def test_a_task_refuses_a_controller_without_a_skill_it_uses():
+    full, _ = _controller()
+    stand = WholeBodyController({"stand": full.envs[0]}, {"stand": full.policies[0]})
+    with pytest.raises(ConfigError, match="no walk.*--skill walk"):
+        registry.make_env("walk_stop", "compact", FREE_LEGS, lower=stand)
+    env = registry.make_env("mirror_pose", "compact", FREE_LEGS, lower=stand)  # stands only
+    assert env.lower.controller.modes == ("stand",)
+
+
+def test_controllers_from_a_folder_without_skills_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match="holds no skill folder"):
+        registry.make_env("mirror_pose", "compact", controllers=tmp_path)
 
 
 @pytest.mark.slow

@@ -24,17 +24,25 @@ class Entry:
     cls: str
     robots: tuple[str, ...]
     why: str  # why only these robots (shown in the error)
+    # The whole-body controller skills the task's legs use (the squat of box_convey is a deep
+    # stand posture), so that a task refuses trained controllers without one of them.
+    skills: tuple[str, ...] = ("stand",)
 
 
+MOVES = ("stand", "walk")
 TASKS: dict[str, Entry] = {  # the paper's order: tasks 1-7, then the long-horizon task
     "mirror_pose": Entry("mirror_pose", "MirrorPose", ALL_ROBOTS, "needs two arms"),
     "pour": Entry("pour", "Pour", GRIPPERS, "needs a gripper"),
-    "human_assistant": Entry("human_assistant", "HumanAssistant", ALL_ROBOTS, "needs two arms"),
-    "walk_stop": Entry("walk_stop", "WalkStop", ALL_ROBOTS, "needs a moving base"),
-    "kneel_pick": Entry("kneel_pick", "KneelPick", ("compact",), "needs legs and grippers"),
+    "human_assistant": Entry(
+        "human_assistant", "HumanAssistant", ALL_ROBOTS, "needs two arms", MOVES
+    ),
+    "walk_stop": Entry("walk_stop", "WalkStop", ALL_ROBOTS, "needs a moving base", MOVES),
+    "kneel_pick": Entry(
+        "kneel_pick", "KneelPick", ("compact",), "needs legs and grippers", ("stand", "kneel")
+    ),
     "tidy_table": Entry("tidy_table", "TidyTable", GRIPPERS, "needs a gripper"),
-    "bring_pack": Entry("bring_pack", "BringPack", GRIPPERS, "needs a gripper"),
-    "box_convey": Entry("box_convey", "BoxConvey", LEGGED, "needs legs to squat"),
+    "bring_pack": Entry("bring_pack", "BringPack", GRIPPERS, "needs a gripper", MOVES),
+    "box_convey": Entry("box_convey", "BoxConvey", LEGGED, "needs legs to squat", MOVES),
 }
 
 
@@ -106,10 +114,34 @@ def make(task: str, robot: str = "compact", variant: str = "default"):
     return task_class(task)(robot, variant)
 
 
-def make_env(task: str, robot: str = "compact", config=None, lower=None):
-    """A ``TaskEnv`` for ``task`` on ``robot`` (variant from the config); ``lower`` is a trained
-    whole-body controller for the legs (``TaskEnv``)."""
+def make_env(task: str, robot: str = "compact", config=None, lower=None, controllers=None):
+    """A ``TaskEnv`` for ``task`` on ``robot`` (variant from the config).
+
+    The legs run on the kinematic base unless ``lower`` (a trained
+    ``hexjax.wbc.controller.WholeBodyController``) or ``controllers`` (a folder of released
+    skills, ``ckpts/<robot>``, loaded into one; the config's kinematic base is then turned off)
+    is given; the controller must hold every skill the task uses.
+    """
+    import dataclasses
+    from pathlib import Path
+
     from hexjax.sim.tasks.base import TaskConfig, TaskEnv
 
     config = config or TaskConfig()
+    if controllers is not None:
+        from hexjax.wbc.controller import WholeBodyController
+
+        if lower is not None:
+            raise ConfigError("pass lower (a controller) or controllers (a folder), not both")
+        check(task, robot)
+        lower = WholeBodyController.from_release(Path(controllers), robot)
+        config = dataclasses.replace(config, kinematic_base=False)
+    if lower is not None:
+        missing = [s for s in entry(task).skills if s not in lower.modes]
+        if missing:
+            raise ConfigError(
+                f"task {task!r} uses the {', '.join(entry(task).skills)} skills; the controller "
+                f"has no {', '.join(missing)}. Train it (python -m hexjax.train_wbc --robot "
+                f"{robot} --skill {missing[0]}) or run the task on the kinematic base"
+            )
     return TaskEnv(make(task, robot, config.variant), config, lower)
