@@ -4,6 +4,7 @@
     python -m hexjax.view live --robot g1 --num-envs 8       # base env, holds the stand pose
     python -m hexjax.view live --ckpt runs/wbc/walk          # a trained skill, driven by the GUI
     python -m hexjax.view live --task pour --variant distractors   # a simulated task, GUI-driven
+    python -m hexjax.view live --task walk_stop --controllers ckpts/compact  # on trained legs
     python -m hexjax.view live --vla runs/vla_small --task pour --robot compact   # a HEX policy
 
 With ``--vla`` (a ``python -m hexjax.train_vla`` run folder) the policy drives the task env through
@@ -46,6 +47,9 @@ class Live:
     task: str | None = None  # a task of hexjax.sim.tasks.registry (not with --ckpt yet)
     vla: Path | None = None  # a HEX policy run (python -m hexjax.train_vla) to drive --task
     variant: str = "default"  # the task's variant (needs --task)
+    # Released whole-body controllers (a folder like ckpts/compact) for the task's legs; None:
+    # the kinematic base (needs --task)
+    controllers: Path | None = None
     host: str = app.DEFAULT_HOST
     port: int = app.DEFAULT_PORT
 
@@ -69,6 +73,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             task=cmd.task,
             variant=cmd.variant,
             vla=cmd.vla,
+            controllers=cmd.controllers,
         )
 
 

@@ -11,8 +11,9 @@ Two drivers share one loop (``LiveSim``):
 * a simulated task (``--task NAME [--variant V]``, from ``hexjax.sim.tasks.registry``): the task's
   ``TaskEnv`` (props, tables, mannequins in the scene) stepped through ``step_targets``: the arms
   hold the stand pose or the gizmo targets, and the GUI mode and velocity become the
-  ``LegCommand`` of the task's (kinematic) locomotion. The panel shows the task's instruction,
-  current stage and success. A skill checkpoint cannot drive a task env yet (refused).
+  ``LegCommand`` of the task's legs: the kinematic base, or with ``--controllers ckpts/<robot>``
+  the released whole-body controllers. The panel shows the task's instruction, current stage and
+  success.
 * a trained HEX policy (``--vla RUN --task NAME``): ``hexjax.viewer.live_vla`` steps the task env
   through the hierarchy of ``hexjax.rollout`` (a chunk every ``replan_every`` steps) and draws the
   policy's output: the UPP's forecast as a ghost, the chunk's hand paths, the MoE routing.
@@ -219,9 +220,13 @@ def load_skill(path: str | Path, robot: str | None = None):
     return registry.make_env(emb, cfg, motions), policy.apply
 
 
-def load_task(task: str, robot: str = "compact", variant: str = "default", camera=None):
+def load_task(
+    task: str, robot: str = "compact", variant: str = "default", camera=None, controllers=None
+):
     """The ``TaskEnv`` of a registered task (``camera``: a ``CameraConfig`` to render the head
-    camera, as a VLA needs); unknown names raise the registry's errors."""
+    camera, as a VLA needs; ``controllers``: a folder of released whole-body controllers, such as
+    ckpts/compact, for the legs instead of the kinematic base); unknown names raise the
+    registry's errors."""
     from hexjax.errors import UnknownNameError
     from hexjax.sim.tasks import registry
     from hexjax.sim.tasks.base import TaskConfig
@@ -230,20 +235,26 @@ def load_task(task: str, robot: str = "compact", variant: str = "default", camer
     valid = registry.variants(task)
     if variant not in valid:
         raise UnknownNameError(f"variant of {task}", variant, valid)
-    return registry.make_env(task, robot, TaskConfig(variant=variant, camera=camera))
+    config = TaskConfig(variant=variant, camera=camera)
+    return registry.make_env(task, robot, config, controllers=controllers)
 
 
-def check_args(ckpt, task: str | None, variant: str, vla=None) -> None:
+def check_args(ckpt, task: str | None, variant: str, vla=None, controllers=None) -> None:
     """Refuse option combinations live mode cannot run (before anything is built)."""
+    if controllers is not None and task is None:
+        raise ConfigError(
+            "--controllers puts a task's legs on trained controllers and needs --task; to drive "
+            "one skill alone pass its run as --ckpt"
+        )
     if vla is not None:
         from hexjax.viewer import live_vla
 
         live_vla.check_args(ckpt, task)
     if task is not None and ckpt is not None:
         raise ConfigError(
-            "--task with --ckpt is not supported yet: a skill checkpoint is not applicable to a "
-            "task env (the task runs with the arms on the GUI targets and kinematic legs); "
-            "drop --ckpt to run the task, or --task to drive the skill"
+            "--task with --ckpt: one skill run cannot drive a task env; pass the folder of "
+            "released skills as --controllers (e.g. ckpts/compact) to put the task's legs on "
+            "them, or drop --task to drive the skill"
         )
     if task is None and variant != "default":
         raise ConfigError(f"--variant {variant!r} needs --task (variants belong to a task)")
@@ -375,22 +386,26 @@ def serve(
     task: str | None = None,
     variant: str = "default",
     vla=None,
+    controllers: str | Path | None = None,
 ) -> None:
     """Run live mode and block until ``stop`` is set (or Ctrl-C).
 
-    With ``task`` the registry's task env runs (``robot`` default "compact"); with ``vla`` (a
+    With ``task`` the registry's task env runs (``robot`` default "compact"), its legs on the
+    released whole-body controllers in ``controllers`` when given; with ``vla`` (a
     ``python -m hexjax.train_vla`` run folder, or a ``hexjax.rollout.VLA``) that policy drives it
     (``robot`` default: the run's first embodiment). Bad names, a robot the run was not trained
     on and refused combinations raise before the server starts.
     """
-    check_args(ckpt, task, variant, vla)
+    check_args(ckpt, task, variant, vla, controllers)
     if vla is not None:
         from hexjax.viewer import live_vla
 
-        sim, panel_type = live_vla.make_sim(vla, task, robot, variant, num_envs), live_vla.VLAPanel
+        sim = live_vla.make_sim(vla, task, robot, variant, num_envs, controllers)
+        panel_type = live_vla.VLAPanel
     else:
         if task is not None:
-            env, policy = load_task(task, robot or "compact", variant), None
+            env = load_task(task, robot or "compact", variant, controllers=controllers)
+            policy = None
         elif ckpt is not None:
             env, policy = load_skill(ckpt, robot=robot)
         else:

@@ -242,6 +242,7 @@ def make_sim(
     robot: str | None,
     variant: str,
     num_envs: int,
+    controllers=None,
 ) -> VLASim:
     """Load the run, check the robot against its embodiments, build the task env with the
     model's camera and the ``VLASim`` (every refusal raises here, before a server starts)."""
@@ -254,5 +255,5 @@ def make_sim(
             f"the VLA run was trained on {', '.join(trained)}, not {robot!r}: pass --robot "
             f"{trained[0]} (or another robot the run's data held)"
         )
-    env = live.load_task(task, robot, variant, camera=vla.camera())
+    env = live.load_task(task, robot, variant, camera=vla.camera(), controllers=controllers)
     return VLASim(env, vla, num_envs, name=name)

@@ -163,14 +163,18 @@ def test_unknown_variant_lists_the_tasks_variants(no_server):
         live.serve("compact", task="pour", variant="upside_down")
 
 
-def test_task_with_ckpt_is_refused(no_server, tmp_path):
+def test_task_with_ckpt_or_controllers_without_task_is_refused(no_server, tmp_path):
     from hexjax import view
     from hexjax.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="not applicable"):
+    with pytest.raises(ConfigError, match="--controllers"):
         view.main(["live", "--task", "pour", "--ckpt", str(tmp_path / "run")])
     with pytest.raises(ConfigError, match="needs --task"):
         view.main(["live", "--variant", "distractors"])
+    with pytest.raises(ConfigError, match="needs --task"):
+        view.main(["live", "--controllers", str(tmp_path)])
+    with pytest.raises(ConfigError, match="holds no skill folder"):
+        view.main(["live", "--task", "pour", "--controllers", str(tmp_path)])
 
 
 def test_task_text_shows_instruction_stage_and_success():
