@@ -119,3 +119,23 @@ def test_mirror_pose_postures_point_along_every_gesture(robot):
             np.testing.assert_allclose(hand, d.site_xpos[ik.site[arm]], atol=1e-5)
             assert abs(abs(float(np.dot(quat, d.xquat[ik.body[arm]]))) - 1.0) < 1e-5
             assert np.linalg.norm(stand.site_xpos[ik.site[arm]] - hand) > 0.1
+
+
+def test_a_goal_walks_while_its_base_moves_and_keeps_a_named_mode():
+    from mujoco import mjx
+
+    from hexjax.sim.tasks.experts.program import ExpertCarry, View
+    from hexjax.sim.tasks.locomotion import MODES
+
+    stand, walk, kneel = (MODES.index(m) for m in ("stand", "walk", "kneel"))
+    env = registry.make_env("walk_stop", "compact")
+    nu = env.sys.nu
+    carry = ExpertCarry(
+        jnp.zeros((), int), jnp.zeros(()), jnp.zeros(nu), jnp.zeros(2), jnp.zeros(3)
+    )
+    view = View(mjx.make_data(env.sys), None, carry, env, jnp.zeros(()))
+    assert int(view.goal().mode) == stand
+    assert int(view.goal(velocity=[0.3, 0.0, 0.0]).mode) == walk
+    assert int(view.goal(velocity=[0.0, 0.0, 0.5]).mode) == walk  # turning in place
+    assert int(view.goal(velocity=[0.03, 0.0, 0.0]).mode) == stand  # below WALK_SPEED
+    assert int(view.goal(velocity=[0.3, 0.0, 0.0], mode=kneel).mode) == kneel

@@ -25,6 +25,7 @@ from jaxtyping import Array, Bool, Float, Int
 from mujoco import mjx
 
 from hexjax.sim.tasks import locomotion
+from hexjax.sim.tasks.actions import WALK_SPEED
 from hexjax.sim.tasks.base import TaskAction, TaskEnv, TaskInfo
 from hexjax.sim.tasks.experts.ik import ArmIK, IKConfig
 
@@ -45,10 +46,6 @@ class Goal:
     mode: Int[Array, ""] = 0  # leg skill, index into locomotion.MODES (2: kneel)
 
 
-# A goal that does not name its leg skill walks while its base command moves faster than this (m/s
-# or rad/s), else stands: a trained stand skill ignores base velocity, and the walk skill's
-# slowest clips step in place.
-MOVING = 0.05
 WALK = locomotion.MODES.index("walk")
 
 
@@ -103,8 +100,8 @@ class View:
         flags = ("hand_on", "rot_on", "done")
         kinds = {k: bool for k in flags} | {"mode": jnp.int32}
         base.update({k: jnp.asarray(v, kinds.get(k, jnp.float32)) for k, v in kw.items()})
-        if "mode" not in base:  # walk while the base moves, else stand (see MOVING)
-            moving = jnp.max(jnp.abs(base["velocity"])) > MOVING
+        if "mode" not in base:  # the rule of actions.command_from_vector: a trained stand
+            moving = jnp.linalg.norm(base["velocity"]) > WALK_SPEED  # skill ignores velocity
             base["mode"] = jnp.where(moving, WALK, 0).astype(jnp.int32)
         return Goal(**base)
 
