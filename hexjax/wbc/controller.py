@@ -106,7 +106,8 @@ class WholeBodyController:
     def init(self, command: Command, key: jax.Array) -> ControllerState:
         """A fresh carry for a robot that stands still; the active skill is the command's."""
         env = self.envs[0]
-        carry = env._initial_carry(key).replace(command=command)
+        carry = env._initial_carry(key).replace(command=command, phase=jnp.zeros(()))
+        carry = env.follow_command(carry, fresh=True)
         zeros = jnp.zeros(env.action_size)
         info = SkillInfo(
             rng=key,
@@ -138,6 +139,7 @@ class WholeBodyController:
     ) -> tuple[Float[Array, " nu"], ControllerState]:
         """Actuator targets for ``data`` under ``command``, and the next controller state."""
         active = self._next_active(state.active, command.mode, data)
+        entering = active != state.active
         info = state.info
         key, key_next = jax.random.split(info.rng)
 
@@ -150,10 +152,10 @@ class WholeBodyController:
                     skill_command = env.posture_command(
                         command, command.mode == KNEEL, info.skill.clip
                     )
-                # The skill's own clip for this command: after a switch the carry holds the
-                # previous skill's clip, an index into another library.
-                clip = env._clip_for(skill_command, info.skill.clip)
-                info = info.replace(skill=info.skill.replace(command=skill_command, clip=clip))
+                # The skill's own clip for this command; a skill switched to starts it afresh
+                # (the carry holds the previous skill's clip, an index into another library).
+                skill = info.skill.replace(command=skill_command)
+                info = info.replace(skill=env.follow_command(skill, fresh=entering))
                 action = policy(env._observation(data, info))
                 applied = env.compose_action(action, info.skill)
                 skill = env.advance(info.skill, key, sample=False)

@@ -368,6 +368,46 @@ def _constant(value: float, size: int):
     return lambda obs: jnp.full(size, value) + 0.0 * jnp.sum(obs)
 
 
+def test_a_stand_reference_retraces_its_posture_before_taking_the_next(emb):
+    crouch = kneel_clip(emb).qpos  # 15 frames from the stand pose down, then a hold
+    crouch = np.concatenate([crouch, np.repeat(crouch[-1:], 5, axis=0)])
+    upright = np.tile(emb.default_qpos, (len(crouch), 1))
+    library = MotionLibrary.stack(
+        [make_clip(emb, "stand", q, n, cyclic=False) for q, n in ((upright, "up"), (crouch, "low"))]
+    )
+    env = TrackingEnv(emb, library, mode=STAND)
+    np.testing.assert_allclose(np.asarray(env.ref.settle), [1 / 20, 14 / 20])  # still from 14
+    up, low = (float(h) for h in env.ref.heights)
+    key = jax.random.PRNGKey(0)
+
+    def ask(carry, height):
+        return carry.replace(command=carry.command.replace(height=jnp.asarray(height)))
+
+    def run(carry, steps):
+        refs = []
+        for _ in range(steps):
+            carry = env.advance(carry, key, sample=False)
+            refs.append(np.asarray(env.reference_state(carry)["q"]))
+        return carry, np.stack(refs)
+
+    carry = env.follow_command(ask(env._initial_carry(key), low), fresh=True)
+    assert (int(carry.clip), float(carry.phase)) == (1, 0.0)
+    carry, down = run(carry, 25)  # to the held crouch
+    carry, path = run(ask(carry, up), 20)
+    assert int(carry.clip) == 0 and int(carry.from_clip) == 1
+    frame_step = np.abs(np.diff(crouch[:, env._track_qadr], axis=0)).max()
+    steps = np.abs(np.diff(np.concatenate([down[-1:], path]), axis=0)).max(axis=1)
+    assert steps.max() <= frame_step + 1e-6  # no jump from the crouch to the stand pose
+    np.testing.assert_allclose(path[-1], upright[0, env._track_qadr], atol=1e-6)
+    # Retraced with negated velocities; asked for the crouch again midway, it turns back at once.
+    carry, half = run(ask(carry.replace(phase=jnp.asarray(-0.5)), low), 1)
+    assert int(carry.clip) == 1 and float(carry.phase) > 0
+    assert np.abs(half[0] - crouch[9, env._track_qadr]).max() <= frame_step + 1e-6
+    back = env.reference_state(carry.replace(phase=-carry.phase, from_clip=jnp.asarray(1)))
+    ahead = env.reference_state(carry)
+    np.testing.assert_allclose(np.asarray(back["qd"]), -np.asarray(ahead["qd"]), atol=1e-6)
+
+
 @functools.cache
 def _controller():
     emb = embodiment.load(ROBOT)

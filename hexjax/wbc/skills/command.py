@@ -151,8 +151,11 @@ class SkillCarry:
 
     command: Command
     t: jax.Array  # () int, control steps since the episode started
-    phase: jax.Array  # () reference phase in [0, 1)
+    # () reference phase in [0, 1); a non-cyclic reference (the stand postures) runs a negative
+    # phase while it retraces ``from_clip`` back to its first frame after the clip changed
+    phase: jax.Array
     clip: jax.Array  # () int, reference clip index
+    from_clip: jax.Array  # () int, the clip a negative phase retraces
     command_next: jax.Array  # () int, step of the next base-command resample
     upper_from: jax.Array  # (U,) upper-body target the blend starts from
     upper_to: jax.Array  # (U,) upper-body target the blend ends at
@@ -279,6 +282,7 @@ class SkillEnv(HumanoidEnv):
             t=zero_i,
             phase=jnp.zeros(()),
             clip=zero_i,
+            from_clip=zero_i,
             command_next=self._steps(key_next, self.command_config.interval_s),
             upper_from=self._stand_upper,
             upper_to=self._sample_upper(key_upper),
@@ -287,7 +291,14 @@ class SkillEnv(HumanoidEnv):
             prev_action=jnp.zeros(self.action_size),
         )
         command = self._sample_command(key_cmd, blank)
-        return blank.replace(command=command, clip=self._clip_for(command, blank.clip))
+        return self.follow_command(blank.replace(command=command), fresh=True)
+
+    def follow_command(self, carry: SkillCarry, fresh: bool | jax.Array = False) -> SkillCarry:
+        """The carry with the reference clip its command selects. ``fresh``: the skill starts
+        on this carry (a reset, or the controller switching to it), so nothing is retraced."""
+        clip = self._clip_for(carry.command, carry.clip)
+        from_clip = jnp.where(fresh, clip, carry.from_clip)
+        return carry.replace(clip=clip, from_clip=from_clip)
 
     def advance(self, carry: SkillCarry, key: jax.Array, sample: bool = True) -> SkillCarry:
         """One control step of the carry: time, phase, and (if ``sample``) the command schedule.
@@ -298,12 +309,12 @@ class SkillEnv(HumanoidEnv):
         t = carry.t + 1
         carry = carry.replace(t=t, phase=self._advance_phase(carry))
         if not sample:
-            return carry.replace(clip=self._clip_for(carry.command, carry.clip))
+            return self.follow_command(carry)
         key_cmd, key_next, key_upper, key_unext = jax.random.split(key, 4)
         new_command = self._sample_command(key_cmd, carry)
         resample = t >= carry.command_next
         command = jax.tree.map(lambda a, b: jnp.where(resample, a, b), new_command, carry.command)
-        clip = self._clip_for(command, carry.clip)
+        carry = self.follow_command(carry.replace(command=command))
         command_next = jnp.where(
             resample, t + self._steps(key_next, self.command_config.interval_s), carry.command_next
         )
@@ -321,7 +332,6 @@ class SkillEnv(HumanoidEnv):
         upper = upper_from + s * (upper_to - upper_from)  # (U,)
         return carry.replace(
             command=command.replace(upper=upper),
-            clip=clip,
             command_next=command_next,
             upper_from=upper_from,
             upper_to=upper_to,

@@ -183,7 +183,8 @@ class KneelEnv(SkillEnv):
         carry = super()._initial_carry(key_carry)
         clip = jax.random.randint(key_clip, (), 0, self._clip_qpos.shape[0])
         command = self.posture_command(carry.command, jax.random.bernoulli(key_mode), clip)
-        return carry.replace(command=command, clip=clip, phase=jax.random.uniform(key_phase, ()))
+        phase = jax.random.uniform(key_phase, ())
+        return carry.replace(command=command, clip=clip, from_clip=clip, phase=phase)
 
     def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
         key_start, key_noise = jax.random.split(key)

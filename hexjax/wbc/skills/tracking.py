@@ -120,8 +120,11 @@ class Reference:
     com: Float[Array, "K T 3"]  # centre of mass relative to the feet midpoint, heading frame
     gravity: Float[Array, "K T 3"]  # unit gravity in the root frame (the root's tilt)
     commands: Float[Array, "K 3"]  # walk commands (vx, vy, yaw_rate), zeros for stands
-    heights: Float[Array, " K"]  # mean torso height of each clip (m): how stands are selected
+    # torso height (m) of each clip: the mean over a cycle, or the height a non-cyclic clip ends
+    # at (the posture it holds); how stands are selected
+    heights: Float[Array, " K"]
     period: Float[Array, " K"]  # clip duration (s)
+    settle: Float[Array, " K"]  # phase from which the clip holds still (1 for cyclic clips)
     cyclic: bool = struct.field(pytree_node=False)
 
 
@@ -162,6 +165,10 @@ def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
     root_quat = qpos[..., root_qadr + 3 : root_qadr + 7]  # (K, T, 4)
     com = jnp.asarray(library.com, jnp.float32)[..., None, :]  # (K, T, 1, 3)
     ee = root_relative(site_pos, root_pos, root_quat)
+    cyclic = bool(np.all(np.asarray(library.cyclic)))
+    frames = qpos.shape[1]
+    moving = np.any(np.abs(np.asarray(library.qpos) - np.asarray(library.qpos)[:, -1:]) > 1e-6, -1)
+    last_move = np.where(moving.any(1), frames - 1 - np.argmax(moving[:, ::-1], axis=1), 0)
     return Reference(
         qpos=qpos,
         qvel=jnp.asarray(library.qvel, jnp.float32),
@@ -169,9 +176,11 @@ def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
         com=root_relative(com, root_pos, root_quat)[..., 0, :] - jnp.mean(ee, axis=-2),
         gravity=root_gravity(root_quat),
         commands=jnp.asarray(library.commands, jnp.float32).reshape(qpos.shape[0], 3),
-        heights=jnp.asarray(torso.mean(axis=1), jnp.float32),
-        period=jnp.full((qpos.shape[0],), qpos.shape[1] * float(library.dt), jnp.float32),
-        cyclic=bool(np.all(np.asarray(library.cyclic))),
+        heights=jnp.asarray(torso.mean(axis=1) if cyclic else torso[:, -1], jnp.float32),
+        period=jnp.full((qpos.shape[0],), frames * float(library.dt), jnp.float32),
+        settle=jnp.asarray(1.0 if cyclic else (last_move + 1) / frames, jnp.float32)
+        * jnp.ones(qpos.shape[0]),
+        cyclic=cyclic,
     )
 
 
@@ -191,8 +200,16 @@ def select_clip(ref: Reference, command: Command, by_velocity: bool) -> Int[Arra
 
 
 def frame_index(ref: Reference, phase: jax.Array) -> jax.Array:
+    """The frame a phase plays; a negative (retracing) phase counts back from its magnitude, with
+    a thousandth of a frame of slack so that float error never skips a frame on the way back."""
     frames = ref.qpos.shape[1]
-    return jnp.clip(jnp.floor(phase * frames).astype(jnp.int32), 0, frames - 1)
+    at = jnp.where(phase < 0, -phase * frames + 1e-3, phase * frames)
+    return jnp.clip(jnp.floor(at).astype(jnp.int32), 0, frames - 1)
+
+
+def played_clip(carry: SkillCarry) -> Int[Array, ""]:
+    """The clip a carry's phase plays: ``from_clip``, retraced, while the phase is negative."""
+    return jnp.where(carry.phase < 0, carry.from_clip, carry.clip)
 
 
 class TrackingEnv(SkillEnv):
@@ -235,17 +252,48 @@ class TrackingEnv(SkillEnv):
     def _clip_for(self, command: Command, clip: jax.Array) -> jax.Array:
         return select_clip(self.ref, command, self.by_velocity)
 
+    def follow_command(self, carry: SkillCarry, fresh: bool | jax.Array = False) -> SkillCarry:
+        """Walk clips (cycles of one gait) switch at the same phase. A stand clip ramps from the
+        stand pose to its posture and holds it, so jumping to another clip's frame would jump
+        the reference from one posture to another: instead the reference retraces the clip it
+        was on back to the stand pose (negative phase, from where its motion ends) and then runs
+        the new one. ``fresh`` starts the new clip at its first frame."""
+        if self.ref.cyclic:
+            return super().follow_command(carry, fresh)
+        clip = self._clip_for(carry.command, carry.clip)
+        back = carry.phase < 0
+        leave = (clip != carry.clip) & ~back  # forward on a clip the command no longer asks for
+        resume = back & (clip == carry.from_clip)  # asked again for the clip being retraced
+        phase = jnp.where(
+            leave, -jnp.minimum(carry.phase, self.ref.settle[carry.clip]), carry.phase
+        )
+        phase = jnp.where(resume, -phase, phase)
+        from_clip = jnp.where(leave, carry.clip, carry.from_clip)
+        return carry.replace(
+            clip=clip,
+            phase=jnp.where(fresh, 0.0, phase),
+            from_clip=jnp.where(fresh, clip, from_clip),
+        )
+
     def _advance_phase(self, carry: SkillCarry) -> jax.Array:
-        phase = carry.phase + self.dt / self.ref.period[carry.clip]
+        phase = carry.phase + self.dt / self.ref.period[played_clip(carry)]
         return jnp.mod(phase, 1.0) if self.ref.cyclic else jnp.minimum(phase, 1.0 - 1e-6)
 
     def _initial_carry(self, key: jax.Array) -> SkillCarry:
+        """A random phase of the commanded clip; a stand episode starts at the stand pose (its
+        clips' first frame) with probability ``stand_start_prob``."""
         key_carry, key_phase = jax.random.split(key)
         carry = super()._initial_carry(key_carry)
-        return carry.replace(phase=jax.random.uniform(key_phase, ()))
+        phase = jax.random.uniform(key_phase, ())
+        if not self.ref.cyclic:
+            key_stand = jax.random.fold_in(key_phase, 1)
+            from_stand = jax.random.uniform(key_stand) < self.tracking.stand_start_prob
+            phase = jnp.where(from_stand, 0.0, phase)
+        return carry.replace(phase=phase)
 
     def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
-        """Reference-state initialisation: the clip's pose and velocities at the carry's phase."""
+        """Reference-state initialisation: the clip's pose and velocities at the carry's phase
+        (walk: the stand keyframe instead with probability ``stand_start_prob``)."""
         key_stand, key_noise = jax.random.split(key)
         k = frame_index(self.ref, carry.phase)
         qpos = self.ref.qpos[carry.clip, k]
@@ -253,8 +301,10 @@ class TrackingEnv(SkillEnv):
         qpos = qpos.at[self._upper_qadr].set(carry.command.upper)  # arms follow the command
         qvel = self.ref.qvel[carry.clip, k].at[self._upper_dadr].set(0.0)
         stand_qpos, stand_qvel = super()._initial_state(key_noise, carry)
-        from_stand = jax.random.uniform(key_stand) < self.tracking.stand_start_prob
         noise = stand_qpos - self._default_qpos
+        if not self.ref.cyclic:  # the phase decided (see _initial_carry)
+            return qpos + noise, qvel
+        from_stand = jax.random.uniform(key_stand) < self.tracking.stand_start_prob
         return (
             jnp.where(from_stand, stand_qpos, qpos + noise),
             jnp.where(from_stand, stand_qvel, qvel),
@@ -263,8 +313,9 @@ class TrackingEnv(SkillEnv):
     # --- actions: residuals around the reference -----------------------------------------------
     def next_reference(self, carry: SkillCarry) -> Float[Array, " J"]:
         """The tracked joints of the reference's frame at the next control step."""
-        k = frame_index(self.ref, self._advance_phase(carry))
-        return self.ref.qpos[carry.clip, k][self._track_qadr]
+        ahead = carry.replace(phase=self._advance_phase(carry))
+        k = frame_index(self.ref, ahead.phase)
+        return self.ref.qpos[played_clip(ahead), k][self._track_qadr]
 
     def compose_action(self, action: Float[Array, " A"], carry: SkillCarry) -> Float[Array, " A"]:
         """Tracked-joint entries -> normalised absolute targets: the reference pose at the next
@@ -308,13 +359,14 @@ class TrackingEnv(SkillEnv):
         }
 
     def reference_state(self, carry: SkillCarry) -> dict[str, jax.Array]:
-        k = frame_index(self.ref, carry.phase)
+        """The reference frame the phase plays (a retraced clip runs with negated velocities)."""
+        clip, k = played_clip(carry), frame_index(self.ref, carry.phase)
         return {
-            "q": self.ref.qpos[carry.clip, k][self._track_qadr],
-            "qd": self.ref.qvel[carry.clip, k][self._track_dadr],
-            "ee": self.ref.ee[carry.clip, k],
-            "com": self.ref.com[carry.clip, k],
-            "gravity": self.ref.gravity[carry.clip, k],
+            "q": self.ref.qpos[clip, k][self._track_qadr],
+            "qd": jnp.where(carry.phase < 0, -1.0, 1.0) * self.ref.qvel[clip, k][self._track_dadr],
+            "ee": self.ref.ee[clip, k],
+            "com": self.ref.com[clip, k],
+            "gravity": self.ref.gravity[clip, k],
         }
 
     def tracking_errors(self, data, carry: SkillCarry) -> dict[str, jax.Array]:
@@ -406,6 +458,7 @@ __all__ = [
     "TrackingEnv",
     "frame_index",
     "make_reference",
+    "played_clip",
     "root_gravity",
     "root_relative",
     "nearest",
