@@ -138,7 +138,12 @@ def read_state(
     site_xmat: Float[Array, "... nsite 3 3"],
     sensordata: Float[Array, "... nsensordata"],
 ) -> PartState:
-    """Pack one robot's physics state into the canonical per-part arrays."""
+    """Pack one robot's physics state into the canonical per-part arrays.
+
+    ``qpos`` and ``qvel`` may be longer than the robot's: a scene that composes the robot with
+    props (the task scenes) appends the props' coordinates after the robot's own.
+    """
+    qpos, qvel = qpos[..., : lay.nq], qvel[..., : lay.nv]
     source = jnp.concatenate(
         [qpos, qvel, sensor_signals(lay, qpos, qvel, site_xmat, sensordata)], axis=-1
     )  # (..., nq + nv + S)

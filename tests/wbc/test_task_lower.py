@@ -8,12 +8,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from mujoco import mjx
 from test_skills import _controller
 
+from hexjax import embodiment
 from hexjax.errors import ConfigError
 from hexjax.sim.tasks import locomotion, registry
 from hexjax.sim.tasks.base import TaskAction, TaskConfig
-from hexjax.sim.tasks.lower import ControllerLegs
+from hexjax.sim.tasks.lower import ControllerLegs, _check_robot_first
 from hexjax.wbc.controller import WholeBodyController
 
 FREE_LEGS = TaskConfig(kinematic_base=False)
@@ -39,6 +41,33 @@ def test_a_task_refuses_a_controller_without_a_skill_it_uses():
         registry.make_env("walk_stop", "compact", FREE_LEGS, lower=stand)
     env = registry.make_env("mirror_pose", "compact", FREE_LEGS, lower=stand)  # stands only
     assert env.lower.controller.modes == ("stand",)
+
+
+def test_the_skill_observation_reads_the_robot_alike_in_a_task_scene():
+    """A task scene appends its props' coordinates to the robot's; the skill observation of a
+    robot in the scene must equal that of the robot alone in the same state."""
+    controller, _ = _controller()
+    env = registry.make_env("pour", "compact", FREE_LEGS, lower=controller)  # props with joints
+    scene = jax.jit(env.reset)(jax.random.key(0))
+    skill = controller.envs[0]
+    assert scene.pipeline_state.qpos.shape[0] > skill.sys.nq
+    alone = mjx.make_data(skill.sys).replace(
+        qpos=scene.pipeline_state.qpos[: skill.sys.nq],
+        qvel=scene.pipeline_state.qvel[: skill.sys.nv],
+    )
+    alone = jax.jit(lambda d: mjx.forward(skill.sys, d))(alone)
+    info = scene.info["task"].lower.info
+    np.testing.assert_allclose(
+        np.asarray(skill._observation(scene.pipeline_state, info)),
+        np.asarray(skill._observation(alone, info)),
+        atol=1e-4,
+    )
+
+
+def test_a_scene_that_moves_the_robots_coordinates_is_refused():
+    robot = registry.make("pour", "compact").scene.embodiment.mj_model  # the scene as "robot"
+    with pytest.raises(ConfigError, match="robot first"):
+        _check_robot_first(robot, embodiment.load("compact").mj_model)
 
 
 def test_controllers_from_a_folder_without_skills_are_refused(tmp_path):

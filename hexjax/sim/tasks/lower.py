@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import jax
+import mujoco
 import numpy as np
 from jaxtyping import Array, Float
 from mujoco import mjx
@@ -46,6 +47,7 @@ class ControllerLegs:
                 f"controller model has {robot.mj_model.nu} actuators, the task scene "
                 f"{self.emb.mj_model.nu}; a task scene must not add actuators"
             )
+        _check_robot_first(robot.mj_model, self.emb.mj_model)
         set_ = object.__setattr__
         set_(self, "upper_act", self.emb.actuator_ids(upper_joint_names(self.emb)))
         direct = [j for part in DIRECT_PARTS for j in self.emb.parts[part]]
@@ -65,6 +67,36 @@ class ControllerLegs:
         """Targets for every actuator: the controller's, with hands and head from ``targets``."""
         ctrl, state = self.controller.act(state, d, self.command(cmd, targets))
         return ctrl.at[self.direct_act].set(targets[self.direct_act]), state
+
+
+def _check_robot_first(robot: mujoco.MjModel, scene: mujoco.MjModel) -> None:
+    """The controller's skill envs index the robot's own model; in the task scene every joint
+    coordinate, body, site, sensor and actuator of the robot must sit where it does there (the
+    props come after the robot)."""
+    kinds = (
+        ("joint", mujoco.mjtObj.mjOBJ_JOINT, robot.njnt),
+        ("body", mujoco.mjtObj.mjOBJ_BODY, robot.nbody),
+        ("site", mujoco.mjtObj.mjOBJ_SITE, robot.nsite),
+        ("sensor", mujoco.mjtObj.mjOBJ_SENSOR, robot.nsensor),
+        ("actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, robot.nu),
+    )
+    for kind, obj, count in kinds:
+        for i in range(count):
+            name = mujoco.mj_id2name(robot, obj, i)
+            j = mujoco.mj_name2id(scene, obj, name) if name else -1
+            same = j == i
+            if same and kind == "joint":
+                same = (robot.jnt_qposadr[i], robot.jnt_dofadr[i]) == (
+                    scene.jnt_qposadr[j],
+                    scene.jnt_dofadr[j],
+                )
+            if same and kind == "sensor":
+                same = robot.sensor_adr[i] == scene.sensor_adr[j]
+            if not same:
+                raise ConfigError(
+                    f"the task scene moves the robot's {kind} {name!r} (index {i} in the robot, "
+                    f"{j} in the scene); compose scenes with the robot first, props after"
+                )
 
 
 __all__ = ["ControllerLegs", "DIRECT_PARTS"]
