@@ -4,11 +4,13 @@ wiring); the physics run is slow-marked (two MJX programs compile)."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
-from mujoco import mjx
 from test_skills import _controller
 
 from hexjax import embodiment
@@ -17,6 +19,7 @@ from hexjax.sim.tasks import locomotion, registry
 from hexjax.sim.tasks.base import TaskAction, TaskConfig
 from hexjax.sim.tasks.lower import ControllerLegs, _check_robot_first
 from hexjax.wbc.controller import WholeBodyController
+from hexjax.wbc.skills.command import make_command
 
 FREE_LEGS = TaskConfig(kinematic_base=False)
 
@@ -43,24 +46,36 @@ def test_a_task_refuses_a_controller_without_a_skill_it_uses():
     assert env.lower.controller.modes == ("stand",)
 
 
+def _frame(m, qpos, qvel):
+    """The fields a skill observation reads, from C MuJoCo (no MJX compile)."""
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = qpos, qvel
+    mujoco.mj_forward(m, d)
+    fields = ("qpos", "qvel", "site_xpos", "sensordata", "subtree_com")
+    return SimpleNamespace(
+        **{f: jnp.asarray(getattr(d, f)) for f in fields},
+        site_xmat=jnp.asarray(d.site_xmat).reshape(-1, 3, 3),
+    )
+
+
 def test_the_skill_observation_reads_the_robot_alike_in_a_task_scene():
     """A task scene appends its props' coordinates to the robot's; the skill observation of a
     robot in the scene must equal that of the robot alone in the same state."""
-    controller, _ = _controller()
-    env = registry.make_env("pour", "compact", FREE_LEGS, lower=controller)  # props with joints
-    scene = jax.jit(env.reset)(jax.random.key(0))
+    controller, emb = _controller()
     skill = controller.envs[0]
-    assert scene.pipeline_state.qpos.shape[0] > skill.sys.nq
-    alone = mjx.make_data(skill.sys).replace(
-        qpos=scene.pipeline_state.qpos[: skill.sys.nq],
-        qvel=scene.pipeline_state.qvel[: skill.sys.nv],
-    )
-    alone = jax.jit(lambda d: mjx.forward(skill.sys, d))(alone)
-    info = scene.info["task"].lower.info
+    scene = registry.make("pour", "compact").scene.embodiment.mj_model  # props with joints
+    robot = emb.mj_model
+    assert scene.nq > robot.nq
+    rng = np.random.default_rng(0)
+    qpos = scene.qpos0.copy()
+    qpos[: robot.nq] = emb.default_qpos + rng.uniform(-0.1, 0.1, robot.nq)
+    qpos[3:7] /= np.linalg.norm(qpos[3:7])  # a tilted root
+    qvel = rng.normal(size=scene.nv)  # the props move too
+    info = controller.init(make_command(emb, "stand"), jax.random.key(0)).info
     np.testing.assert_allclose(
-        np.asarray(skill._observation(scene.pipeline_state, info)),
-        np.asarray(skill._observation(alone, info)),
-        atol=1e-4,
+        np.asarray(skill._observation(_frame(scene, qpos, qvel), info)),
+        np.asarray(skill._observation(_frame(robot, qpos[: robot.nq], qvel[: robot.nv]), info)),
+        atol=1e-5,
     )
 
 
