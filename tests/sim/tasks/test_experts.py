@@ -131,7 +131,7 @@ def test_a_goal_walks_while_its_base_moves_and_keeps_a_named_mode():
     env = registry.make_env("walk_stop", "compact")
     nu = env.sys.nu
     carry = ExpertCarry(
-        jnp.zeros((), int), jnp.zeros(()), jnp.zeros(nu), jnp.zeros(2), jnp.zeros(3)
+        jnp.zeros((), int), jnp.zeros(()), jnp.zeros(nu), jnp.zeros(2), jnp.zeros(2)
     )
     view = View(mjx.make_data(env.sys), None, carry, env, jnp.zeros(()))
     assert int(view.goal().mode) == stand

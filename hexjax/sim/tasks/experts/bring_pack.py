@@ -24,6 +24,8 @@ OUTSIDE = 0.07  # m beside a side wall before the hands close in
 SLOT_Y = 0.05  # m: each object's spot, left or right of the box centre
 CLEARANCE = 0.03  # m between an object's bottom and the box rim while carried
 BOTH = jnp.ones(2, bool)
+HOLD_GAIN = 2.0  # 1/s: base velocity per metre of drift from the start while turning
+HOLD_SPEED = 0.3  # m/s, the fastest correction
 
 
 def program(env) -> tuple[Step, ...]:
@@ -44,10 +46,16 @@ def program(env) -> tuple[Step, ...]:
         return jnp.where(lateral[0] >= lateral[1], pts, pts[::-1])
 
     def turn(yaw_goal: float):
+        """Turn on the spot: a walking controller drifts while it turns, so the base is also
+        steered back to where the episode started (the kinematic base never drifts)."""
+
         def fn(v: View):
             err = geo.wrap_angle(yaw_goal - v.base_yaw)
             rate = jnp.clip(2.5 * err, -YAW_RATE, YAW_RATE)
-            return v.goal(velocity=jnp.array([0.0, 0.0, 1.0]) * rate, done=jnp.abs(err) < 0.03)
+            drift = geo.to_heading(v.base_yaw, v.carry.home - v.root_xy)
+            step = jnp.clip(HOLD_GAIN * drift, -HOLD_SPEED, HOLD_SPEED)
+            done = (jnp.abs(err) < 0.03) & (jnp.linalg.norm(drift) < 0.03)
+            return v.goal(velocity=jnp.concatenate([step, rate[None]]), done=done)
 
         return fn
 
@@ -88,11 +96,11 @@ def program(env) -> tuple[Step, ...]:
         return v.goal(hand=goal, hand_on=BOTH, done=near(v, goal, 0.02))
 
     steps = [
-        Step("turn_around", turn(jnp.pi), 4.0),
+        Step("turn_around", turn(jnp.pi), 6.0),  # a walking controller turns slower
         Step("box_pre", pre, 3.0),
         Step("box_close", close_in, 1.5),
         Step("box_lift", lift, 1.5),
-        Step("turn_back", turn(0.0), 4.0),
+        Step("turn_back", turn(0.0), 6.0),
         Step("box_over", over, 2.5),
         Step("box_lower", lower, 1.5),
         Step("box_release", let_go, 1.5),

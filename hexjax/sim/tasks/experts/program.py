@@ -55,7 +55,13 @@ class ExpertCarry:
     t_phase: Float[Array, ""]  # seconds in the current phase
     targets: Float[Array, " nu"]
     grip: Float[Array, " 2"]
-    memo: Float[Array, " 3"]  # a point a step may remember (e.g. a heading to keep)
+    home: Float[Array, " 2"]  # the base's position at reset (``View.root_xy``)
+
+
+def root_xy_adr(emb) -> np.ndarray:
+    """qpos addresses of the base's x, y: the wheeled base joints, else the floating root's
+    (the robot's coordinates come first in a task scene)."""
+    return emb.qpos_adr(emb.base_joints[:2]) if emb.base_joints else np.arange(2)
 
 
 @dataclass(frozen=True)
@@ -75,6 +81,12 @@ class View:
     @property
     def base_xy(self) -> Float[Array, " 2"]:
         return self.d.site_xpos[self.env._torso, :2]
+
+    @property
+    def root_xy(self) -> Float[Array, " 2"]:
+        """The base's own position (floating root or wheeled base joints): the point a turn on
+        the spot keeps still, unlike the torso site, which may sit off the turning axis."""
+        return self.d.qpos[root_xy_adr(self.env.embodiment)]
 
     @property
     def base_yaw(self) -> Float[Array, ""]:
@@ -136,7 +148,7 @@ class ScriptedExpert:
             t_phase=jnp.zeros(()),
             targets=state.info["task"].ctrl,
             grip=jnp.zeros(2),
-            memo=jnp.zeros(3),
+            home=state.pipeline_state.qpos[root_xy_adr(self.env.embodiment)],
         )
 
     def act(self, state: State, carry: ExpertCarry) -> tuple[TaskAction, ExpertCarry]:
@@ -154,7 +166,7 @@ class ScriptedExpert:
             t_phase=jnp.where(advance, 0.0, carry.t_phase + env.dt),
             targets=targets,
             grip=goal.grip,
-            memo=carry.memo,
+            home=carry.home,
         )
         cmd = locomotion.command(goal.mode, goal.velocity, goal.height)
         return TaskAction(targets, cmd), carry
