@@ -10,10 +10,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from mujoco import mjx
 
 from hexjax import embodiment
 from hexjax.errors import ConfigError
-from hexjax.sim.env import EnvConfig, HumanoidEnv, PushConfig, delay_action
+from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv, PushConfig, delay_action
 
 STAND_STEPS = 100  # 2 s at ctrl_dt = 0.02
 
@@ -87,8 +88,9 @@ def test_push_kicks_the_base_only_when_due():
     env = HumanoidEnv(
         embodiment.load("compact"), EnvConfig(push=PushConfig(enabled=True, max_speed=0.5))
     )
-    state = env.reset(jax.random.PRNGKey(3))  # eager: no physics step is compiled here
-    data, info = state.pipeline_state, state.info["env"]
+    # No reset (an eager mjx.forward takes a minute here): a push reads only qvel and the step.
+    data = mjx.make_data(env.sys).replace(qvel=jnp.linspace(-1.0, 1.0, env.sys.nv))
+    info = EnvInfo(**env._initial_env_fields(*jax.random.split(jax.random.PRNGKey(3), 3)))
     due = env._maybe_push(data, info.replace(next_push=info.step + 1), jax.random.PRNGKey(4))
     np.testing.assert_allclose(float(jnp.linalg.norm(due.qvel[:2] - data.qvel[:2])), 0.5, rtol=1e-5)
     np.testing.assert_array_equal(due.qvel[2:], data.qvel[2:])

@@ -48,6 +48,7 @@ def test_with_command_freezes_the_training_schedule(compact):
         t=zero + 7,
         phase=jnp.zeros(()),
         clip=zero,
+        from_clip=zero,
         command_next=zero + 9,
         upper_from=stand.upper,
         upper_to=stand.upper + 1,
