@@ -19,9 +19,10 @@ step at a time (the live viewer): ``plan_chunk`` samples and decodes one chunk f
     final, trace = jax.jit(lambda k: rollout(env, vla, k, n_envs=256, steps=600))(key)
     success_rate = final.info["task"].success.mean()
 
-Legs: until the whole-body controllers are trained, legged robots move through the task env's
-kinematic base (``hexjax.sim.tasks.locomotion``); the command interface is the controller's, so the
-rollout does not change when they replace it. Shapes: ``B`` envs, ``T`` chunk, ``nu`` actuators.
+Legs: legged robots move through the task env's kinematic base (``hexjax.sim.tasks.locomotion``)
+or, in an env made with ``controllers="ckpts/<robot>"``, on the released whole-body controllers;
+the command interface is the controller's, so the rollout is the same for both. Shapes: ``B``
+envs, ``T`` chunk, ``nu`` actuators.
 """
 
 from __future__ import annotations

@@ -28,6 +28,8 @@ box_convey         legged robots         assisted, two hands (box)            fa
 
 Grasping is *assisted* everywhere (``grasp``): contact grasps of a two-finger gripper are not
 reliable at the MJX solver settings that keep a batch fast. Locomotion is *kinematic* for legged
-robots (a welded mocap anchor carries the base; see ``locomotion``) until the trained whole-body
-controllers replace it; the wheeled robot drives its real base servos.
+robots by default (a welded mocap anchor carries the base; see ``locomotion``); with
+``make_env(..., controllers="ckpts/<robot>")`` the released whole-body controllers walk, stand and
+kneel instead (``lower``), and a task refuses a controller without a skill it uses
+(``registry.TASKS[...].skills``). The wheeled robot drives its real base servos.
 """
