@@ -376,7 +376,7 @@ def test_a_stand_reference_retraces_its_posture_before_taking_the_next(emb):
         [make_clip(emb, "stand", q, n, cyclic=False) for q, n in ((upright, "up"), (crouch, "low"))]
     )
     env = TrackingEnv(emb, library, mode=STAND)
-    np.testing.assert_allclose(np.asarray(env.ref.settle), [1 / 20, 14 / 20])  # still from 14
+    np.testing.assert_allclose(np.asarray(env.ref.settle), [1 / 20, 14 / 20])  # held from frame 14
     up, low = (float(h) for h in env.ref.heights)
     key = jax.random.PRNGKey(0)
 
