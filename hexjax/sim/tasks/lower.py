@@ -83,7 +83,7 @@ def _check_robot_first(robot: mujoco.MjModel, scene: mujoco.MjModel) -> None:
     for kind, obj, count in kinds:
         for i in range(count):
             name = mujoco.mj_id2name(robot, obj, i)
-            j = mujoco.mj_name2id(scene, obj, name) if name else -1
+            j = mujoco.mj_name2id(scene, obj, name) if name else i  # unnamed: by index
             same = j == i
             if same and kind == "joint":
                 same = (robot.jnt_qposadr[i], robot.jnt_dofadr[i]) == (
