@@ -167,8 +167,12 @@ def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
     ee = root_relative(site_pos, root_pos, root_quat)
     cyclic = bool(np.all(np.asarray(library.cyclic)))
     frames = qpos.shape[1]
-    moving = np.any(np.abs(np.asarray(library.qpos) - np.asarray(library.qpos)[:, -1:]) > 1e-6, -1)
-    last_move = np.where(moving.any(1), frames - 1 - np.argmax(moving[:, ::-1], axis=1), 0)
+    settle = np.ones(qpos.shape[0])
+    if not cyclic:  # the phase after the last frame that differs from the held final one
+        held = np.asarray(library.qpos)
+        moving = np.any(np.abs(held - held[:, -1:]) > 1e-6, -1)  # (K, T)
+        last_move = np.where(moving.any(1), frames - 1 - np.argmax(moving[:, ::-1], axis=1), 0)
+        settle = (last_move + 1) / frames
     return Reference(
         qpos=qpos,
         qvel=jnp.asarray(library.qvel, jnp.float32),
@@ -178,8 +182,7 @@ def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
         commands=jnp.asarray(library.commands, jnp.float32).reshape(qpos.shape[0], 3),
         heights=jnp.asarray(torso.mean(axis=1) if cyclic else torso[:, -1], jnp.float32),
         period=jnp.full((qpos.shape[0],), frames * float(library.dt), jnp.float32),
-        settle=jnp.asarray(1.0 if cyclic else (last_move + 1) / frames, jnp.float32)
-        * jnp.ones(qpos.shape[0]),
+        settle=jnp.asarray(settle, jnp.float32),
         cyclic=cyclic,
     )
 
