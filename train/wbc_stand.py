@@ -1,11 +1,17 @@
-"""Recipe: the stand skill as released, sized for one GPU call (about 5 minutes on an H100:
-three minutes of training at the walk recipe's ~100k env steps/s, set-up and compiles; not yet
-timed as a whole).
+"""Recipe: the stand skill: 80 M env steps, two calls on an H100 (about 8 minutes each).
 
-Tracking of the stand postures (selected by commanded torso height) while the arms and waist
-follow random targets under pushes, latency and domain randomisation; 8192 envs, 16 M steps,
-the walk recipe's PPO and physics step. As there, training runs no evaluation of its own (six
-checkpoints, curves of the training episodes); ``train_wbc`` closes with the MJX evaluation.
+Tracking of the stand postures (selected by commanded torso height, retraced through the stand
+pose when the posture changes) while the arms and waist follow random targets under pushes,
+latency and domain randomisation; 8192 envs, the walk recipe's PPO and physics step. As there,
+training runs no evaluation of its own (a checkpoint every 5 M steps, curves of the training
+episodes); ``train_wbc`` closes with the MJX evaluation.
+
+Measured on an H100 80GB HBM3 (2026-12-13, ``train/gpu_wbc.sh`` with ``TRAIN_S=500``, commit
+67a99e9): 35.6 M steps in 462 s of wall time (the first 5.1 M at 159 s: set-up and compile about
+110 s, then brax ``training/sps`` 104k). Training episodes lasted 62 control steps (of 1000) at
+5 M, 191 at 20 M, 502 at 30 M and 711 at 36 M, still rising; the 35.6 M checkpoint falls in 33 %
+of the 20 s MJX evaluation episodes, so the recipe holds 80 M steps (the walk needed 74 M). One
+call holds about 38 M steps: go on with ``RESUME=1``.
 
     python train/wbc_stand.py --robot compact --out runs/compact_stand [any train_wbc flag]
 """
@@ -22,7 +28,7 @@ from wbc_walk import PPO, coarse_physics  # noqa: E402  (one recipe for the trac
 
 
 def recipe() -> TrainConfig:
-    ppo = dataclasses.replace(PPO, num_timesteps=16_000_000, num_evals=7)
+    ppo = dataclasses.replace(PPO, num_timesteps=80_000_000, num_evals=17)
     return coarse_physics(dataclasses.replace(default_config("stand"), ppo=ppo))
 
 
