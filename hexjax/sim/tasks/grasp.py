@@ -12,7 +12,10 @@ assisted way, which is what a weld that switches on would do, but per environmen
 * **two hands** (boxes; any robot, with or without hands): the grasp starts when both hand sites
   are within ``radius`` of the box's left and right side points; the box then keeps its pose
   relative to the frame between the two hands (midpoint, heading of the torso). Moving the hands
-  apart by more than ``release_gap`` releases it.
+  apart by more than ``release_gap`` from the narrowest they have held it releases it (the grasp
+  starts up to ``radius`` outside the walls, and the hands then close in on them). A released
+  box is taken again only once both hands have been away from it (beyond ``radius``), so hands
+  that let go beside the walls do not pick it straight back up.
 
 While held, the object's free joint is written each control step before physics (pose from the
 hand, zero velocity). A weld equality would do the same with physical load on the arm, but its
@@ -38,7 +41,7 @@ from hexjax.sim.tasks import geometry as geo
 class GraspConfig:
     radius: float = 0.06  # m, hand site to grasp point for a grasp to start
     close_threshold: float = 0.5  # fraction of the finger range (open -> closed) that means "grip"
-    release_gap: float = 0.06  # m, two-hand grasp ends when the hands part by this much more
+    release_gap: float = 0.06  # m, a two-hand grasp ends when the hands part this much wider
 
 
 @struct.dataclass
@@ -46,7 +49,8 @@ class GraspState:
     holder: Int[Array, " O"]  # -1 free, 0 left hand, 1 right hand, 2 both hands
     rel_pos: Float[Array, "O 3"]  # object position in the holder frame
     rel_quat: Float[Array, "O 4"]  # object orientation in the holder frame
-    width: Float[Array, " O"]  # hand distance when a two-hand grasp started
+    width: Float[Array, " O"]  # the narrowest hand distance of a two-hand grasp so far
+    armed: Bool[Array, " O"]  # a two-hand grasp may start: the hands left it since its release
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,6 +82,7 @@ def initial(spec: GraspSpec) -> GraspState:
         rel_pos=jnp.zeros((n, 3)),
         rel_quat=jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 1)),
         width=jnp.zeros((n,)),
+        armed=jnp.ones((n,), bool),
     )
 
 
@@ -135,7 +140,8 @@ def update(
     for h in (1, 0):  # left written last wins a tie
         hit = (jnp.arange(spec.n) == nearest[h]) & takes[h]
         new_holder = jnp.where(hit & free, h, new_holder)
-    take_both = spec.two_hands & free & both_near & ~jnp.any(state.holder == 2)
+    armed = state.armed | ~both_near
+    take_both = spec.two_hands & free & both_near & armed & ~jnp.any(state.holder == 2)
     new_holder = jnp.where(take_both & ~busy.any(), 2, new_holder)
 
     # Releases: open fingers (one hand), hands apart (two hands).
@@ -154,7 +160,12 @@ def update(
         holder=new_holder,
         rel_pos=jnp.where(started[:, None], rel_pos, state.rel_pos),
         rel_quat=jnp.where(started[:, None], rel_quat, state.rel_quat),
-        width=jnp.where(started, hand_gap, state.width),
+        width=jnp.where(
+            started,
+            hand_gap,
+            jnp.where(new_holder == 2, jnp.minimum(state.width, hand_gap), state.width),
+        ),
+        armed=armed & ~((state.holder == 2) & (new_holder < 0)),
     )
 
 

@@ -19,8 +19,14 @@ from hexjax.sim.tasks.experts.program import Step, View
 
 IK = IKConfig()
 YAW_RATE = 1.2  # rad/s, the fastest turn commanded
-LIFT = 0.07  # m the box is carried above its resting height
+# m the box is carried above its resting height: high enough for its floor to clear the upright
+# can (0.072 m tall) on the work table while the robot turns back (at 0.07 it hung 8 mm lower)
+LIFT = 0.1
 OUTSIDE = 0.07  # m beside a side wall before the hands close in
+# m the hands part beyond the grasp's release gap to let go: enough to release the box, short of
+# the objects 0.07 m beside its walls (a 0.1 m sweep pushed a can that had tipped over against the
+# wall, and it rolled off the table)
+RELEASE_MARGIN = 0.02
 SLOT_Y = 0.05  # m: each object's spot, left or right of the box centre
 CLEARANCE = 0.03  # m between an object's bottom and the box rim while carried
 BOTH = jnp.ones(2, bool)
@@ -87,9 +93,10 @@ def program(env) -> tuple[Step, ...]:
         return move_box(v, jnp.asarray(lay["spot"]) + jnp.array([0.0, 0.0, 0.01]), 0.008)
 
     def let_go(v):
-        goal = sides(v, 0.1)
+        gap = v.info.grasp.width[0] + env.grasp_spec.config.release_gap + RELEASE_MARGIN
+        goal = sides(v, 0.5 * gap - hy)
         free = v.info.grasp.holder[0] < 0
-        return v.goal(hand=goal, hand_on=BOTH, done=free & near(v, goal, 0.03))
+        return v.goal(hand=goal, hand_on=BOTH, done=free & near(v, goal, 0.02))
 
     def raise_hands(v):
         goal = v.hands.at[:, 2].set(box(v)[2] + bp.BOX_HZ + 0.06)
