@@ -1,4 +1,4 @@
-"""Recipe: the stand skill: 80 M env steps, two calls on an H100 (about 8 minutes each).
+"""Recipe: the stand skill: 80 M env steps, two calls on an H100 (8-10 minutes each).
 
 Tracking of the stand postures (selected by commanded torso height, retraced through the stand
 pose when the posture changes) while the arms and waist follow random targets under pushes,
@@ -10,8 +10,8 @@ Measured on an H100 80GB HBM3 (2026-12-13, ``train/gpu_wbc.sh`` with ``TRAIN_S=5
 67a99e9): 35.6 M steps in 462 s of wall time (the first 5.1 M at 159 s: set-up and compile about
 110 s, then brax ``training/sps`` 104k). Training episodes lasted 62 control steps (of 1000) at
 5 M, 191 at 20 M, 502 at 30 M and 711 at 36 M, still rising; the 35.6 M checkpoint falls in 33 %
-of the 20 s MJX evaluation episodes, so the recipe holds 80 M steps (the walk needed 74 M). One
-call holds about 38 M steps: go on with ``RESUME=1``.
+of the 20 s MJX evaluation episodes, so the recipe holds 80 M steps (the walk needed 74 M). A
+600 s call holds about 36 M steps at ``TRAIN_S=500`` and 45 M at 560: go on with ``RESUME=1``.
 
     python train/wbc_stand.py --robot compact --out runs/compact_stand [any train_wbc flag]
 """
