@@ -6,7 +6,8 @@
 For each config:
   * ``sample_actions`` latency, jitted, one observation, the config's chunk (100 steps), for each
     ``--flow-steps`` (4 and 10) and each ``--dtypes`` (float32; bfloat16 with parameters stored
-    in bfloat16) and each ``--unroll`` (the Euler loop as a scan, or written out), the history
+    in bfloat16) and each ``--unroll`` (the Euler loop and the layer stacks as scans, or all
+    written out: ``action.unroll_flow`` and the ``unroll_layers`` switches), the history
     cache carried from call to call as in a rollout;
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
@@ -117,8 +118,9 @@ def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(F
     obs = cfg.fake_obs(1)
     rows = []
     for unrolled in unroll:
-        action = dataclasses.replace(cfg.action, unroll_flow=unrolled)
-        variant = dataclasses.replace(cfg, compute_dtype=dtype, remat=False, action=action)
+        action = dataclasses.replace(cfg.action, unroll_flow=unrolled, unroll_layers=unrolled)
+        vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled)
+        variant = dataclasses.replace(cfg, compute_dtype=dtype, remat=False, action=action, vlm=vlm)
         policy = HexPolicy(variant)
         sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
         for steps in flow_steps:
@@ -139,6 +141,7 @@ def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(F
                     "dtype": dtype,
                     "flow_steps": steps,
                     "unroll_flow": unrolled,
+                    "unroll_layers": unrolled,
                     "compile_s": compile_s,
                     "latency_ms_median": 1e3 * statistics.median(t),
                     "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
@@ -261,7 +264,7 @@ class Args:
 
     config: tuple[str, ...] = ("tiny",)  # presets: tiny, small, paper
     flow_steps: tuple[int, ...] = (4, 10)
-    # Euler loop as a scan (False) and/or written out (True: action.unroll_flow), per variant.
+    # Euler loop and layer stacks as scans (False) and/or all written out (True), per variant.
     unroll: tuple[bool, ...] = (False,)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"

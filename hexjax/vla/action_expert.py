@@ -179,7 +179,10 @@ class ActionExpert(nnx.Module):
             return block(x, temb, vl, vl_mask, state, k, kv=block_kv)
 
         n = self.cfg.action.num_blocks
-        h = scan_blocks(self.blocks, body, h, n, key, remat=self.remat, per_layer=kv)
+        h = scan_blocks(
+            self.blocks, body, h, n, key, remat=self.remat, per_layer=kv,
+            unroll=self.cfg.action.unroll_layers,
+        )  # fmt: skip
         shift, scale = jnp.split(self.out_ada(jax.nn.silu(temb)), 2, axis=-1)
         h = self.norm_out(h) * (1 + scale[:, None]) + shift[:, None]
         h = self.proj_out(h)  # (B, T, output_dim)

@@ -54,6 +54,9 @@ class VLMConfig:
     # Query tokens appended after the image (Q_t). The paper writes one query "token" Q_t
     # without a count; the release takes the last 8 hidden states per frame: 8.
     num_query_tokens: int = 8
+    # Inference only, same numbers: write the layer stacks out instead of looping over them
+    # (hexjax.vla.layers.scan_blocks). Off: one compiled layer per stack, fast compiles.
+    unroll_layers: bool = False
 
     @property
     def num_vision_tokens(self) -> int:
@@ -164,6 +167,7 @@ class ActionConfig:
     # Inference only, same numbers: write the Euler steps out instead of looping over them (see
     # hexjax.vla.flow.euler_sample). Off: one copy of the DiT in the program, fast compiles.
     unroll_flow: bool = False
+    unroll_layers: bool = False  # the DiT blocks written out, as VLMConfig.unroll_layers
 
     @property
     def num_blocks(self) -> int:

@@ -290,12 +290,16 @@ def scan_blocks(
     *,
     remat: bool = False,
     per_layer: object = None,
+    unroll: bool = False,
 ) -> jax.Array:
     """Apply stacked ``blocks`` in sequence: ``x = body(block, x, key_i)`` for each layer i, or
     ``body(block, x, key_i, per_layer_i)`` given a pytree ``per_layer`` with a leading axis n
     (e.g. ``map_blocks``' output).
 
     One compiled layer whatever the depth; ``remat`` recomputes activations in the backward pass.
+    ``unroll`` writes the n layers out instead: the same numbers from a program n times longer to
+    compile, with no device-side loop, for batch-1 inference where each loop iteration costs a
+    round of kernel launches and a loop-condition check that the arithmetic does not hide.
     Written with ``jax.lax.scan`` over the split state (not ``nnx.scan``) so that it also runs
     inside plain ``jax.vmap`` / ``jax.grad`` of a merged model.
     """
@@ -310,7 +314,7 @@ def scan_blocks(
     if remat:
         step = jax.checkpoint(step)
     keys = None if key is None else jax.random.split(key, n)
-    out, _ = jax.lax.scan(step, x, (state, keys, per_layer))
+    out, _ = jax.lax.scan(step, x, (state, keys, per_layer), unroll=n if unroll else 1)
     return out
 
 

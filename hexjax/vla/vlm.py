@@ -144,6 +144,7 @@ class TransformerVLM(nnx.Module):
             cfg.vision_depth,
             None,
             remat=self.remat,
+            unroll=cfg.unroll_layers,
         )
         x = self.merge_norm(x)
         # k x k neighbouring patches -> one token: (B, g/k, k, g/k, k, Dv) -> (B, Nv, k*k*Dv)
@@ -167,7 +168,9 @@ class TransformerVLM(nnx.Module):
         def body(blk, h, _):
             return blk(h, mask, positions, cfg.rope_theta)
 
-        x = scan_blocks(self.lm_blocks, body, x, cfg.depth, None, remat=self.remat)
+        x = scan_blocks(
+            self.lm_blocks, body, x, cfg.depth, None, remat=self.remat, unroll=cfg.unroll_layers
+        )
         x = self.final_norm(x)
         n = n_text + vision.shape[1]
         return VLMOutput(features=x[:, :n], mask=mask[:, :n], queries=x[:, n:])

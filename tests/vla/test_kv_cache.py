@@ -86,14 +86,32 @@ def test_cached_sampler_equals_uncached(sample, tiny_policy, tiny_params):
     assert np.abs(np.asarray(got - other)).max() > 1e-2
 
 
+def _unrolled(cfg):
+    """``cfg`` with the Euler loop and every layer stack written out."""
+    return dataclasses.replace(
+        cfg,
+        vlm=dataclasses.replace(cfg.vlm, unroll_layers=True),
+        action=dataclasses.replace(cfg.action, unroll_flow=True, unroll_layers=True),
+    )
+
+
 def test_unrolled_sampler_equals_the_looped_one(sample, tiny_policy, tiny_params):
-    """``action.unroll_flow`` changes the program, not the numbers."""
-    cfg = dataclasses.replace(TINY, action=dataclasses.replace(TINY.action, unroll_flow=True))
-    unrolled = jit(HexPolicy(cfg).sample_actions, static_argnames="num_steps")
+    """``action.unroll_flow`` and the ``unroll_layers`` switches change the program, not the
+    numbers; written out, the compiled program has no loop left."""
+    unrolled = jit(HexPolicy(_unrolled(TINY)).sample_actions, static_argnames="num_steps")
     obs, cache = TINY.fake_obs(2), tiny_policy.init_cache(2)
     got = unrolled(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
     want = sample(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+    def loops(fn):  # the model's loops; on a CPU the random number generator has one too
+        hlo = fn.lower(tiny_params, obs, cache, jax.random.key(7), num_steps=3).compile()
+        lines = hlo.as_text().splitlines()
+        return sum(" while(" in line and "jit(_uniform)" not in line for line in lines)
+
+    assert loops(sample) == 2  # the Euler loop and the DiT blocks in it (the tiny VLM has one
+    #                           layer per stack, and XLA drops one-trip loops)
+    assert loops(unrolled) == 0
 
 
 # ----- how often the memories are projected ---------------------------------------------------
