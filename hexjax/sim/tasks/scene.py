@@ -11,7 +11,8 @@ Kinds of things a task adds, and why each is built the way it is:
 * **Loose objects** (blocks, bottle, boxes): bodies with a free joint and explicit contact pairs
   against the surfaces they may rest on (``add_pairs``). Every robot geom has contype =
   conaffinity = 0, so only the pairs a task lists ever collide; keeping them few keeps MJX cheap.
-  Shapes are boxes, spheres and capsules: MJX has no cylinder-box collision.
+  Shapes are boxes, spheres and capsules (MJX has no cylinder-box collision); a can is a capsule
+  with a weighted bottom (``add_object``), so that it stands.
 * **Mannequins and carts**: a mocap root (moved by the task script) with unactuated hinge arms
   (shoulder pitch, shoulder roll, elbow). The script writes the arm angles into ``qpos`` every
   control step; heavy joint damping keeps the arms from sagging in between. They never collide.
@@ -37,6 +38,7 @@ from hexjax.errors import RobotModelError
 
 G = mujoco.mjtGeom
 PROP_GROUP = 0
+CAN_BALLAST = 0.8  # share of a can's mass in its weighted bottom
 ANCHOR_BODY = "base_anchor"
 ANCHOR_WELD = "base_anchor_weld"
 MANNEQUIN_JOINTS = ("shoulder_pitch", "shoulder_roll", "elbow")
@@ -87,20 +89,60 @@ def add_object(
 ) -> mujoco.MjsBody:
     """A loose object with a free joint ``<name>_free`` and one geom ``name``.
 
-    ``kind`` is ``"box"`` (size = half extents), ``"sphere"`` (radius) or ``"capsule"``
-    (radius, half length, standing upright).
+    ``kind`` is ``"box"`` (size = half extents), ``"sphere"`` (radius), ``"capsule"`` (radius,
+    half length, standing upright) or ``"can"``: an upright capsule with a weighted bottom.
+
+    A capsule standing on its rounded end is balanced on a point: its centre of mass lies above
+    the centre of the bottom hemisphere, so it tips over by itself. A can puts ``CAN_BALLAST`` of
+    its mass in a sphere of radius r / 2 resting in the bottom hemisphere (an explicit inertial;
+    the ballast is neither a geom nor seen), which brings the centre of mass below that centre:
+    tipped a little, it rights itself, like a weighted bottle. This needs a half length below
+    twice the radius.
     """
-    types = {"box": G.mjGEOM_BOX, "sphere": G.mjGEOM_SPHERE, "capsule": G.mjGEOM_CAPSULE}
+    types = {
+        "box": G.mjGEOM_BOX, "sphere": G.mjGEOM_SPHERE, "capsule": G.mjGEOM_CAPSULE,
+        "can": G.mjGEOM_CAPSULE,
+    }  # fmt: skip
     if kind not in types:
         raise RobotModelError(f"object kind {kind!r}: use one of {sorted(types)}")
+    size = tuple(size) + (0.0,) * (3 - len(size))
+    if kind == "can" and not size[1] < 2 * size[0]:
+        raise RobotModelError(
+            f"can {name!r}: half length {size[1]} must be below twice the radius {size[0]} for "
+            "the weighted bottom to keep it upright; use kind 'capsule' for a taller object"
+        )
     body = spec.worldbody.add_body(name=name, pos=pos)
     body.add_freejoint(name=f"{name}_free")
-    size = tuple(size) + (0.0,) * (3 - len(size))
+    geom = dict(type=types[kind], size=size, mass=mass)
     body.add_geom(
-        name=name, type=types[kind], size=size, rgba=rgba, group=PROP_GROUP, mass=mass,
-        contype=0, conaffinity=0, friction=PROP_FRICTION,
+        name=name, rgba=rgba, group=PROP_GROUP, contype=0, conaffinity=0,
+        friction=PROP_FRICTION, **geom,
     )  # fmt: skip
+    if kind == "can":
+        body.explicitinertial = True
+        body.mass, body.ipos, body.iquat, body.inertia = _weighted_inertial(size, mass)
     return body
+
+
+def _weighted_inertial(size, mass: float):
+    """Mass, centre, principal frame and inertia of a capsule of ``(1 - CAN_BALLAST) * mass``
+    with a ``CAN_BALLAST * mass`` sphere low in its bottom hemisphere (MuJoCo composes them)."""
+    radius, half = size[0], size[1]
+    spec = mujoco.MjSpec()
+    body = spec.worldbody.add_body()
+    body.add_freejoint()
+    body.add_geom(type=G.mjGEOM_CAPSULE, size=size, mass=(1 - CAN_BALLAST) * mass)
+    body.add_geom(
+        type=G.mjGEOM_SPHERE, size=(0.5 * radius, 0, 0), pos=(0, 0, -half - 0.5 * radius),
+        mass=CAN_BALLAST * mass,
+    )  # fmt: skip
+    m = spec.compile()
+    return (
+        float(m.body_mass[1]),
+        m.body_ipos[1].copy(),
+        m.body_iquat[1].copy(),
+        m.body_inertia[1].copy(),
+    )
 
 
 def _open_box(body, name: str, half, wall: float, rgba, floor_z: float, walls_z: float,

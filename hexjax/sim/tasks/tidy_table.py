@@ -36,7 +36,7 @@ from hexjax.sim.tasks.base import Task, TaskInfo
 # name, kind, size, rgba, mass; the "half height" of each item is its centre above the surface.
 OBJECTS = (
     ("block", "box", (0.022, 0.022, 0.022), (0.85, 0.2, 0.15, 1), 0.1),
-    ("can", "capsule", (0.02, 0.016), (0.15, 0.35, 0.8, 1), 0.1),
+    ("can", "can", (0.02, 0.016), (0.15, 0.35, 0.8, 1), 0.1),
 )
 SCRAPS = (
     ("scrap_0", "box", (0.02, 0.016, 0.008), (0.95, 0.95, 0.9, 1), 0.01),
