@@ -114,9 +114,9 @@ def _rollout(compiled, params, obs, cache):
 
 
 def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(False,)):
+    """One row per (unroll, flow steps), yielded as each is measured."""
     p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
     obs = cfg.fake_obs(1)
-    rows = []
     for unrolled in unroll:
         action = dataclasses.replace(cfg.action, unroll_flow=unrolled, unroll_layers=unrolled)
         vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled)
@@ -136,7 +136,7 @@ def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(F
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(call, 3)
-            rows.append(
+            yield (
                 {
                     "dtype": dtype,
                     "flow_steps": steps,
@@ -148,7 +148,6 @@ def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(F
                     "program_bytes": program_bytes(compiled),
                 }
             )
-    return rows
 
 
 def bench_training(cfg, params, batch_size, iters, dtype):
@@ -202,9 +201,12 @@ def run(name, args, save=lambda partial: None):
     }
     if not args.skip_inference:
         for dtype in args.dtypes:
-            result["inference"] += bench_inference(
+            rows = bench_inference(
                 cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll
             )
+            for row in rows:  # saved one by one: a stage that runs out of time keeps them
+                result["inference"].append(row)
+                save(result)
         result["peak_bytes_after_inference"] = peak_bytes(device)
         save(result)
         print_table([result])  # progress, in case a later phase runs out of time

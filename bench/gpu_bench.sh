@@ -4,6 +4,8 @@
 #            compiled at once)
 #   skill    the walk skill env and its DR wrappers (compact, 8192 envs) at sim_dt 0.002, 0.004
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
+#   latency  `sample_actions` latency only, bf16, `small` and `paper`, with the Euler loop and the
+#            layer stacks as scans and all written out (the unroll switches)
 #   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
 #            loop as a scan and written out), summarised by bench/trace_summary.py: kernels per
 #            call and GPU busy time vs latency
@@ -67,6 +69,12 @@ if wanted vla; then
     --json "$OUT/bench_vla_small.json"
   stage "${PAPER_S:-240}" python3 bench/bench_vla.py --config paper --iters 10 \
     --json "$OUT/bench_vla_paper.json"
+fi
+if wanted latency; then
+  for CONFIG in small paper; do
+    stage "${LATENCY_S:-150}" python3 bench/bench_vla.py --config "$CONFIG" --dtypes bfloat16 \
+      --skip-training --iters 20 --unroll False True --json "$OUT/bench_latency_$CONFIG.json"
+  done
 fi
 if wanted trace; then
   stage "${TRACE_S:-180}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
