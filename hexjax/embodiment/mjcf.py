@@ -65,6 +65,20 @@ def add_floor(spec: mujoco.MjSpec, friction: float = 0.8) -> None:
         )
 
 
+def _body_mesh_points(model: mujoco.MjModel, bid: int) -> np.ndarray | None:
+    """The mesh vertices of body ``bid`` in its own frame, (N, 3); None if it has no mesh."""
+    points = []
+    for gid in np.flatnonzero(model.geom_bodyid == bid):
+        if model.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
+            mid = model.geom_dataid[gid]
+            start, count = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
+            verts = model.mesh_vert[start : start + count]
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, model.geom_quat[gid])
+            points.append(verts @ rot.reshape(3, 3).T + model.geom_pos[gid])
+    return np.concatenate(points) if points else None
+
+
 def add_foot_spheres(
     spec: mujoco.MjSpec,
     model: mujoco.MjModel,
@@ -81,18 +95,9 @@ def add_foot_spheres(
     bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, foot_body)
     if bid < 0:
         raise RobotModelError(f"foot body {foot_body!r} not found in the robot model")
-    points = []
-    for gid in np.flatnonzero(model.geom_bodyid == bid):
-        if model.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
-            mid = model.geom_dataid[gid]
-            start, count = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
-            verts = model.mesh_vert[start : start + count]
-            rot = np.zeros(9)
-            mujoco.mju_quat2Mat(rot, model.geom_quat[gid])
-            points.append(verts @ rot.reshape(3, 3).T + model.geom_pos[gid])
-    if not points:
+    pts = _body_mesh_points(model, bid)  # (N, 3) in the foot body frame
+    if pts is None:
         raise RobotModelError(f"foot body {foot_body!r} has no mesh to measure its sole from")
-    pts = np.concatenate(points)  # (N, 3) in the foot body frame
     z_min = pts[:, 2].min()
     sole = pts[pts[:, 2] < z_min + sole_band]
     # Centres just inside the sole's outline: the contact point is below the centre, so the
@@ -116,6 +121,41 @@ def add_foot_spheres(
         )
         names.append(name)
     return names
+
+
+def add_knee_sphere(
+    spec: mujoco.MjSpec, knee_body: str, name: str, radius: float, pos=(0.0, 0.0, 0.0)
+) -> str:
+    """A massless sphere collider ``name`` at ``pos`` (the knee joint's anchor) in the knee body.
+
+    The half-kneel rests a knee on the floor, so a legged robot carries one per knee (paired with
+    the floor like the sole spheres); the reference kneel (``hexjax.wbc.motions``) lowers the
+    knee until this sphere touches the floor. Returns ``name``.
+    """
+    body = spec.body(knee_body)
+    if body is None:
+        raise RobotModelError(f"knee body {knee_body!r} not found in the robot model")
+    body.add_geom(
+        name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], pos=list(pos),
+        rgba=[0.2, 0.2, 0.2, 1.0], group=3, contype=0, conaffinity=0, mass=0.0,
+    )  # fmt: skip
+    return name
+
+
+def knee_radius(model: mujoco.MjModel, knee_body: str, band: float = 0.04) -> float:
+    """How far the kneecap reaches in front of the knee joint: the largest forward (x) extent of
+    the knee body's mesh vertices within ``band`` of the joint's height (body frame)."""
+    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, knee_body)
+    if bid < 0:
+        raise RobotModelError(f"knee body {knee_body!r} not found in the robot model")
+    pts = _body_mesh_points(model, bid)
+    if pts is None:
+        raise RobotModelError(f"knee body {knee_body!r} has no mesh to measure the knee from")
+    joint = model.jnt_pos[model.body_jntadr[bid]] if model.body_jntnum[bid] else np.zeros(3)
+    near = pts[np.abs(pts[:, 2] - joint[2]) < band]
+    if near.size == 0:
+        raise RobotModelError(f"knee body {knee_body!r}: no mesh vertex near the knee joint")
+    return float(near[:, 0].max() - joint[0])
 
 
 def add_floor_pairs(spec: mujoco.MjSpec, geoms: Sequence[str], condim: int = 3) -> None:

@@ -6,7 +6,8 @@ conversion to all of them:
 1. every geom becomes a visual (mesh collisions off; H1's duplicated collision meshes are removed,
    which is also what makes H1 pass ``mjx.put_model``: MJX has no cylinder-mesh collision);
 2. four sphere colliders per sole, measured from the foot mesh, collide with a floor plane through
-   explicit pairs (feet-only contacts, as MuJoCo Playground does for G1);
+   explicit pairs (feet-only contacts, as MuJoCo Playground does for G1), and so does one sphere
+   per knee, which the half-kneel rests on;
 3. the torque motors are replaced by PD position actuators with the gains below;
 4. hand, foot, torso, IMU and head-camera sites, a forward-looking head camera, IMU sensors;
 5. MJX solver options and a ``stand`` keyframe whose soles touch the floor.
@@ -213,6 +214,19 @@ def _torque_limits(spec: mujoco.MjSpec, joints) -> dict[str, float]:
     return limits
 
 
+def _add_knee(spec: mujoco.MjSpec, original: mujoco.MjModel, robot: RealRobot, side: str) -> str:
+    """The ``<side>_knee`` sphere collider: at the knee joint, as large as the kneecap reaches."""
+    knees = [j for j in robot.parts[f"{side}_leg"] if "knee" in j]
+    if len(knees) != 1:
+        raise RobotModelError(f"{robot.name}: the {side} leg needs one '*knee*' joint, got {knees}")
+    jid = mujoco.mj_name2id(original, mujoco.mjtObj.mjOBJ_JOINT, knees[0])
+    if jid < 0:
+        raise RobotModelError(f"{robot.name}: joint {knees[0]!r} not found in the robot model")
+    body = original.body(original.jnt_bodyid[jid]).name
+    radius = mjcf.knee_radius(original, body)
+    return mjcf.add_knee_sphere(spec, body, f"{side}_knee", radius, original.jnt_pos[jid])
+
+
 def build_spec(robot: RealRobot, xml_path: Path) -> mujoco.MjSpec:
     """The MJX-ready scene spec of a real robot, from its (robot-only) MJCF file."""
     try:
@@ -238,7 +252,7 @@ def build_spec(robot: RealRobot, xml_path: Path) -> mujoco.MjSpec:
     mjcf.replace_actuators_with_pd(spec, joints, gains, _torque_limits(spec, joints))
 
     mjcf.add_floor(spec)
-    feet = []
+    feet, knees = [], []
     for side in _SIDES:
         feet += mjcf.add_foot_spheres(spec, original, robot.foot_bodies[side], f"{side}_foot")
         sole = _mesh_points(original, robot.foot_bodies[side])
@@ -249,7 +263,8 @@ def build_spec(robot: RealRobot, xml_path: Path) -> mujoco.MjSpec:
         tip = hand[np.argmax(np.linalg.norm(hand, axis=1))]
         palm = tip * max(0.0, 1.0 - 0.05 / max(np.linalg.norm(tip), 1e-6))
         spec.body(robot.hand_bodies[side]).add_site(name=f"{side}_hand", pos=palm)
-    mjcf.add_floor_pairs(spec, feet)
+        knees.append(_add_knee(spec, original, robot, side))
+    mjcf.add_floor_pairs(spec, feet + knees)
 
     torso = spec.body(robot.torso_body)
     torso.add_site(name="torso", pos=[0, 0, 0])

@@ -241,11 +241,12 @@ def test_stand_keyframe_rests_on_the_floor_inside_joint_limits(name):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_only_soles_touch_only_the_floor(name):
+def test_only_soles_and_knees_touch_only_the_floor(name):
     m = _model(name)
     assert np.all(m.geom_contype == 0) and np.all(m.geom_conaffinity == 0)
     floor = m.geom("floor").id
     expected = {f"{side}_foot_{i}" for side in ("left", "right") for i in range(4)}
+    expected |= {"left_knee", "right_knee"}  # the half-kneel rests on a knee
     pairs = {frozenset((int(a), int(b))) for a, b in zip(m.pair_geom1, m.pair_geom2, strict=True)}
     assert all(floor in pair for pair in pairs)
     soles = {m.geom(g).name for pair in pairs for g in pair if g != floor}

@@ -53,14 +53,16 @@ def test_real_robot_is_mjx_ready(name):
     emb = embodiment.load(name)
     m = emb.mj_model
     mjx.put_model(m)  # H1 as shipped fails here (cylinder-mesh collisions)
-    # Only the foot spheres collide, and only with the floor.
+    # Only the foot spheres (4 per sole) and one sphere per knee collide, only with the floor.
     assert all(m.geom_contype == 0) and all(m.geom_conaffinity == 0)
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
-    assert m.npair == 8
+    assert m.npair == 10
     pairs = np.stack([m.pair_geom1, m.pair_geom2], axis=1)  # MuJoCo may order either way
     assert all((pairs == floor).sum(axis=1) == 1)
-    feet = {m.body(m.geom_bodyid[g]).name for g in pairs[pairs != floor]}
-    assert len(feet) == 2
+    bodies = [m.body(m.geom_bodyid[g]).name for g in pairs[pairs != floor]]
+    assert sorted(bodies.count(b) for b in set(bodies)) == [1, 1, 4, 4]  # two feet, two knees
+    knees = {m.body(m.geom_bodyid[m.geom(f"{s}_knee").id]).name for s in ("left", "right")}
+    assert knees == {b for b in bodies if bodies.count(b) == 1} and all("knee" in k for k in knees)
     # PD position actuators named as their joints, one per joint of the parts.
     assert m.nu == len(emb.joint_names)
     assert all(m.actuator_biastype == mujoco.mjtBias.mjBIAS_AFFINE)

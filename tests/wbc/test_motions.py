@@ -122,9 +122,10 @@ def test_walk_cycle_closes(walk, emb):
 def test_kneel_reaches_the_floor_and_returns(kneel, emb):
     report = motions.check(kneel, emb)
     assert report.ok, report.failures
-    knee = measure(emb).leg("right").knee_body
-    _, _, pos = forward(emb, kneel.qpos, (f"body:{knee}",))
-    assert pos[:, 0, 2].min() < 0.08  # knee centre near the floor (about its radius)
+    radius = measure(emb).leg("right").knee_radius
+    assert radius == pytest.approx(emb.mj_model.geom("right_knee").size[0])
+    _, _, pos = forward(emb, kneel.qpos, ("geom:right_knee",))
+    assert abs(pos[:, 0, 2].min() - radius) < 0.003  # the knee's collider onto the floor, not in
     assert pos[0, 0, 2] > 0.25  # it started standing
     np.testing.assert_allclose(kneel.qpos[-1], emb.default_qpos, atol=1e-3)
     np.testing.assert_allclose(kneel.qpos[0], emb.default_qpos, atol=1e-3)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import mujoco
 
+from hexjax.embodiment import mjcf
 from hexjax.embodiment.builtin import _parts as p
 from hexjax.embodiment.builtin import _scene
 from hexjax.embodiment.builtin._parts import Box, Capsule, Dof, Link, Sphere, X, Y, Z
@@ -42,6 +43,7 @@ _LEG = (
     Link("ankle_roll_link", (0.0, 0.0, -0.0176), _ANKLE_ROLL, ()),
 )  # fmt: skip
 # 19 cm long foot, the ankle 6 cm in front of the heel, sole 3.2 cm below the ankle-roll axis.
+_KNEE_RADIUS = 0.04  # the shin capsule's: the knee's floor collider for the half-kneel
 _SOLE = p.Sole(back=-0.06, front=0.13, half_width=0.03, z=-0.032, radius=0.012,
                thickness=0.03, mass=0.608)  # fmt: skip
 
@@ -147,10 +149,11 @@ def build_spec() -> mujoco.MjSpec:
     pelvis.add_freejoint(name="floating_base")
     p.add_shape(pelvis, Box((0.0, 0.0, -0.05), (0.06, 0.1, 0.05), 3.8), p.PELVIS_RGBA)
     p.add_imu(spec, pelvis, (0.04, 0.0, -0.08))
-    soles = []
+    soles, knees = [], []
     for side in p.SIDES:
         foot, _ = p.add_limb(spec, pelvis, _LEG, side, p.LEG_RGBA)
         soles += p.add_sole(foot, side, _SOLE)
+        knees.append(mjcf.add_knee_sphere(spec, f"{side}_knee_link", f"{side}_knee", _KNEE_RADIUS))
     waist, _ = p.add_limb(spec, pelvis, _WAIST, None, p.WAIST_RGBA)
     torso, _ = p.add_limb(spec, waist, _TORSO, None, p.TORSO_RGBA)
     p.add_site(torso, "torso", (0.0, 0.0, 0.2))
@@ -159,6 +162,6 @@ def build_spec() -> mujoco.MjSpec:
         p.add_gripper(spec, wrist, side, _GRIPPER)
     head, _ = p.add_limb(spec, torso, _HEAD, None, p.HEAD_RGBA)
     p.add_head_camera(head, _CAMERA_POS)
-    _scene.add_floor_pairs(spec, soles)
+    _scene.add_floor_pairs(spec, soles + knees)
     _scene.add_stand_key(spec, stand_targets(), "floating_base", soles)
     return spec

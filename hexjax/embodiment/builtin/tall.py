@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import mujoco
 
+from hexjax.embodiment import mjcf
 from hexjax.embodiment.builtin import _parts as p
 from hexjax.embodiment.builtin import _scene
 from hexjax.embodiment.builtin._parts import Box, Capsule, Dof, Link, Sphere, X, Y, Z
@@ -38,6 +39,7 @@ _LEG = (
          Dof("ankle_joint", Y, (-0.87, 0.52), 40.0, 500.0, 10.0, 0.1, 1.0), ()),
 )  # fmt: skip
 # 20 cm long, narrow foot, the ankle 7 cm from the heel and 7 cm above the sole.
+_KNEE_RADIUS = 0.045  # the shin capsule's: the knee's floor collider for the half-kneel
 _SOLE = p.Sole(back=-0.07, front=0.13, half_width=0.025, z=-0.07, radius=0.015,
                thickness=0.04, mass=0.446)  # fmt: skip
 
@@ -112,10 +114,11 @@ def build_spec() -> mujoco.MjSpec:
     pelvis.add_freejoint(name="floating_base")
     p.add_shape(pelvis, Box((0.0, 0.0, -0.06), (0.07, 0.13, 0.06), 5.39), p.PELVIS_RGBA)
     p.add_imu(spec, pelvis, (0.0, 0.0, -0.05))
-    soles = []
+    soles, knees = [], []
     for side in p.SIDES:
         foot, _ = p.add_limb(spec, pelvis, _LEG, side, p.LEG_RGBA)
         soles += p.add_sole(foot, side, _SOLE)
+        knees.append(mjcf.add_knee_sphere(spec, f"{side}_knee_link", f"{side}_knee", _KNEE_RADIUS))
     torso, _ = p.add_limb(spec, pelvis, _TORSO, None, p.TORSO_RGBA)
     p.add_site(torso, "torso", (0.0, 0.0, 0.25))
     head = torso.add_body(name="head_link", pos=_HEAD_POS)
@@ -124,6 +127,6 @@ def build_spec() -> mujoco.MjSpec:
     for side in p.SIDES:
         forearm, _ = p.add_limb(spec, torso, _ARM, side, p.ARM_RGBA)
         p.add_site(forearm, f"{side}_hand", _HAND_SITE)
-    _scene.add_floor_pairs(spec, soles)
+    _scene.add_floor_pairs(spec, soles + knees)
     _scene.add_stand_key(spec, stand_targets(), "floating_base", soles)
     return spec

@@ -50,6 +50,7 @@ class LegGeometry:
     knee_bound: tuple[float, float]  # the knee range the IK may use (never fully straight)
     reach: float  # hip-pitch -> ankle distance with the knee at its least bend
     ankle_roll: str | None  # the ankle joint about the foot's forward axis (None: the leg has none)
+    knee_radius: float | None = None  # the knee's floor-contact sphere, if the model has one
 
     def ankle_in_foot(self) -> np.ndarray:
         """(3,) the ankle anchor in the foot-site frame (rigid: the ankle is above the sole)."""
@@ -98,6 +99,19 @@ def _along(m, d, joints, direction: np.ndarray) -> str | None:
 def _axis_joint(m, d, joints, axis: int) -> str | None:
     """The last joint of ``joints`` whose world axis is within ~25 degrees of world ``axis``."""
     return _along(m, d, joints, np.eye(3)[axis])
+
+
+def _knee_radius(m, knee_body: int) -> float | None:
+    """Radius of the sphere on the knee body paired with the floor plane, if there is one."""
+    for g1, g2 in zip(m.pair_geom1, m.pair_geom2, strict=True):
+        for geom, other in ((g1, g2), (g2, g1)):
+            if (
+                m.geom_type[other] == mujoco.mjtGeom.mjGEOM_PLANE
+                and m.geom_bodyid[geom] == knee_body
+                and m.geom_type[geom] == mujoco.mjtGeom.mjGEOM_SPHERE
+            ):
+                return float(m.geom_size[geom, 0])
+    return None
 
 
 def _sole_geoms(emb: Embodiment, foot_body: int) -> tuple[int, ...]:
@@ -201,6 +215,7 @@ def _leg(emb: Embodiment, m, d, side: str) -> LegGeometry:
         knee_bound=bound,
         reach=_reach(m, joints, knee, least, hip, joints[k + 1]),
         ankle_roll=_along(m, d, joints[k + 1 :], foot_rot[:, 0]),
+        knee_radius=_knee_radius(m, m.jnt_bodyid[m.joint(knee).id]),
     )
 
 

@@ -32,7 +32,8 @@ def kneel_layout(geo: RobotGeometry, cfg: KneelConfig, side: str) -> KneelLayout
         raise ConfigError(f"kneel side {side!r}: valid sides are {SIDES}")
     front = SIDES[1 - SIDES.index(side)]
     kl, fl = geo.leg(side), geo.leg(front)
-    knee_z = cfg.knee_height * geo.leg_length
+    # The knee comes down until its floor collider touches (a model without one: knee_height).
+    knee_z = kl.knee_radius if kl.knee_radius is not None else cfg.knee_height * geo.leg_length
     # Shin + foot rotate rigidly about the knee (sagittal plane) until the toes touch the floor.
     w = (kl.toe_pos - kl.knee_pos)[[0, 2]]
     wz = kl.sole_radius - knee_z

@@ -37,7 +37,8 @@ from hexjax.wbc.motions.postures import (
 MOTIONS_ENV = "HEXJAX_MOTIONS"
 # Bump when the generator's output changes for an unchanged config (cached libraries made by an
 # older generator are then made again). 2: soles of legs without an ankle roll keep roll free.
-GENERATOR_VERSION = 2
+# 3: the half-kneel lowers the knee onto its floor collider.
+GENERATOR_VERSION = 3
 Motions = dict[str, MotionLibrary | MotionClip]
 
 

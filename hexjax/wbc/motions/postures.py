@@ -6,8 +6,9 @@
 - *Squat*: stand -> squat (pelvis lowered by ``depth`` leg lengths, pitched forward) -> stand,
   the same way.
 - *Half-kneel* (kneeling on ``side``): the kneeling foot steps back, the other foot steps forward,
-  then the pelvis lowers while the kneeling foot pivots on its toes and the knee comes down to
-  ``knee_height`` above the floor; hold; then the same frames in reverse, back to the stand pose.
+  then the pelvis lowers while the kneeling foot pivots on its toes and the knee comes down onto
+  the floor (its sphere collider touching it); hold; then the same frames in reverse, back to the
+  stand pose.
   The final layout is computed from the leg lengths: the kneeling thigh vertical, its shin and
   foot rotated rigidly about the knee until the toes touch the floor, the front shin vertical
   under a knee ``front_reach`` thigh lengths ahead of the hip; both steps are equally long.
@@ -52,7 +53,9 @@ class SquatConfig:
 @dataclass(frozen=True)
 class KneelConfig:
     sides: tuple[str, ...] = ("left", "right")  # which knee goes down; one clip per side
-    knee_height: float = 0.07  # knee centre above the floor, in leg lengths (about its radius)
+    # Knee centre above the floor, in leg lengths, for a model whose knee has no floor collider;
+    # with one (every built-in legged robot), the knee rests on it: its centre one radius up.
+    knee_height: float = 0.07
     front_reach: float = 0.8  # front knee ahead of the hip, in thigh lengths
     step_drop: float = 0.06  # pelvis lowered while stepping, in leg lengths
     step_height: float = 0.06  # m, peak sole height of the two steps
