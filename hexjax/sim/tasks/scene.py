@@ -113,10 +113,9 @@ def add_object(
         )
     body = spec.worldbody.add_body(name=name, pos=pos)
     body.add_freejoint(name=f"{name}_free")
-    geom = dict(type=types[kind], size=size, mass=mass)
     body.add_geom(
-        name=name, rgba=rgba, group=PROP_GROUP, contype=0, conaffinity=0,
-        friction=PROP_FRICTION, **geom,
+        name=name, type=types[kind], size=size, rgba=rgba, group=PROP_GROUP, mass=mass,
+        contype=0, conaffinity=0, friction=PROP_FRICTION,
     )  # fmt: skip
     if kind == "can":
         body.explicitinertial = True

@@ -94,7 +94,10 @@ def program(env) -> tuple[Step, ...]:
 
     def let_go(v):
         gap = v.info.grasp.width[0] + env.grasp_spec.config.release_gap + RELEASE_MARGIN
+        # Never below the box's resting height: a goal that followed a box pushed into the table
+        # (the arms' IK error while parting) pulled it further in, until it fell through.
         goal = sides(v, 0.5 * gap - hy)
+        goal = goal.at[:, 2].set(jnp.maximum(goal[:, 2], lay["spot"][2]))
         free = v.info.grasp.holder[0] < 0
         return v.goal(hand=goal, hand_on=BOTH, done=free & near(v, goal, 0.02))
 
