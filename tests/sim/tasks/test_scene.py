@@ -13,8 +13,8 @@ RADIUS, HALF = 0.02, 0.016
 
 
 def _settle(kind: str, tilt: float, seconds: float = 2.0) -> float:
-    """Cosine between the object's axis and the vertical after ``seconds`` of MJX physics, started
-    on a floor tipped by ``tilt`` rad about x."""
+    """Cosine between the object's axis and the vertical after ``seconds`` of MJX physics on a
+    floor, started tipped by ``tilt`` rad about x."""
     spec = mujoco.MjSpec()
     spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(1, 1, 0.1))
     scene.add_object(spec, "can", kind, (RADIUS, HALF), (0, 0, RADIUS + HALF), (0, 0, 1, 1), 0.1)
