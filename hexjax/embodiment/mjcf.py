@@ -65,7 +65,7 @@ def add_floor(spec: mujoco.MjSpec, friction: float = 0.8) -> None:
         )
 
 
-def _body_mesh_points(model: mujoco.MjModel, bid: int) -> np.ndarray | None:
+def body_mesh_points(model: mujoco.MjModel, bid: int) -> np.ndarray | None:
     """The mesh vertices of body ``bid`` in its own frame, (N, 3); None if it has no mesh."""
     points = []
     for gid in np.flatnonzero(model.geom_bodyid == bid):
@@ -95,7 +95,7 @@ def add_foot_spheres(
     bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, foot_body)
     if bid < 0:
         raise RobotModelError(f"foot body {foot_body!r} not found in the robot model")
-    pts = _body_mesh_points(model, bid)  # (N, 3) in the foot body frame
+    pts = body_mesh_points(model, bid)  # (N, 3) in the foot body frame
     if pts is None:
         raise RobotModelError(f"foot body {foot_body!r} has no mesh to measure its sole from")
     z_min = pts[:, 2].min()
@@ -142,19 +142,17 @@ def add_knee_sphere(
     return name
 
 
-def knee_radius(model: mujoco.MjModel, knee_body: str, band: float = 0.04) -> float:
-    """How far the kneecap reaches in front of the knee joint: the largest forward (x) extent of
-    the knee body's mesh vertices within ``band`` of the joint's height (body frame)."""
-    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, knee_body)
-    if bid < 0:
-        raise RobotModelError(f"knee body {knee_body!r} not found in the robot model")
-    pts = _body_mesh_points(model, bid)
+def knee_radius(model: mujoco.MjModel, knee_joint: int, band: float = 0.04) -> float:
+    """How far the kneecap reaches in front of joint ``knee_joint``: the largest forward (x)
+    extent of its body's mesh vertices within ``band`` of the joint's height (body frame)."""
+    bid, joint = model.jnt_bodyid[knee_joint], model.jnt_pos[knee_joint]
+    name = model.body(bid).name
+    pts = body_mesh_points(model, bid)
     if pts is None:
-        raise RobotModelError(f"knee body {knee_body!r} has no mesh to measure the knee from")
-    joint = model.jnt_pos[model.body_jntadr[bid]] if model.body_jntnum[bid] else np.zeros(3)
+        raise RobotModelError(f"knee body {name!r} has no mesh to measure the knee from")
     near = pts[np.abs(pts[:, 2] - joint[2]) < band]
     if near.size == 0:
-        raise RobotModelError(f"knee body {knee_body!r}: no mesh vertex near the knee joint")
+        raise RobotModelError(f"knee body {name!r}: no mesh vertex near the knee joint")
     return float(near[:, 0].max() - joint[0])
 
 

@@ -187,17 +187,8 @@ def _mesh_points(model: mujoco.MjModel, body: str) -> np.ndarray:
     bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body)
     if bid < 0:
         raise RobotModelError(f"body {body!r} not found in the robot model")
-    points = [np.zeros((1, 3))]
-    for gid in np.flatnonzero(model.geom_bodyid == bid):
-        if model.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
-            mid = model.geom_dataid[gid]
-            verts = model.mesh_vert[
-                model.mesh_vertadr[mid] : model.mesh_vertadr[mid] + model.mesh_vertnum[mid]
-            ]
-            rot = np.zeros(9)
-            mujoco.mju_quat2Mat(rot, model.geom_quat[gid])
-            points.append(verts @ rot.reshape(3, 3).T + model.geom_pos[gid])
-    return np.concatenate(points)
+    pts = mjcf.body_mesh_points(model, bid)
+    return np.zeros((1, 3)) if pts is None else np.concatenate([np.zeros((1, 3)), pts])
 
 
 def _torque_limits(spec: mujoco.MjSpec, joints) -> dict[str, float]:
@@ -223,7 +214,7 @@ def _add_knee(spec: mujoco.MjSpec, original: mujoco.MjModel, robot: RealRobot, s
     if jid < 0:
         raise RobotModelError(f"{robot.name}: joint {knees[0]!r} not found in the robot model")
     body = original.body(original.jnt_bodyid[jid]).name
-    radius = mjcf.knee_radius(original, body)
+    radius = mjcf.knee_radius(original, jid)
     return mjcf.add_knee_sphere(spec, body, f"{side}_knee", radius, original.jnt_pos[jid])
 
 

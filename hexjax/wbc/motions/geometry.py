@@ -101,16 +101,19 @@ def _axis_joint(m, d, joints, axis: int) -> str | None:
     return _along(m, d, joints, np.eye(3)[axis])
 
 
-def _knee_radius(m, knee_body: int) -> float | None:
-    """Radius of the sphere on the knee body paired with the floor plane, if there is one."""
+def _floor_geoms(m):
+    """Geoms with an explicit contact pair against a plane, in pair order."""
     for g1, g2 in zip(m.pair_geom1, m.pair_geom2, strict=True):
         for geom, other in ((g1, g2), (g2, g1)):
-            if (
-                m.geom_type[other] == mujoco.mjtGeom.mjGEOM_PLANE
-                and m.geom_bodyid[geom] == knee_body
-                and m.geom_type[geom] == mujoco.mjtGeom.mjGEOM_SPHERE
-            ):
-                return float(m.geom_size[geom, 0])
+            if m.geom_type[other] == mujoco.mjtGeom.mjGEOM_PLANE:
+                yield int(geom)
+
+
+def _knee_radius(m, knee_body: int) -> float | None:
+    """Radius of the sphere on the knee body paired with the floor plane, if there is one."""
+    for geom in _floor_geoms(m):
+        if m.geom_bodyid[geom] == knee_body and m.geom_type[geom] == mujoco.mjtGeom.mjGEOM_SPHERE:
+            return float(m.geom_size[geom, 0])
     return None
 
 
@@ -118,15 +121,12 @@ def _sole_geoms(emb: Embodiment, foot_body: int) -> tuple[int, ...]:
     """Floor-contact geoms (explicit pairs with a plane) on the foot's body or below it."""
     m = emb.mj_model
     ids = []
-    for g1, g2 in zip(m.pair_geom1, m.pair_geom2, strict=True):
-        for geom, other in ((g1, g2), (g2, g1)):
-            if m.geom_type[other] != mujoco.mjtGeom.mjGEOM_PLANE:
-                continue
-            body = m.geom_bodyid[geom]
-            while body > foot_body:
-                body = m.body_parentid[body]
-            if body == foot_body and geom not in ids:
-                ids.append(int(geom))
+    for geom in _floor_geoms(m):
+        body = m.geom_bodyid[geom]
+        while body > foot_body:
+            body = m.body_parentid[body]
+        if body == foot_body and geom not in ids:
+            ids.append(geom)
     return tuple(ids)
 
 
