@@ -2,7 +2,11 @@
 
 Tracking of the stand postures (selected by commanded torso height, retraced through the stand
 pose when the posture changes) while the arms and waist follow random targets under pushes,
-latency and domain randomisation; 8192 envs, the walk recipe's PPO and physics step. As there,
+latency and domain randomisation; 8192 envs, the walk recipe's PPO and physics step. The arm
+targets span the whole joint range and are reached in 0.4-2 s (``ARMS``): the tasks' gestures
+(mirror_pose's arms straight up, then down and out, within a second) are far outside the slow
+half-range targets of the defaults, under which the stand policy fell in every mirror_pose
+episode on the CPU (4 of 4, the 35.6 M checkpoint, 2026-12-13). As there,
 training runs no evaluation of its own (a checkpoint every 5 M steps, curves of the training
 episodes); ``train_wbc`` closes with the MJX evaluation.
 
@@ -26,10 +30,16 @@ from hexjax.wbc.skills.registry import TrainConfig, default_config
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from wbc_walk import PPO, coarse_physics  # noqa: E402  (one recipe for the tracking skills)
 
+# Arm targets anywhere in the joint limits, reached in 0.4-2 s and held until the next (2-4 s);
+# the waist keeps the default half range (its yaw alone spans 300 deg).
+ARMS = dict(upper_fraction=1.0, waist_fraction=0.5, upper_move_s=(0.4, 2.0))
+
 
 def recipe() -> TrainConfig:
     ppo = dataclasses.replace(PPO, num_timesteps=80_000_000, num_evals=17)
-    return coarse_physics(dataclasses.replace(default_config("stand"), ppo=ppo))
+    cfg = coarse_physics(dataclasses.replace(default_config("stand"), ppo=ppo))
+    command = dataclasses.replace(cfg.tracking.command, **ARMS)
+    return dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, command=command))
 
 
 if __name__ == "__main__":

@@ -122,6 +122,7 @@ def with_command(state, command):
         upper_from=command.upper,
         upper_to=command.upper,
         upper_start=carry.t,
+        upper_arrive=carry.t,
         upper_next=jnp.full_like(carry.upper_next, _NEVER),
     )
     return state.replace(info={**state.info, "env": info.replace(skill=carry)})

@@ -53,6 +53,7 @@ def test_with_command_freezes_the_training_schedule(compact):
         upper_from=stand.upper,
         upper_to=stand.upper + 1,
         upper_start=zero,
+        upper_arrive=zero + 9,
         upper_next=zero + 9,
         prev_action=jnp.zeros(3),
     )

@@ -22,7 +22,14 @@ from hexjax.errors import ConfigError, UnknownNameError
 from hexjax.wbc.controller import WholeBodyController
 from hexjax.wbc.motions.clip import SITE_ROLES, MotionClip, MotionLibrary
 from hexjax.wbc.skills import registry
-from hexjax.wbc.skills.command import KNEEL, STAND, WALK, make_command, upper_joint_names
+from hexjax.wbc.skills.command import (
+    KNEEL,
+    STAND,
+    WALK,
+    CommandConfig,
+    make_command,
+    upper_joint_names,
+)
 from hexjax.wbc.skills.kneel import KneelEnv
 from hexjax.wbc.skills.tracking import TrackingConfig, TrackingEnv, select_clip
 
@@ -254,6 +261,39 @@ def test_upper_targets_are_resampled_smoothly_within_the_joint_limits(walk_env):
     # Smooth: a smoothstep over >= 2 s moves a joint at most 1.5 * range / 100 steps per step.
     span = np.asarray(env._upper_hi - env._upper_lo)
     assert np.max(np.abs(np.diff(targets, axis=0)) / span) < 1.5 * 0.5 / 100 + 1e-6
+
+
+def test_fast_upper_moves_reach_their_target_and_hold_it(emb):
+    """upper_move_s: a new target is reached within the move time, then held until the next
+    one; upper_fraction 1 reaches past half-way to the limits, waist_fraction 0 pins the waist."""
+    command = CommandConfig(
+        upper_interval_s=(2.0, 2.0), upper_move_s=(0.4, 0.4), upper_fraction=1.0,
+        upper_hold_prob=0.0, waist_fraction=0.0,
+    )  # fmt: skip
+    env = TrackingEnv(emb, walk_library(emb), TrackingConfig(command=command), mode=WALK)
+    advance = jax.jit(env.advance)
+    carry = env._initial_carry(jax.random.PRNGKey(5))
+    targets = []
+    for t in range(300):  # three 100-step intervals, each a 20-step move and an 80-step hold
+        carry = advance(carry, jax.random.fold_in(jax.random.PRNGKey(6), t))
+        targets.append(np.asarray(carry.command.upper))
+    targets = np.asarray(targets)  # (T, U); targets[i] is the command at step i + 1
+    moving = np.abs(np.diff(targets, axis=0)).max(axis=1) > 1e-6  # (T - 1,)
+    for start in (100, 200):  # a new target is drawn at steps 100 and 200
+        assert moving[start - 1 : start + 18].all()
+        assert not moving[start + 19 : start + 98].any()
+    waist = np.isin(env.upper_names, emb.parts["waist"])
+    assert np.abs(targets[:, waist] - np.asarray(env._stand_upper)[waist]).max() < 1e-6
+    stand = np.asarray(env._stand_upper)[~waist]
+    lo, hi = np.asarray(env._upper_lo)[~waist], np.asarray(env._upper_hi)[~waist]
+    reach = np.maximum(
+        (targets[:, ~waist] - stand) / (hi - stand), (targets[:, ~waist] - stand) / (lo - stand)
+    )
+    assert reach.max() > 0.6  # past where upper_fraction 0.5 can go
+    with pytest.raises(ConfigError, match="upper_move_s"):
+        CommandConfig(upper_move_s=(1.0, 0.5))
+    with pytest.raises(ConfigError, match="waist_fraction"):
+        CommandConfig(waist_fraction=1.5)
 
 
 def test_zero_action_drives_the_arms_to_the_commanded_targets(emb, walk_env):

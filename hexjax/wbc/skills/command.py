@@ -11,7 +11,10 @@ the command, the reference phase and clip, the upper-body target schedule) insid
 ``EnvInfo`` and adds what every skill shares:
 
 * upper-body targets are resampled every few seconds during training (uniform inside the joint
-  limits, scaled towards the stand pose) and blended smoothly (smoothstep) between samples;
+  limits, scaled towards the stand pose: the arms by ``upper_fraction``, the waist by
+  ``waist_fraction``) and blended smoothly (smoothstep) from one sample to the next, over the
+  whole interval or, with ``upper_move_s``, over a shorter move that then holds the target (fast
+  arm swings, as the tasks' gestures make);
 * the upper-body entries of the policy's action are *residuals around the commanded targets*: the
   env composes them into absolute targets (normalised to the actuator's control range) before the
   base env's latency queue, so the arms follow the command from the first step of training and the
@@ -129,18 +132,24 @@ class CommandConfig:
 
     interval_s: tuple[float, float] = (4.0, 8.0)  # base command (velocity / posture) resampling
     upper_interval_s: tuple[float, float] = (2.0, 4.0)  # upper-body target resampling
-    upper_fraction: float = 0.5  # targets = stand + f * (U(limits) - stand); 0 holds the stand pose
+    upper_fraction: float = 0.5  # arm targets = stand + f * (U(limits) - stand); 0: the stand pose
+    waist_fraction: float | None = None  # the same for the waist joints; None: upper_fraction
+    # seconds a new upper-body target takes to reach, uniform, at most the interval; None: the
+    # whole interval (the slowest moves)
+    upper_move_s: tuple[float, float] | None = None
     upper_hold_prob: float = 0.25  # chance that a new upper-body target is the stand pose
     upper_residual_scale: float = 0.25  # rad of upper-body target offset per unit action
     height_offset: tuple[float, float] = (0.0, 0.0)  # commanded torso height - reference (m)
 
     def __post_init__(self):
-        for name in ("interval_s", "upper_interval_s"):
-            lo, hi = getattr(self, name)
-            if not 0 < lo <= hi:
+        for name in ("interval_s", "upper_interval_s", "upper_move_s"):
+            value = getattr(self, name)
+            if value is not None and not 0 < value[0] <= value[1]:
                 raise ConfigError(f"CommandConfig.{name} must satisfy 0 < low <= high")
-        if not 0.0 <= self.upper_fraction <= 1.0:
-            raise ConfigError(f"CommandConfig.upper_fraction must be in [0, 1], got {self}")
+        for name in ("upper_fraction", "waist_fraction"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= value <= 1.0:
+                raise ConfigError(f"CommandConfig.{name} must be in [0, 1], got {value}")
         if self.upper_residual_scale < 0:
             raise ConfigError("CommandConfig.upper_residual_scale must be >= 0")
 
@@ -160,7 +169,8 @@ class SkillCarry:
     upper_from: jax.Array  # (U,) upper-body target the blend starts from
     upper_to: jax.Array  # (U,) upper-body target the blend ends at
     upper_start: jax.Array  # () int, step the blend started
-    upper_next: jax.Array  # () int, step the blend ends (and a new target is drawn)
+    upper_arrive: jax.Array  # () int, step the blend reaches upper_to (then holds it)
+    upper_next: jax.Array  # () int, step a new target is drawn (>= upper_arrive)
     prev_action: jax.Array  # (A,) the action applied one step before the last one
 
 
@@ -225,6 +235,11 @@ class SkillEnv(HumanoidEnv):
         self._stand_upper = self._default_qpos[self._upper_qadr]
         self._upper_lo = self._ctrl_lo[self._upper_act]
         self._upper_hi = self._ctrl_hi[self._upper_act]
+        # per upper-body joint: how far towards its limits a sampled target may go
+        waist = np.isin(self.upper_names, embodiment.parts["waist"])
+        arm_f, waist_f = command.upper_fraction, command.waist_fraction
+        waist_f = arm_f if waist_f is None else waist_f
+        self._upper_fraction = jnp.asarray(np.where(waist, waist_f, arm_f), jnp.float32)
         # Every joint's position and control range, for the joint-limit regulariser.
         self._imu = embodiment.site_id("imu")
         joints = embodiment.joint_names
@@ -254,11 +269,17 @@ class SkillEnv(HumanoidEnv):
         key_u, key_hold = jax.random.split(key)
         uniform = jax.random.uniform(key_u, (self.upper_size,))
         anywhere = self._upper_lo + uniform * (self._upper_hi - self._upper_lo)
-        target = self._stand_upper + self.command_config.upper_fraction * (
-            anywhere - self._stand_upper
-        )
+        target = self._stand_upper + self._upper_fraction * (anywhere - self._stand_upper)
         hold = jax.random.uniform(key_hold) < self.command_config.upper_hold_prob
         return jnp.where(hold, self._stand_upper, target)
+
+    def _upper_schedule(self, key: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(arrive, next): the steps a blend starting at ``t`` reaches its target and ends."""
+        key_next, key_move = jax.random.split(key)
+        interval = self._steps(key_next, self.command_config.upper_interval_s)
+        move_s = self.command_config.upper_move_s
+        move = interval if move_s is None else jnp.minimum(self._steps(key_move, move_s), interval)
+        return t + move, t + interval
 
     def _steps(self, key: jax.Array, interval_s: tuple[float, float]) -> jax.Array:
         lo, hi = interval_s
@@ -277,6 +298,7 @@ class SkillEnv(HumanoidEnv):
     def _initial_carry(self, key: jax.Array) -> SkillCarry:
         key_cmd, key_next, key_upper, key_unext = jax.random.split(key, 4)
         zero_i = jnp.zeros((), jnp.int32)
+        upper_arrive, upper_next = self._upper_schedule(key_unext, zero_i)
         blank = SkillCarry(
             command=self.stand_command(),
             t=zero_i,
@@ -287,7 +309,8 @@ class SkillEnv(HumanoidEnv):
             upper_from=self._stand_upper,
             upper_to=self._sample_upper(key_upper),
             upper_start=zero_i,
-            upper_next=self._steps(key_unext, self.command_config.upper_interval_s),
+            upper_arrive=upper_arrive,
+            upper_next=upper_next,
             prev_action=jnp.zeros(self.action_size),
         )
         command = self._sample_command(key_cmd, blank)
@@ -323,12 +346,10 @@ class SkillEnv(HumanoidEnv):
         upper_from = jnp.where(renew, carry.upper_to, carry.upper_from)
         upper_to = jnp.where(renew, self._sample_upper(key_upper), carry.upper_to)
         upper_start = jnp.where(renew, t, carry.upper_start)
-        upper_next = jnp.where(
-            renew,
-            t + self._steps(key_unext, self.command_config.upper_interval_s),
-            carry.upper_next,
-        )
-        s = smoothstep((t - upper_start) / jnp.maximum(upper_next - upper_start, 1))
+        arrive, next_ = self._upper_schedule(key_unext, t)
+        upper_arrive = jnp.where(renew, arrive, carry.upper_arrive)
+        upper_next = jnp.where(renew, next_, carry.upper_next)
+        s = smoothstep((t - upper_start) / jnp.maximum(upper_arrive - upper_start, 1))
         upper = upper_from + s * (upper_to - upper_from)  # (U,)
         return carry.replace(
             command=command.replace(upper=upper),
@@ -336,6 +357,7 @@ class SkillEnv(HumanoidEnv):
             upper_from=upper_from,
             upper_to=upper_to,
             upper_start=upper_start,
+            upper_arrive=upper_arrive,
             upper_next=upper_next,
         )
 
