@@ -25,6 +25,11 @@ PULL = 0.04  # m the lifted box comes towards the body
 PLACE_IN = 0.08  # m from the second table's centre towards the robot, where the box goes
 FOLLOW_GAP = 1.0  # m kept to the walking person
 WALK = 0.6  # m/s
+# Arrival at the place pose: as close as a walking controller stops (it steps in place at the
+# slowest speeds; the lowering arms take up the rest), never slower than it still walks.
+ARRIVE_TOL = 0.06  # m
+ARRIVE_YAW = 0.1  # rad
+CREEP = 0.08  # m/s, the slowest approach speed (above actions.WALK_SPEED)
 TURN = 1.0  # rad/s
 PART = 0.1  # m each hand moves out to release the box
 
@@ -117,11 +122,11 @@ def program(env) -> tuple[Step, ...]:
         arrived = v.t >= ha.arrival_time(carry)
         gap = jnp.linalg.norm(person - v.base_xy) - FOLLOW_GAP
         limit = jnp.where(arrived, WALK, jnp.clip(0.8 * gap, 0.0, WALK))
-        speed = jnp.minimum(limit, 1.2 * dist)
+        speed = jnp.minimum(limit, jnp.maximum(1.2 * dist, CREEP))
         facing = jnp.where(far, jnp.clip(jnp.cos(yaw_err), 0.0, 1.0) ** 4, 1.0)
         local = geo.to_heading(v.base_yaw, err) / jnp.maximum(dist, 1e-6) * speed * facing
         velocity = jnp.append(local, jnp.clip(2.0 * yaw_err, -TURN, TURN))
-        done = arrived & (dist < 0.03) & (jnp.abs(yaw_err) < 0.05)
+        done = arrived & (dist < ARRIVE_TOL) & (jnp.abs(yaw_err) < ARRIVE_YAW)
         g = move_box(v, carried(v), velocity=velocity, head_pitch=0.15)
         return g.replace(done=done)
 
