@@ -3,10 +3,13 @@
 Tracking of the stand postures (selected by commanded torso height, retraced through the stand
 pose when the posture changes) while the arms and waist follow random targets under pushes,
 latency and domain randomisation; 8192 envs, the walk recipe's PPO and physics step. The arm
-targets span the whole joint range and are reached in 0.4-2 s (``ARMS``): the tasks' gestures
-(mirror_pose's arms straight up, then down and out, within a second) are far outside the slow
-half-range targets of the defaults, under which the stand policy fell in every mirror_pose
-episode on the CPU (4 of 4, the 35.6 M checkpoint, 2026-12-13). As there,
+targets span the whole joint range and are reached in 0.4-2 s (``ARMS``). The defaults (half
+way to the limits, blended over the whole 2-4 s interval) never hold an arm straight up, and
+swing it over a second or more; mirror_pose's gestures do both (arms up, then down and out within
+a second). The run trained on the defaults to 35.6 M steps fell in 4 of 4 mirror_pose episodes
+on the CPU, each within 0.4 s of a gesture switch (2026-12-13); it goes on from there with
+``ARMS``. (An earlier 60.9 M run on the defaults, before the stand reference's retrace fix,
+passed 4 of 4.) As there,
 training runs no evaluation of its own (a checkpoint every 5 M steps, curves of the training
 episodes); ``train_wbc`` closes with the MJX evaluation.
 

@@ -12,13 +12,14 @@ import jax.numpy as jnp
 
 from hexjax.sim.tasks import box_convey, locomotion
 from hexjax.sim.tasks import geometry as geo
-from hexjax.sim.tasks.experts.program import Step, View
+from hexjax.sim.tasks.experts.program import Step, View, base_tolerance
 
 WIDE = 0.07  # m outside the box's sides before closing in
 LIFT = 0.04  # m the hands raise the box before the robot stands up
 YAW_GAIN, MAX_YAW_RATE = 2.0, 1.2  # 1/s, rad/s
 WALK_GAIN, MAX_SPEED = 1.5, 0.6  # 1/s, m/s
 INSIDE = 0.08  # m from the table centre towards the robot where the box is put down
+ARRIVE_TOL = (0.02, 0.05)  # m the walk is done at (rigid base, trained controllers)
 WALK = box_convey.BoxConvey.stages.index("walk")
 WALKING = locomotion.MODES.index("walk")  # leg mode while turning and walking
 
@@ -29,6 +30,7 @@ def program(env) -> tuple[Step, ...]:
     low = stand - box_convey.SQUAT_DROP * task.facts.base_height
     _, half_w, half_z = task.layout()["box_half"]
     both = jnp.ones(2, bool)
+    arrive_tol = base_tolerance(env, *ARRIVE_TOL)
 
     def sides(v: View, out: float):
         """(2, 3) left/right hand goals on the box's +y / -y sides, ``out`` m outside them."""
@@ -77,7 +79,7 @@ def program(env) -> tuple[Step, ...]:
         vel = geo.to_heading(v.base_yaw, WALK_GAIN * (goal - box))
         vel = vel * jnp.minimum(1.0, MAX_SPEED / (jnp.linalg.norm(vel) + 1e-6))
         rate, _ = yaw_rate(v)
-        done = jnp.linalg.norm(goal - box) < 0.02
+        done = jnp.linalg.norm(goal - box) < arrive_tol
         return v.goal(velocity=jnp.concatenate([vel, rate[None]]), mode=WALKING, done=done)
 
     def lower(v):

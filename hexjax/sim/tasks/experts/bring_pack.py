@@ -15,7 +15,7 @@ from hexjax.sim.tasks import bring_pack as bp
 from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks.experts.ik import IKConfig
 from hexjax.sim.tasks.experts.pick_place import pick_place, rest
-from hexjax.sim.tasks.experts.program import Step, View
+from hexjax.sim.tasks.experts.program import Step, View, base_tolerance
 
 IK = IKConfig()
 YAW_RATE = 1.2  # rad/s, the fastest turn commanded
@@ -32,6 +32,9 @@ CLEARANCE = 0.03  # m between an object's bottom and the box rim while carried
 BOTH = jnp.ones(2, bool)
 HOLD_GAIN = 2.0  # 1/s: base velocity per metre of drift from the start while turning
 HOLD_SPEED = 0.3  # m/s, the fastest correction
+# A turn is done this close to its heading and to where it started (program.base_tolerance):
+TURN_TOL = (0.03, 0.05)  # rad, (rigid base, trained controllers)
+DRIFT_TOL = (0.03, 0.06)  # m
 
 
 def program(env) -> tuple[Step, ...]:
@@ -39,6 +42,7 @@ def program(env) -> tuple[Step, ...]:
     lay = task._lay
     hy = task.box_half[1]
     box_body = task._body[0]
+    turn_tol, drift_tol = base_tolerance(env, *TURN_TOL), base_tolerance(env, *DRIFT_TOL)
 
     def box(v: View):
         return v.d.xpos[box_body]
@@ -60,7 +64,7 @@ def program(env) -> tuple[Step, ...]:
             rate = jnp.clip(2.5 * err, -YAW_RATE, YAW_RATE)
             drift = geo.to_heading(v.base_yaw, v.carry.home - v.root_xy)
             step = jnp.clip(HOLD_GAIN * drift, -HOLD_SPEED, HOLD_SPEED)
-            done = (jnp.abs(err) < 0.03) & (jnp.linalg.norm(drift) < 0.03)
+            done = (jnp.abs(err) < turn_tol) & (jnp.linalg.norm(drift) < drift_tol)
             return v.goal(velocity=jnp.concatenate([step, rate[None]]), done=done)
 
         return fn

@@ -17,7 +17,7 @@ import numpy as np
 
 from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks import human_assistant as ha
-from hexjax.sim.tasks.experts.program import Step, View
+from hexjax.sim.tasks.experts.program import Step, View, base_tolerance
 
 PREGRASP = 0.08  # m outside the box's sides before closing in
 LIFT = 0.10  # m the box rises off the first table
@@ -25,10 +25,9 @@ PULL = 0.04  # m the lifted box comes towards the body
 PLACE_IN = 0.08  # m from the second table's centre towards the robot, where the box goes
 FOLLOW_GAP = 1.0  # m kept to the walking person
 WALK = 0.6  # m/s
-# Arrival at the place pose: as close as a walking controller stops (it steps in place at the
-# slowest speeds; the lowering arms take up the rest), never slower than it still walks.
-ARRIVE_TOL = 0.06  # m
-ARRIVE_YAW = 0.1  # rad
+# Arrival at the place pose (program.base_tolerance), never slower than a walk still steps:
+ARRIVE_TOL = (0.03, 0.06)  # m, (rigid base, trained controllers)
+ARRIVE_YAW = (0.05, 0.1)  # rad
 CREEP = 0.08  # m/s, the slowest approach speed (above actions.WALK_SPEED)
 TURN = 1.0  # rad/s
 PART = 0.1  # m each hand moves out to release the box
@@ -48,6 +47,7 @@ def program(env) -> tuple[Step, ...]:
     hw = task.box_half[1]
     rest = lay["box"]
     torso0 = _start_torso(env)
+    arrive_tol, arrive_yaw = base_tolerance(env, *ARRIVE_TOL), base_tolerance(env, *ARRIVE_YAW)
     # Box carried in the torso's heading frame: (forward, left, world height).
     carry_local = jnp.array([rest[0] - torso0[0] - PULL, -torso0[1], rest[2] + LIFT])
 
@@ -126,7 +126,7 @@ def program(env) -> tuple[Step, ...]:
         facing = jnp.where(far, jnp.clip(jnp.cos(yaw_err), 0.0, 1.0) ** 4, 1.0)
         local = geo.to_heading(v.base_yaw, err) / jnp.maximum(dist, 1e-6) * speed * facing
         velocity = jnp.append(local, jnp.clip(2.0 * yaw_err, -TURN, TURN))
-        done = arrived & (dist < ARRIVE_TOL) & (jnp.abs(yaw_err) < ARRIVE_YAW)
+        done = arrived & (dist < arrive_tol) & (jnp.abs(yaw_err) < arrive_yaw)
         g = move_box(v, carried(v), velocity=velocity, head_pitch=0.15)
         return g.replace(done=done)
 

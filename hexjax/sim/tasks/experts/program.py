@@ -64,6 +64,13 @@ def root_xy_adr(emb) -> np.ndarray:
     return emb.qpos_adr(emb.base_joints[:2]) if emb.base_joints else np.arange(2)
 
 
+def base_tolerance(env, rigid: float, stepping: float) -> float:
+    """How close a base move must come to be done: ``rigid`` on the kinematic base or wheels
+    (they stop where commanded), ``stepping`` on trained whole-body controllers (a walking robot
+    sways by centimetres and hundredths of a radian as it steps; the arms take up the rest)."""
+    return rigid if env.lower is None else stepping
+
+
 @dataclass(frozen=True)
 class View:
     """What a step may read (built inside the jitted step; not a pytree)."""
