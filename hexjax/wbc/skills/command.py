@@ -274,11 +274,14 @@ class SkillEnv(HumanoidEnv):
         return jnp.where(hold, self._stand_upper, target)
 
     def _upper_schedule(self, key: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """(arrive, next): the steps a blend starting at ``t`` reaches its target and ends."""
-        key_next, key_move = jax.random.split(key)
-        interval = self._steps(key_next, self.command_config.upper_interval_s)
+        """(arrive, next): the steps a blend starting at ``t`` reaches its target and ends. The
+        interval draws from ``key`` itself, so without ``upper_move_s`` the schedule is the one
+        the released skills were trained and evaluated with."""
+        interval = self._steps(key, self.command_config.upper_interval_s)
         move_s = self.command_config.upper_move_s
-        move = interval if move_s is None else jnp.minimum(self._steps(key_move, move_s), interval)
+        if move_s is None:
+            return t + interval, t + interval
+        move = jnp.minimum(self._steps(jax.random.fold_in(key, 1), move_s), interval)
         return t + move, t + interval
 
     def _steps(self, key: jax.Array, interval_s: tuple[float, float]) -> jax.Array:
