@@ -46,6 +46,18 @@ def test_a_task_refuses_a_controller_without_a_skill_it_uses():
     assert env.lower.controller.modes == ("stand",)
 
 
+def test_experts_end_base_moves_looser_on_trained_controllers():
+    """A walking robot sways as it steps: on a controller the experts' base tolerances are the
+    stepping ones, on the kinematic base the rigid ones (the envs are built, not compiled)."""
+    from hexjax.sim.tasks.experts.program import base_tolerance
+
+    controller, _ = _controller()
+    stepping = registry.make_env("human_assistant", "compact", FREE_LEGS, lower=controller)
+    rigid = registry.make_env("human_assistant", "compact")
+    assert base_tolerance(stepping, 0.03, 0.06) == 0.06
+    assert base_tolerance(rigid, 0.03, 0.06) == 0.03
+
+
 def _frame(m, qpos, qvel):
     """The fields a skill observation reads, from C MuJoCo (no MJX compile)."""
     d = mujoco.MjData(m)
