@@ -7,17 +7,17 @@
 #   latency  `sample_actions` latency only, bf16, `small` and `paper`, with the Euler loop and the
 #            layer stacks as scans and all written out (the unroll switches)
 #   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
-#            loop and layer stacks as scans and written out), summarised by bench/trace_summary.py: kernels per
-#            call and GPU busy time vs latency
+#            loop and layer stacks as scans and written out), summarised by
+#            bench/trace_summary.py: kernels per call and GPU busy time vs latency
 #   camera   head-camera images/s at batch 1, 64, 1024
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting)
 # Default: STAGES=env, which may need most of a 600 s call by itself; still to measure after it, one
 # call each: STAGES="latency experts" and STAGES=trace (the rest was measured on 2026-12-12,
 # BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S, PAPER_S,
-# LATENCY_S per config, TRACE_S, CAMERA_S, EXPERTS_S) and writes JSON as rows finish, so a stage that runs out of time still returns what
-# it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs
-# needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed table) and one JSON
-# per stage (at most 10 files).
+# LATENCY_S per config, TRACE_S, CAMERA_S, EXPERTS_S) and writes JSON as rows finish, so a stage
+# that runs out of time still returns what it measured. On an H100 each MJX or VLA program takes
+# 10-70 s to compile: a stage with N programs needs N x 40 s or so. $OUT receives log.txt
+# (versions, card, every printed table) and one JSON per stage (at most 10 files).
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
 #     .whl        bash ../shared/gpu/fetch_wheels.sh
