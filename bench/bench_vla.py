@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import statistics
 import time
 from typing import Literal
@@ -194,6 +195,7 @@ def run(name, args, save=lambda partial: None):
     result = {
         "config": name,
         "device": device.device_kind,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "params": param_count(params),
         "init_s": time.perf_counter() - t0,
         "inference": [],
@@ -232,6 +234,7 @@ def print_table(results):
         print(
             f"\n== {r['config']} on {r['device']}: {r['params'] / 1e6:,.1f}M parameters, "
             f"init {r['init_s']:.1f} s"
+            + (f", XLA_FLAGS {r['xla_flags']}" if r["xla_flags"] else "")
         )
         for row in r["inference"]:
             print(

@@ -6,6 +6,8 @@
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
 #   latency  `sample_actions` latency only, bf16, `small` and `paper`, with the Euler loop and the
 #            layer stacks as scans and all written out (the unroll switches)
+#   cmdbuf   `small`'s latency rows again with while loops inside XLA's CUDA graphs
+#            (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL)
 #   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call and GPU busy time vs latency
@@ -75,6 +77,14 @@ if wanted latency; then
     stage "${LATENCY_S:-150}" python3 bench/bench_vla.py --config "$CONFIG" --dtypes bfloat16 \
       --skip-training --iters 20 --unroll False True --json "$OUT/bench_latency_$CONFIG.json"
   done
+fi
+if wanted cmdbuf; then
+  # the same small latency rows with while loops recorded into the CUDA graph too (XLA's command
+  # buffers hold fusions and GEMMs by default, and a loop splits the graph at every iteration)
+  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
+    stage "${LATENCY_S:-150}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
+    --skip-training --iters 20 --unroll False True --flow-steps 4 \
+    --json "$OUT/bench_latency_small_cmdbuf.json"
 fi
 if wanted trace; then
   stage "${TRACE_S:-180}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
