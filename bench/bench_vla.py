@@ -7,7 +7,8 @@ For each config:
   * ``sample_actions`` latency, jitted, one observation, the config's chunk (100 steps), for each
     ``--flow-steps`` (4 and 10) and each ``--dtypes`` (float32; bfloat16 with parameters stored
     in bfloat16) and each ``--unroll`` (the Euler loop and the layer stacks as scans, or all
-    written out: ``action.unroll_flow`` and the ``unroll_layers`` switches), the history
+    written out: ``action.unroll_flow`` and the ``unroll_layers`` switches) and each
+    ``--attention`` (XLA's attention or cuDNN's fused kernel, bfloat16 only), the history
     cache carried from call to call as in a rollout;
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
@@ -21,6 +22,7 @@ Results print as a table and, with ``--json PATH``, as JSON.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 import statistics
@@ -114,14 +116,23 @@ def _rollout(compiled, params, obs, cache):
     return call
 
 
-def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(False,)):
-    """One row per (unroll, flow steps), yielded as each is measured."""
+def bench_inference(
+    cfg, params, dtype, flow_steps, iters, trace=None, unroll=(False,), attention=("xla",)
+):
+    """One row per (attention, unroll, flow steps), yielded as each is measured."""
     p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
     obs = cfg.fake_obs(1)
-    for unrolled in unroll:
-        action = dataclasses.replace(cfg.action, unroll_flow=unrolled, unroll_layers=unrolled)
-        vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled)
-        variant = dataclasses.replace(cfg, compute_dtype=dtype, remat=False, action=action, vlm=vlm)
+    for impl, unrolled in itertools.product(attention, unroll):
+        if impl == "cudnn" and dtype != "bfloat16":
+            continue  # cuDNN's fused attention takes 16-bit inputs only
+        action = dataclasses.replace(
+            cfg.action, unroll_flow=unrolled, unroll_layers=unrolled, attention=impl
+        )
+        vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled, attention=impl)
+        upp = dataclasses.replace(cfg.upp, attention=impl)
+        variant = dataclasses.replace(
+            cfg, compute_dtype=dtype, remat=False, action=action, vlm=vlm, upp=upp
+        )
         policy = HexPolicy(variant)
         sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
         for steps in flow_steps:
@@ -135,6 +146,7 @@ def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(F
             t = timed(call, iters)
             if trace:  # three calls under the profiler: bench/trace_summary.py reads them
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
+                folder += "_cudnn" if impl == "cudnn" else ""
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(call, 3)
             yield (
@@ -143,6 +155,7 @@ def bench_inference(cfg, params, dtype, flow_steps, iters, trace=None, unroll=(F
                     "flow_steps": steps,
                     "unroll_flow": unrolled,
                     "unroll_layers": unrolled,
+                    "attention": impl,
                     "compile_s": compile_s,
                     "latency_ms_median": 1e3 * statistics.median(t),
                     "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
@@ -204,8 +217,9 @@ def run(name, args, save=lambda partial: None):
     if not args.skip_inference:
         for dtype in args.dtypes:
             rows = bench_inference(
-                cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll
-            )
+                cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll,
+                args.attention,
+            )  # fmt: skip
             for row in rows:  # saved one by one: a stage that runs out of time keeps them
                 result["inference"].append(row)
                 save(result)
@@ -239,7 +253,8 @@ def print_table(results):
         for row in r["inference"]:
             print(
                 f"  sample_actions {row['dtype']:9s} {row['flow_steps']:2d} steps"
-                f"{' unrolled' if row.get('unroll_flow') else '         '}: "
+                f"{' unrolled' if row.get('unroll_flow') else '         '}"
+                f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90), "
                 f"program {_gib(row['program_bytes'])} GiB, compile {row['compile_s']:.0f} s"
             )
@@ -271,6 +286,8 @@ class Args:
     flow_steps: tuple[int, ...] = (4, 10)
     # Euler loop and layer stacks as scans (False) and/or all written out (True), per variant.
     unroll: tuple[bool, ...] = (False,)
+    # attention kernels per variant: XLA's, and/or cuDNN's fused one (GPU, bfloat16 rows only)
+    attention: tuple[Literal["xla", "cudnn"], ...] = ("xla",)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

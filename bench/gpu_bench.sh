@@ -6,8 +6,9 @@
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
 #   latency  `sample_actions` latency only, bf16, `small` and `paper`, with the Euler loop and the
 #            layer stacks as scans and all written out (the unroll switches)
-#   cmdbuf   `small`'s latency rows again with while loops inside XLA's CUDA graphs
-#            (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL)
+#   kernels  `small`'s latency (bf16, 4 flow steps) over what sets its kernel launches: scans or
+#            written out, XLA's or cuDNN's attention, with and without while loops inside XLA's
+#            CUDA graphs (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL); 8 programs
 #   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call and GPU busy time vs latency
@@ -78,13 +79,17 @@ if wanted latency; then
       --skip-training --iters 20 --unroll False True --json "$OUT/bench_latency_$CONFIG.json"
   done
 fi
-if wanted cmdbuf; then
-  # the same small latency rows with while loops recorded into the CUDA graph too (XLA's command
-  # buffers hold fusions and GEMMs by default, and a loop splits the graph at every iteration)
+if wanted kernels; then
+  # small, bf16, 4 flow steps: scans vs written out x XLA's attention vs cuDNN's fused kernel,
+  # then the same with while loops recorded into XLA's CUDA graphs too (its command buffers hold
+  # fusions and GEMMs by default, and a loop splits the graph at every iteration)
+  KERNELS=(--config small --dtypes bfloat16 --skip-training --iters 30 --flow-steps 4
+    --unroll False True --attention xla cudnn)
+  stage "${KERNELS_S:-150}" python3 bench/bench_vla.py "${KERNELS[@]}" \
+    --json "$OUT/bench_kernels_small.json"
   XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
-    stage "${LATENCY_S:-150}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
-    --skip-training --iters 20 --unroll False True --flow-steps 4 \
-    --json "$OUT/bench_latency_small_cmdbuf.json"
+    stage "${KERNELS_S:-150}" python3 bench/bench_vla.py "${KERNELS[@]}" \
+    --json "$OUT/bench_kernels_small_cmdbuf.json"
 fi
 if wanted trace; then
   stage "${TRACE_S:-180}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \

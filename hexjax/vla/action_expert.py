@@ -62,8 +62,9 @@ class DiTBlock(nnx.Module):
     def __init__(self, cfg: HexConfig, *, dtype, rngs: nnx.Rngs):
         a, w = cfg.action, cfg.action.width
         heads = dict(
-            num_heads=a.num_heads, head_dim=a.head_dim, qkv_bias=True, dtype=dtype, rngs=rngs
-        )
+            num_heads=a.num_heads, head_dim=a.head_dim, qkv_bias=True,
+            implementation=a.attention, dtype=dtype, rngs=rngs,
+        )  # fmt: skip
         self.rate, self.ramp = a.dropout, a.gate == "official"
         self.ada = linear(w, 2 * w, dtype=dtype, rngs=rngs)
         self.norm_attn = LayerNorm(w, affine=False)
@@ -96,12 +97,29 @@ class DiTBlock(nnx.Module):
             state=None if self.attn_state is None else self.attn_state.memory_kv(state),
         )
 
-    def __call__(self, x, temb, vl, vl_mask, state, key, *, kv: BlockMemory | None = None):
+    def modulation(self, temb: Float[Array, "B w"]) -> tuple[jax.Array, jax.Array]:
+        """AdaLN's (scale, shift) of the flow time, (B, w) each."""
+        scale, shift = jnp.split(self.ada(jax.nn.silu(temb)), 2, axis=-1)
+        return scale, shift
+
+    def __call__(
+        self,
+        x,
+        temb,
+        vl,
+        vl_mask,
+        state,
+        key,
+        *,
+        kv: BlockMemory | None = None,
+        mod: tuple[jax.Array, jax.Array] | None = None,
+    ):
         """One block on the action tokens x (B, T, w); ``kv`` (from ``memory_kv``) stands for
-        the raw memories ``vl`` and ``state``, which may then be None."""
+        the raw memories ``vl`` and ``state``, which may then be None, and ``mod`` (from
+        ``modulation``) for ``temb``."""
         if kv is None:
             kv = self.memory_kv(vl, state)
-        scale, shift = jnp.split(self.ada(jax.nn.silu(temb)), 2, axis=-1)  # (B, w) each
+        scale, shift = self.modulation(temb) if mod is None else mod
         xn = self.norm_attn(x) * (1 + scale[:, None]) + shift[:, None]
         h_vl = self.attn_vl(xn, key_mask=vl_mask, kv=kv.vl)
         h_vl = dropout(h_vl, self.rate, sub_key(key, 0))
@@ -175,12 +193,17 @@ class ActionExpert(nnx.Module):
         vl = None if vl is None else vl.astype(self.dtype)
         state = None if state is None else state.astype(self.dtype)
 
-        def body(block, x, k, block_kv=None):  # block_kv: this block's slice of ``kv``
-            return block(x, temb, vl, vl_mask, state, k, kv=block_kv)
+        # Every block's AdaLN modulation depends on the flow time alone: one batched product
+        # for all of them, before the layer loop, instead of one per block.
+        mods = map_blocks(self.blocks, lambda block: block.modulation(temb))
+
+        def body(block, x, k, per_block):  # this block's slices of ``kv`` and ``mods``
+            block_kv, mod = per_block
+            return block(x, temb, vl, vl_mask, state, k, kv=block_kv, mod=mod)
 
         n = self.cfg.action.num_blocks
         h = scan_blocks(
-            self.blocks, body, h, n, key, remat=self.remat, per_layer=kv,
+            self.blocks, body, h, n, key, remat=self.remat, per_layer=(kv, mods),
             unroll=self.cfg.action.unroll_layers,
         )  # fmt: skip
         shift, scale = jnp.split(self.out_ada(jax.nn.silu(temb)), 2, axis=-1)

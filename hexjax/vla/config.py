@@ -19,6 +19,9 @@ from hexjax.errors import ConfigError, UnknownNameError
 
 Convention = Literal["paper", "official"]
 DType = Literal["float32", "bfloat16"]
+# jax.nn.dot_product_attention's implementation: "xla" anywhere; "cudnn" (one fused kernel per
+# attention, fewer launches at batch 1) on an NVIDIA GPU with bfloat16 compute only.
+AttentionImpl = Literal["xla", "cudnn"]
 
 
 def _check(ok: bool, msg: str) -> None:
@@ -57,6 +60,7 @@ class VLMConfig:
     # Inference only, same numbers: write the layer stacks out instead of looping over them
     # (hexjax.vla.layers.scan_blocks). Off: one compiled layer per stack, fast compiles.
     unroll_layers: bool = False
+    attention: AttentionImpl = "xla"
 
     @property
     def num_vision_tokens(self) -> int:
@@ -122,6 +126,7 @@ class UPPConfig:
     # Release: 50 time slots in all (current + 49 future); L_s then covers future steps 1..49.
     horizon_convention: Convention = "paper"
     moe: MoEConfig = MoEConfig()
+    attention: AttentionImpl = "xla"
 
     @property
     def time_slots(self) -> int:
@@ -168,6 +173,7 @@ class ActionConfig:
     # hexjax.vla.flow.euler_sample). Off: one copy of the DiT in the program, fast compiles.
     unroll_flow: bool = False
     unroll_layers: bool = False  # the DiT blocks written out, as VLMConfig.unroll_layers
+    attention: AttentionImpl = "xla"
 
     @property
     def num_blocks(self) -> int:

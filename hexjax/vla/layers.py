@@ -22,6 +22,8 @@ import numpy as np
 from flax import nnx, struct
 from jaxtyping import Array, Bool, Float, Int
 
+from hexjax.errors import ConfigError
+
 
 def normal_init(std: float | None = None) -> Callable:
     """Normal(0, std^2) initialiser; ``std=None`` scales by fan-in, 1 / sqrt(shape[-2]) (LeCun),
@@ -117,12 +119,19 @@ class MemoryKV:
 
 
 class Attention(nnx.Module):
-    """Multi-head attention, self (``context=None``) or cross, with optional GQA, RoPE, QK-norm.
+    """Multi-head attention, self (``kv_dim=None``) or cross, with optional GQA, RoPE, QK-norm.
 
     ``key_mask`` (B, S) marks the context positions a query may attend to; ``causal`` adds the
     lower-triangular constraint (self-attention only). A cross-attention whose context is reused
     by many queries (the action expert's memories across flow steps) takes ``kv=memory_kv(ctx)``,
     computed once, in place of the context: the call then runs the same math on the same keys.
+
+    Projections are fused, one matrix product per input: ``qkv`` (dim -> (H + 2 Hk) Dh) in a
+    self-attention, ``q`` and ``kv`` (kv_dim -> 2 Hk Dh) in a cross-attention; at batch 1 every
+    product is a kernel launch. ``qkv_bias`` gives queries and values a bias, and keys one only
+    under QK-norm: otherwise a key bias adds the same q . b to all of a query's logits, which the
+    softmax ignores (its gradient is exactly zero). ``implementation`` goes to
+    ``jax.nn.dot_product_attention`` ("xla", or "cudnn": one fused kernel, GPU and 16-bit only).
     """
 
     def __init__(
@@ -135,16 +144,29 @@ class Attention(nnx.Module):
         num_kv_heads: int | None = None,
         qkv_bias: bool = False,
         qk_norm: bool = False,
+        implementation: str | None = None,
         dtype,
         rngs: nnx.Rngs,
     ):
-        kv_dim = dim if kv_dim is None else kv_dim
         self.num_heads, self.head_dim = num_heads, head_dim
-        self.num_kv_heads = num_kv_heads or num_heads
-        self.q = linear(dim, num_heads * head_dim, bias=qkv_bias, dtype=dtype, rngs=rngs)
-        self.k = linear(kv_dim, self.num_kv_heads * head_dim, bias=qkv_bias, dtype=dtype, rngs=rngs)
-        self.v = linear(kv_dim, self.num_kv_heads * head_dim, bias=qkv_bias, dtype=dtype, rngs=rngs)
-        self.o = linear(num_heads * head_dim, dim, dtype=dtype, rngs=rngs)
+        self.num_kv_heads = hk = num_kv_heads or num_heads
+        self.implementation = implementation
+        q_width, kv_width = num_heads * head_dim, 2 * hk * head_dim
+        if kv_dim is None:  # self-attention
+            self.qkv = linear(dim, q_width + kv_width, bias=False, dtype=dtype, rngs=rngs)
+            self.q = self.kv = None
+        else:
+            self.qkv = None
+            self.q = linear(dim, q_width, bias=False, dtype=dtype, rngs=rngs)
+            self.kv = linear(kv_dim, kv_width, bias=False, dtype=dtype, rngs=rngs)
+
+        def bias(width: int, wanted: bool) -> nnx.Param | None:
+            return nnx.Param(jnp.zeros((width,))) if wanted else None
+
+        self.q_bias = bias(q_width, qkv_bias)
+        self.k_bias = bias(hk * head_dim, qkv_bias and qk_norm)
+        self.v_bias = bias(hk * head_dim, qkv_bias)
+        self.o = linear(q_width, dim, dtype=dtype, rngs=rngs)
         self.q_norm = RMSNorm(head_dim) if qk_norm else None
         self.k_norm = RMSNorm(head_dim) if qk_norm else None
 
@@ -159,12 +181,22 @@ class Attention(nnx.Module):
         rope_theta: float = 10_000.0,
         kv: MemoryKV | None = None,
     ) -> Float[Array, "B T C"]:
-        if kv is None:  # else ``context`` is ignored: ``kv`` stands for it
-            kv = self.memory_kv(x if context is None else context)
         b, t, _ = x.shape
-        s = kv.k.shape[1]
-        q = self.q(x).reshape(b, t, self.num_heads, self.head_dim)
+        h, dh = self.num_heads, self.head_dim
+        if self.qkv is not None:
+            if context is not None or kv is not None:
+                raise ValueError("a self-attention takes no context; build it with kv_dim")
+            q, k, v = jnp.split(self.qkv(x), [h * dh, (h + self.num_kv_heads) * dh], axis=-1)
+            kv = self._heads(k, v)
+        else:
+            if kv is None:  # else ``context`` is ignored: ``kv`` stands for it
+                if context is None:
+                    raise ValueError("a cross-attention needs its context (or kv=memory_kv(...))")
+                kv = self.memory_kv(context)
+            q = self.q(x)
+        q = _add_bias(q, self.q_bias).reshape(b, t, h, dh)
         k, v = kv.k, kv.v
+        s = k.shape[1]
         if self.q_norm is not None:
             q = self.q_norm(q)
         if positions is not None:  # self-attention: queries and keys share positions
@@ -175,18 +207,38 @@ class Attention(nnx.Module):
         if causal:
             tri = jnp.tril(jnp.ones((t, s), bool))[None, None]
             mask = tri if mask is None else mask & tri
-        out = jax.nn.dot_product_attention(q, k, v.astype(q.dtype), mask=mask)  # (B, T, N, Dh)
-        return self.o(out.reshape(b, t, self.num_heads * self.head_dim))
+        if self.implementation == "cudnn":
+            if q.dtype not in (jnp.bfloat16, jnp.float16) or jax.default_backend() != "gpu":
+                raise ConfigError(
+                    f"attention 'cudnn' needs an NVIDIA GPU and bfloat16 compute (here: "
+                    f"{jax.default_backend()}, {q.dtype}); set the config's attention to 'xla'"
+                )
+            if mask is not None:  # cuDNN takes the mask as a bias of the full (T, S)
+                mask = jnp.broadcast_to(mask, (mask.shape[0], 1, t, s))
+        out = jax.nn.dot_product_attention(
+            q, k.astype(q.dtype), v.astype(q.dtype), mask=mask, implementation=self.implementation
+        )  # (B, T, N, Dh)
+        return self.o(out.reshape(b, t, h * dh))
 
-    def memory_kv(self, context: Float[Array, "B S Ck"]) -> MemoryKV:
-        """The keys and values of ``context``: all of the attention that does not depend on the
-        queries, so a context shared by many calls is projected once."""
-        b, s, _ = context.shape
-        k = self.k(context).reshape(b, s, self.num_kv_heads, self.head_dim)
-        v = self.v(context).reshape(b, s, self.num_kv_heads, self.head_dim)
+    def _heads(self, k: jax.Array, v: jax.Array) -> MemoryKV:
+        """Projected keys and values (B, S, Hk * Dh) -> biased, QK-normed, split into heads."""
+        b, s, _ = k.shape
+        hk, dh = self.num_kv_heads, self.head_dim
+        k = _add_bias(k, self.k_bias).reshape(b, s, hk, dh)
         if self.k_norm is not None:
             k = self.k_norm(k)
-        return MemoryKV(k=k, v=v)
+        return MemoryKV(k=k, v=_add_bias(v, self.v_bias).reshape(b, s, hk, dh))
+
+    def memory_kv(self, context: Float[Array, "B S Ck"]) -> MemoryKV:
+        """The keys and values of ``context`` (a cross-attention's): all of the attention that
+        does not depend on the queries, so a context shared by many calls is projected once."""
+        if self.kv is None:
+            raise ValueError("memory_kv is for a cross-attention (built with kv_dim)")
+        return self._heads(*jnp.split(self.kv(context), 2, axis=-1))
+
+
+def _add_bias(x: jax.Array, bias: nnx.Param | None) -> jax.Array:
+    return x if bias is None else x + bias[...].astype(x.dtype)
 
 
 class SwiGLU(nnx.Module):

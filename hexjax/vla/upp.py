@@ -54,6 +54,7 @@ class UPPBlock(nnx.Module):
             num_heads=u.num_heads,
             head_dim=u.head_dim,
             kv_dim=kv_dim,
+            implementation=u.attention,
             dtype=dtype,
             rngs=rngs,
         )

@@ -68,6 +68,7 @@ class VisionBlock(nnx.Module):
             num_heads=cfg.vision_heads,
             head_dim=cfg.vision_width // cfg.vision_heads,
             qkv_bias=True,
+            implementation=cfg.attention,
             dtype=dtype,
             rngs=rngs,
         )
@@ -90,6 +91,7 @@ class LMBlock(nnx.Module):
             head_dim=cfg.head_dim,
             num_kv_heads=cfg.num_kv_heads,
             qk_norm=True,
+            implementation=cfg.attention,
             dtype=dtype,
             rngs=rngs,
         )

@@ -15,6 +15,7 @@ from flax import nnx
 from hexjax.vla import HexPolicy, get_config
 from hexjax.vla.action_expert import DiTBlock
 from hexjax.vla.flow import euler_sample
+from hexjax.vla.layers import sinusoidal
 
 TINY = get_config("tiny")
 
@@ -66,6 +67,38 @@ def test_block_with_precomputed_kv_equals_block_with_raw_memory(gate, use_upp):
     # the kv really carries the memory: one projected from another memory changes the output
     other = block.memory_kv(vl + 1.0, None if state is None else state + 1.0)
     assert not np.allclose(block(x, temb, None, mask, None, None, kv=other), raw, atol=1e-3)
+
+
+def test_expert_with_batched_modulation_equals_blocks_one_by_one(tiny_params):
+    """The expert computes every block's AdaLN modulation in one product before the layer loop;
+    each block must get its own: the same as running the blocks one by one, each modulating
+    itself from the flow time."""
+    expert = HexPolicy(TINY).model(tiny_params).action
+    b, t, flat = 2, TINY.action.chunk_len, TINY.num_parts * TINY.action_dim
+    keys = jax.random.split(jax.random.key(3), 3)
+    x = jax.random.normal(keys[0], (b, t, flat))
+    lam, ids = jnp.array([0.25, 0.75]), jnp.array([0, 1])
+    vl = jax.random.normal(keys[1], (b, 6, TINY.vlm.width))
+    mask = jnp.ones((b, 6), bool)
+    state = jax.random.normal(keys[2], (b, 7, TINY.upp.width))
+    got = expert(x, lam, ids, vl, mask, state)
+
+    step = expert.time_step(lam)
+    temb = expert.time_out(jax.nn.silu(expert.time_in(sinusoidal(step, 256))))
+    w = TINY.action.width
+    tau = jnp.broadcast_to(sinusoidal(step, w)[:, None], (b, t, w))
+    h = expert.enc1(x, ids)
+    h = jax.nn.swish(expert.enc2(jnp.concatenate([h, tau], -1), ids))
+    h = expert.enc3(h, ids) + expert.pos_embed[...][:t]
+    graphdef, stacked = nnx.split(expert.blocks)
+    for i in range(TINY.action.num_blocks):
+        block = nnx.merge(graphdef, jax.tree.map(lambda a, i=i: a[i], stacked))
+        h = block(h, temb, vl, mask, state, None)  # mod=None: the block modulates itself
+    shift, scale = jnp.split(expert.out_ada(jax.nn.silu(temb)), 2, axis=-1)
+    h = expert.proj_out(expert.norm_out(h) * (1 + scale[:, None]) + shift[:, None])
+    want = expert.dec2(jax.nn.relu(expert.dec1(h, ids)), ids)
+    assert TINY.action.num_blocks >= 2
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
 # ----- the whole sampler ----------------------------------------------------------------------
@@ -153,8 +186,8 @@ def _memory_shapes(policy, params, obs, cache):
 @pytest.mark.parametrize("use_upp", [True, False])
 def test_memory_projections_do_not_scale_with_flow_steps(use_upp):
     """Traced (not compiled): the dots on memory-shaped operands executed per call. Cached, a
-    fixed number whatever the steps; uncached, 2 projections (K, V) x cross-attentions x blocks
-    more for every extra step. Removing the cache makes the first assertion fail."""
+    fixed number whatever the steps; uncached, one (fused K and V) projection x cross-attentions
+    x blocks more for every extra step. Removing the cache makes the first assertion fail."""
     policy = HexPolicy(_variant(use_upp=use_upp))
     params, obs = policy.abstract_params(), policy.config.fake_obs(1)
     cache = policy.init_cache(1)
@@ -171,9 +204,9 @@ def test_memory_projections_do_not_scale_with_flow_steps(use_upp):
     uncached = functools.partial(uncached_sample_actions, policy)
     assert count(cached, 2) == count(cached, 5) > 0
     attentions = 2 if use_upp else 1
-    per_step = 2 * attentions * policy.config.action.num_blocks
+    per_step = attentions * policy.config.action.num_blocks
     assert count(uncached, 5) - count(uncached, 2) == 3 * per_step
-    # ... and the cache projects each memory once: one K and one V dot for all blocks together
-    assert count(cached, 2) == count(uncached, 2) - 2 * per_step + 2 * attentions
+    # ... and the cache projects each memory once: one K-and-V dot for all blocks together
+    assert count(cached, 2) == count(uncached, 2) - 2 * per_step + attentions
     # the counter does see the flow loop: the expert's other dots grow with the steps
     assert count(cached, 5, None) - count(cached, 2, None) > 3 * per_step

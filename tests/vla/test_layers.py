@@ -1,8 +1,13 @@
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from flax import nnx
 
+from hexjax.errors import ConfigError
+from hexjax.vla import HexPolicy, get_config
 from hexjax.vla.layers import Attention, BankLinear, dropout
 
 
@@ -57,3 +62,74 @@ def test_dropout_is_inverted_and_off_without_a_key():
     y = dropout(x, 0.25, jax.random.key(0))
     np.testing.assert_allclose(np.unique(y), [0.0, 1 / 0.75], rtol=1e-6)
     assert abs(float(y.mean()) - 1.0) < 0.03
+
+
+def _reference_attention(x, ctx, wq, bq, wk, wv, bv, wo, bo, heads, kv_heads):
+    """Textbook multi-head attention, one head at a time, from split weights."""
+    dh = wq.shape[1] // heads
+    q = (x @ wq + bq).reshape(x.shape[0], heads, dh)
+    k = (ctx @ wk).reshape(ctx.shape[0], kv_heads, dh)
+    v = (ctx @ wv + bv).reshape(ctx.shape[0], kv_heads, dh)
+    outs = []
+    for i in range(heads):
+        j = i // (heads // kv_heads)  # the key/value head this query head shares
+        logits = q[:, i] @ k[:, j].T / np.sqrt(dh)
+        p = np.exp(logits - logits.max(-1, keepdims=True))
+        outs.append((p / p.sum(-1, keepdims=True)) @ v[:, j])
+    return np.concatenate(outs, -1) @ wo + bo
+
+
+def test_fused_projections_compute_textbook_attention():
+    """The fused q|k|v (self) and k|v (cross) kernels split in the documented order, with GQA,
+    query and value biases and no key bias."""
+    rngs = nnx.Rngs(0)
+    self_attn = Attention(
+        12, num_heads=4, head_dim=3, num_kv_heads=2, qkv_bias=True, dtype=jnp.float32, rngs=rngs
+    )
+    cross = Attention(
+        12, num_heads=4, head_dim=3, kv_dim=5, qkv_bias=True, dtype=jnp.float32, rngs=rngs
+    )
+    assert self_attn.k_bias is None and cross.k_bias is None
+    for i, layer in enumerate((self_attn, cross)):  # non-zero biases, so a mix-up shows
+        for j, b in enumerate((layer.q_bias, layer.v_bias, layer.o.bias)):
+            b[...] = jax.random.normal(jax.random.key(10 * i + j), b.shape)
+    x = np.asarray(jax.random.normal(jax.random.key(1), (1, 6, 12)))
+    ctx = np.asarray(jax.random.normal(jax.random.key(2), (1, 4, 5)))
+    w = np.asarray(self_attn.qkv.kernel[...])
+    want = _reference_attention(
+        x[0], x[0], w[:, :12], self_attn.q_bias[...], w[:, 12:18], w[:, 18:],
+        self_attn.v_bias[...], self_attn.o.kernel[...], self_attn.o.bias[...], 4, 2,
+    )  # fmt: skip
+    np.testing.assert_allclose(self_attn(jnp.asarray(x))[0], want, rtol=1e-4, atol=1e-5)
+    wkv = np.asarray(cross.kv.kernel[...])
+    want = _reference_attention(
+        x[0], ctx[0], cross.q.kernel[...], cross.q_bias[...], wkv[:, :12], wkv[:, 12:],
+        cross.v_bias[...], cross.o.kernel[...], cross.o.bias[...], 4, 4,
+    )  # fmt: skip
+    np.testing.assert_allclose(
+        cross(jnp.asarray(x), jnp.asarray(ctx))[0], want, rtol=1e-4, atol=1e-5
+    )
+    with pytest.raises(ValueError, match="kv_dim"):
+        self_attn(jnp.asarray(x), jnp.asarray(ctx))
+
+
+def test_cudnn_attention_off_the_gpu_names_the_fix():
+    attn = Attention(
+        8, num_heads=2, head_dim=4, implementation="cudnn", dtype=jnp.bfloat16, rngs=nnx.Rngs(0)
+    )
+    with pytest.raises(ConfigError, match="attention to 'xla'"):
+        attn(jnp.ones((1, 3, 8), jnp.bfloat16))
+
+
+def test_attention_switch_reaches_every_attention():
+    cfg = get_config("tiny")
+    cfg = dataclasses.replace(
+        cfg,
+        vlm=dataclasses.replace(cfg.vlm, attention="cudnn"),
+        upp=dataclasses.replace(cfg.upp, attention="cudnn"),
+        action=dataclasses.replace(cfg.action, attention="cudnn"),
+    )
+    graphdef = HexPolicy(cfg).graphdef
+    model = nnx.merge(graphdef, HexPolicy(cfg).abstract_params())
+    found = [m.implementation for _, m in nnx.iter_graph(model) if isinstance(m, Attention)]
+    assert len(found) >= 6 and set(found) == {"cudnn"}

@@ -15,11 +15,9 @@ import numpy as np
 import pytest
 
 DEVICES = 4
-RTOL, ATOL = 1e-5, 1e-6  # ATOL = lr / 1000: Adam turns rounding noise into relative updates
-# Attention key biases have an exactly zero gradient (a softmax ignores a shift shared by all of a
-# query's logits), so what they receive is rounding noise, which Adam's first steps scale up to
-# +-lr whatever its size: sharded or not, their values are noise. They are left out.
-ZERO_GRAD = "['k']['bias']"
+# ATOL = lr / 500: Adam divides each gradient by its own scale, so in an entry whose gradient is
+# a sum that nearly cancels, the rounding of another summation order moves it by about lr / 1000
+RTOL, ATOL = 1e-5, 2e-6
 
 
 def _child() -> None:
@@ -55,20 +53,16 @@ def _child() -> None:
         for _ in range(2):
             state, metrics = step(state, b, rng)
             losses += [float(metrics["loss/total"]), float(metrics["optim/grad_norm"])]
-        leaves = jax.tree_util.tree_flatten_with_path(jax.device_get(state.params))[0]
-        return [x for path, x in leaves if ZERO_GRAD not in jax.tree_util.keystr(path)], losses
+        return jax.tree.leaves(jax.device_get(state.params)), losses
 
     ref_step = make_train_step(policy, ocfg, compiler_options=fast)
     ref_state = init_train_state(jax.device_put(params0), ocfg)
     ref_params, ref_losses = run(ref_step, ref_state, batch)
     out = {"ref_losses": ref_losses}
-    init = [
-        x
-        for path, x in jax.tree_util.tree_flatten_with_path(params0)[0]
-        if ZERO_GRAD not in jax.tree_util.keystr(path)
-    ]
+    # Every leaf is compared: none has an exactly zero gradient, whose rounding noise Adam's
+    # first steps would scale up to +-lr (a key bias would; Attention has none without QK-norm).
+    init = jax.tree.leaves(params0)
     ref = ref_params
-    out["left_out"] = len(jax.tree.leaves(params0)) - len(init)
     out["moved"] = max(float(np.max(np.abs(a - b))) for a, b in zip(ref, init, strict=True))
     for fsdp, min_size in ((1, 0), (2, 64)):
         mesh = make_mesh(fsdp)
@@ -107,7 +101,6 @@ def test_sharded_step_equals_single_device_step():
     assert proc.returncode == 0 and lines, proc.stdout[-3000:] + proc.stderr[-3000:]
     out = json.loads(lines[-1][len("RESULT ") :])
     assert out["moved"] > 1e-3  # the two steps changed the parameters far beyond the tolerance
-    assert 0 < out["left_out"] <= 8  # only the key biases (one per attention of the tiny model)
     for key, n_split in (("fsdp1", 0), ("fsdp2", None)):
         res = out[key]
         assert res["batch_rows_per_device"] == 8 // DEVICES
