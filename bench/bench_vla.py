@@ -22,6 +22,7 @@ Results print as a table and, with ``--json PATH``, as JSON.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import json
 import os
@@ -36,6 +37,7 @@ import tyro
 
 from hexjax.vla import HexConfig, HexPolicy, cast_params, get_config, param_breakdown, param_count
 from hexjax.vla.optim import OptimConfig, init_train_state, make_train_step
+from hexjax.vla.program import executed_dots
 
 # dense bf16 tensor-core peak (FLOP/s) by device kind substring
 PEAK_BF16 = {"H100": 989.4e12, "H200": 989.4e12, "A100": 312e12, "RTX 4090": 165.2e12}
@@ -137,6 +139,9 @@ def bench_inference(
         sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
         for steps in flow_steps:
             cache = policy.init_cache(1)
+            jaxpr = jax.make_jaxpr(functools.partial(policy.sample_actions, num_steps=steps))(
+                p, obs, cache, jax.random.key(0)
+            )
             lowered = sample.lower(p, obs, cache, jax.random.key(0), num_steps=steps)
             t0 = time.perf_counter()
             compiled = lowered.compile()
@@ -156,6 +161,7 @@ def bench_inference(
                     "unroll_flow": unrolled,
                     "unroll_layers": unrolled,
                     "attention": impl,
+                    "dots_per_call": executed_dots(jaxpr.jaxpr),  # matrix products (any backend)
                     "compile_s": compile_s,
                     "latency_ms_median": 1e3 * statistics.median(t),
                     "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
@@ -256,7 +262,8 @@ def print_table(results):
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"
                 f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90), "
-                f"program {_gib(row['program_bytes'])} GiB, compile {row['compile_s']:.0f} s"
+                f"{row['dots_per_call']} matmuls, program {_gib(row['program_bytes'])} GiB, "
+                f"compile {row['compile_s']:.0f} s"
             )
         if r["inference"]:
             print(

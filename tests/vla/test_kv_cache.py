@@ -5,7 +5,6 @@ import dataclasses
 import functools
 
 import jax
-import jax.extend.core as jex
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -16,6 +15,7 @@ from hexjax.vla import HexPolicy, get_config
 from hexjax.vla.action_expert import DiTBlock
 from hexjax.vla.flow import euler_sample
 from hexjax.vla.layers import sinusoidal
+from hexjax.vla.program import executed_dots
 
 TINY = get_config("tiny")
 
@@ -148,29 +148,6 @@ def test_unrolled_sampler_equals_the_looped_one(sample, tiny_policy, tiny_params
 
 
 # ----- how often the memories are projected ---------------------------------------------------
-
-
-def _subjaxprs(params):
-    for value in params.values():
-        for item in value if isinstance(value, tuple | list) else (value,):
-            if isinstance(item, jex.ClosedJaxpr):
-                yield item.jaxpr
-            elif isinstance(item, jex.Jaxpr):
-                yield item
-
-
-def executed_dots(jaxpr, shapes=None, times=1) -> int:
-    """How many ``dot_general``s one run of ``jaxpr`` executes (a scan body counts ``length``
-    times), only those with an operand of one of ``shapes`` if given."""
-    n = 0
-    for eqn in jaxpr.eqns:
-        if eqn.primitive.name == "dot_general" and (
-            shapes is None or any(tuple(v.aval.shape) in shapes for v in eqn.invars)
-        ):
-            n += times
-        inner = times * eqn.params["length"] if eqn.primitive.name == "scan" else times
-        n += sum(executed_dots(sub, shapes, inner) for sub in _subjaxprs(eqn.params))
-    return n
 
 
 def _memory_shapes(policy, params, obs, cache):

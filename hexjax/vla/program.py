@@ -1,0 +1,35 @@
+"""What a traced program does, counted from its jaxpr (backend-independent, nothing compiled).
+
+At batch 1 the policy is bound by kernel launches, not arithmetic, so the number of matrix
+products one call executes is a figure of merit of its own: ``executed_dots`` counts them, a loop
+body ``length`` times, in whatever order the program runs them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import jax.extend.core as jex
+
+
+def _subjaxprs(params: dict) -> Iterator[jex.Jaxpr]:
+    for value in params.values():
+        for item in value if isinstance(value, tuple | list) else (value,):
+            if isinstance(item, jex.ClosedJaxpr):
+                yield item.jaxpr
+            elif isinstance(item, jex.Jaxpr):
+                yield item
+
+
+def executed_dots(jaxpr: jex.Jaxpr, shapes: set | None = None, times: int = 1) -> int:
+    """How many ``dot_general``s one run of ``jaxpr`` executes (a scan body counts ``length``
+    times), only those with an operand of one of ``shapes`` if given."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general" and (
+            shapes is None or any(tuple(v.aval.shape) in shapes for v in eqn.invars)
+        ):
+            n += times
+        inner = times * eqn.params["length"] if eqn.primitive.name == "scan" else times
+        n += sum(executed_dots(sub, shapes, inner) for sub in _subjaxprs(eqn.params))
+    return n
