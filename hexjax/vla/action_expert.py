@@ -36,7 +36,10 @@ from hexjax.vla.layers import (
     GeluMLP,
     LayerNorm,
     MemoryKV,
+    MemoryProjection,
+    attend,
     dropout,
+    key_mask_4d,
     linear,
     map_blocks,
     param,
@@ -59,25 +62,54 @@ class BlockMemory:
 
 
 class DiTBlock(nnx.Module):
+    """The two cross-attentions share their input x^, so their queries are one product
+    (``q_cross``: w -> n H Dh, n = 2, or 1 without the UPP) and their output projections one
+    batched product (``o_cross``: n stacked (H Dh, w) matrices); each memory has its own keys and
+    values (``kv_vl``, ``kv_state``). Same math as two separate attention modules."""
+
     def __init__(self, cfg: HexConfig, *, dtype, rngs: nnx.Rngs):
         a, w = cfg.action, cfg.action.width
-        heads = dict(
-            num_heads=a.num_heads, head_dim=a.head_dim, qkv_bias=True,
-            implementation=a.attention, dtype=dtype, rngs=rngs,
-        )  # fmt: skip
         self.rate, self.ramp = a.dropout, a.gate == "official"
+        self.implementation = a.attention
+        self.heads, self.head_dim = a.num_heads, a.head_dim
+        n, hd = (2 if cfg.use_upp else 1), a.num_heads * a.head_dim
         self.ada = linear(w, 2 * w, dtype=dtype, rngs=rngs)
         self.norm_attn = LayerNorm(w, affine=False)
-        self.attn_vl = Attention(w, kv_dim=cfg.vlm.width, **heads)
+        self.q_cross = linear(w, n * hd, dtype=dtype, rngs=rngs)
+        memory = dict(bias=True, dtype=dtype, rngs=rngs)
+        self.kv_vl = MemoryProjection(cfg.vlm.width, a.num_heads, a.head_dim, **memory)
         # the no-UPP ablation has no state branch: x = x + h_vl
-        self.attn_state = Attention(w, kv_dim=cfg.upp.width, **heads) if cfg.use_upp else None
+        self.kv_state = (
+            MemoryProjection(cfg.upp.width, a.num_heads, a.head_dim, **memory)
+            if cfg.use_upp
+            else None
+        )
+        self.o_cross = param(rngs, (n, hd, w), std=None)
+        self.o_cross_bias = nnx.Param(jnp.zeros((n, w)))
         self.gate = (
             linear(3 * w, 1 if self.ramp else w, dtype=dtype, rngs=rngs) if cfg.use_upp else None
         )
         self.norm_self = LayerNorm(w)
-        self.self_attn = Attention(w, **heads)
+        self.self_attn = Attention(
+            w, num_heads=a.num_heads, head_dim=a.head_dim, qkv_bias=True,
+            implementation=a.attention, dtype=dtype, rngs=rngs,
+        )  # fmt: skip
         self.norm_ff = LayerNorm(w, affine=False)
         self.ff = GeluMLP(w, a.mlp_dim, dtype=dtype, rngs=rngs)
+
+    def cross_attend(
+        self, xn: Float[Array, "B T w"], kv: BlockMemory, vl_mask: Bool[Array, "B M"]
+    ) -> list[jax.Array]:
+        """[h_vl] or [h_vl, h_p]: both cross-attentions of x^, (B, T, w) each."""
+        b, t, _ = xn.shape
+        q = self.q_cross(xn).reshape(b, t, -1, self.heads, self.head_dim)  # (B, T, n, H, Dh)
+        outs = [attend(q[:, :, 0], kv.vl, key_mask_4d(vl_mask), self.implementation)]
+        if kv.state is not None:
+            outs.append(attend(q[:, :, 1], kv.state, None, self.implementation))
+        w = self.o_cross[...].astype(xn.dtype)
+        h = jnp.einsum("nbtd,ndw->nbtw", jnp.stack(outs), w)
+        h = h + self.o_cross_bias[...].astype(xn.dtype)[:, None, None]
+        return list(h)
 
     def fuse(
         self, h_vl: Float[Array, "B T w"], h_p: Float[Array, "B T w"], xn: Float[Array, "B T w"]
@@ -93,8 +125,7 @@ class DiTBlock(nnx.Module):
     ) -> BlockMemory:
         """The keys and values this block's cross-attentions take from the memories."""
         return BlockMemory(
-            vl=self.attn_vl.memory_kv(vl),
-            state=None if self.attn_state is None else self.attn_state.memory_kv(state),
+            vl=self.kv_vl(vl), state=None if self.kv_state is None else self.kv_state(state)
         )
 
     def modulation(self, temb: Float[Array, "B w"]) -> tuple[jax.Array, jax.Array]:
@@ -121,12 +152,12 @@ class DiTBlock(nnx.Module):
             kv = self.memory_kv(vl, state)
         scale, shift = self.modulation(temb) if mod is None else mod
         xn = self.norm_attn(x) * (1 + scale[:, None]) + shift[:, None]
-        h_vl = self.attn_vl(xn, key_mask=vl_mask, kv=kv.vl)
-        h_vl = dropout(h_vl, self.rate, sub_key(key, 0))
-        if self.attn_state is None:
+        h = self.cross_attend(xn, kv, vl_mask)
+        h_vl = dropout(h[0], self.rate, sub_key(key, 0))
+        if self.kv_state is None:
             x = x + h_vl
         else:
-            h_p = dropout(self.attn_state(xn, kv=kv.state), self.rate, sub_key(key, 1))
+            h_p = dropout(h[1], self.rate, sub_key(key, 1))
             x = x + self.fuse(h_vl, h_p, xn)[0]
         x = x + dropout(self.self_attn(self.norm_self(x)), self.rate, sub_key(key, 2))
         return x + self.ff(self.norm_ff(x), sub_key(key, 3), self.rate)

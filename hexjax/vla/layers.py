@@ -118,20 +118,87 @@ class MemoryKV:
     v: Float[Array, "B S Nk Dh"]
 
 
+def attend(
+    q: Float[Array, "B T N Dh"],
+    kv: MemoryKV,
+    mask: Bool[Array, "B 1 T S"] | None = None,
+    implementation: str | None = None,
+) -> Float[Array, "B T NDh"]:
+    """Softmax attention of projected queries over projected keys and values (GQA when the key
+    heads are fewer), heads merged: the part of an attention between its projections.
+    ``implementation`` goes to ``jax.nn.dot_product_attention`` (None or "xla": XLA's;
+    "cudnn": cuDNN's fused kernel, NVIDIA GPU and 16-bit inputs only)."""
+    b, t, h, dh = q.shape
+    s = kv.k.shape[1]
+    if implementation == "cudnn":
+        if q.dtype not in (jnp.bfloat16, jnp.float16) or jax.default_backend() != "gpu":
+            raise ConfigError(
+                f"attention 'cudnn' needs an NVIDIA GPU and bfloat16 compute (here: "
+                f"{jax.default_backend()}, {q.dtype}); set the config's attention to 'xla'"
+            )
+        if mask is not None:  # cuDNN takes the mask as a bias of the full (T, S)
+            mask = jnp.broadcast_to(mask, (mask.shape[0], 1, t, s))
+    out = jax.nn.dot_product_attention(
+        q, kv.k.astype(q.dtype), kv.v.astype(q.dtype), mask=mask, implementation=implementation
+    )  # (B, T, N, Dh)
+    return out.reshape(b, t, h * dh)
+
+
+def key_mask_4d(key_mask: Bool[Array, "B S"] | None) -> Bool[Array, "B 1 1 S"] | None:
+    return None if key_mask is None else key_mask[:, None, None, :]
+
+
+class MemoryProjection(nnx.Module):
+    """A context's keys and values for a cross-attention: one fused product (kv_dim -> 2 Hk Dh),
+    a value bias if ``bias`` (no key bias: it would add the same q . b to all of a query's
+    logits, which the softmax ignores, unless ``qk_norm`` normalises the keys first).
+    ``project=False`` leaves the product to the caller (a self-attention fuses it with the
+    queries') and keeps the rest: ``heads``."""
+
+    def __init__(
+        self,
+        kv_dim: int,
+        num_kv_heads: int,
+        head_dim: int,
+        *,
+        bias: bool = False,
+        qk_norm: bool = False,
+        project: bool = True,
+        dtype,
+        rngs: nnx.Rngs,
+    ):
+        self.num_kv_heads, self.head_dim = num_kv_heads, head_dim
+        width = num_kv_heads * head_dim
+        self.kv = linear(kv_dim, 2 * width, bias=False, dtype=dtype, rngs=rngs) if project else None
+        self.k_bias = nnx.Param(jnp.zeros((width,))) if bias and qk_norm else None
+        self.v_bias = nnx.Param(jnp.zeros((width,))) if bias else None
+        self.k_norm = RMSNorm(head_dim) if qk_norm else None
+
+    def heads(self, k: jax.Array, v: jax.Array) -> MemoryKV:
+        """Projected keys and values (B, S, Hk * Dh) -> biased, QK-normed, split into heads."""
+        b, s, _ = k.shape
+        hk, dh = self.num_kv_heads, self.head_dim
+        k = _add_bias(k, self.k_bias).reshape(b, s, hk, dh)
+        if self.k_norm is not None:
+            k = self.k_norm(k)
+        return MemoryKV(k=k, v=_add_bias(v, self.v_bias).reshape(b, s, hk, dh))
+
+    def __call__(self, context: Float[Array, "B S Ck"]) -> MemoryKV:
+        return self.heads(*jnp.split(self.kv(context), 2, axis=-1))
+
+
 class Attention(nnx.Module):
     """Multi-head attention, self (``kv_dim=None``) or cross, with optional GQA, RoPE, QK-norm.
 
     ``key_mask`` (B, S) marks the context positions a query may attend to; ``causal`` adds the
     lower-triangular constraint (self-attention only). A cross-attention whose context is reused
-    by many queries (the action expert's memories across flow steps) takes ``kv=memory_kv(ctx)``,
-    computed once, in place of the context: the call then runs the same math on the same keys.
+    by many queries takes ``kv=memory_kv(ctx)``, computed once, in place of the context: the call
+    then runs the same math on the same keys.
 
-    Projections are fused, one matrix product per input: ``qkv`` (dim -> (H + 2 Hk) Dh) in a
-    self-attention, ``q`` and ``kv`` (kv_dim -> 2 Hk Dh) in a cross-attention; at batch 1 every
-    product is a kernel launch. ``qkv_bias`` gives queries and values a bias, and keys one only
-    under QK-norm: otherwise a key bias adds the same q . b to all of a query's logits, which the
-    softmax ignores (its gradient is exactly zero). ``implementation`` goes to
-    ``jax.nn.dot_product_attention`` ("xla", or "cudnn": one fused kernel, GPU and 16-bit only).
+    Projections are fused, one matrix product per input (at batch 1 each is a kernel launch):
+    ``qkv`` (dim -> (H + 2 Hk) Dh) in a self-attention; ``q`` and a ``MemoryProjection`` in a
+    cross-attention. ``qkv_bias`` gives queries and values a bias, and keys one only under
+    QK-norm (see ``MemoryProjection``). ``implementation``: see ``attend``.
     """
 
     def __init__(
@@ -151,24 +218,19 @@ class Attention(nnx.Module):
         self.num_heads, self.head_dim = num_heads, head_dim
         self.num_kv_heads = hk = num_kv_heads or num_heads
         self.implementation = implementation
-        q_width, kv_width = num_heads * head_dim, 2 * hk * head_dim
-        if kv_dim is None:  # self-attention
-            self.qkv = linear(dim, q_width + kv_width, bias=False, dtype=dtype, rngs=rngs)
-            self.q = self.kv = None
+        q_width = num_heads * head_dim
+        memory = dict(bias=qkv_bias, qk_norm=qk_norm, dtype=dtype, rngs=rngs)
+        if kv_dim is None:  # self-attention: the memory projection's kernel joins the query's
+            self.memory = MemoryProjection(dim, hk, head_dim, project=False, **memory)
+            self.qkv = linear(dim, q_width + 2 * hk * head_dim, bias=False, dtype=dtype, rngs=rngs)
+            self.q = None
         else:
+            self.memory = MemoryProjection(kv_dim, hk, head_dim, **memory)
             self.qkv = None
             self.q = linear(dim, q_width, bias=False, dtype=dtype, rngs=rngs)
-            self.kv = linear(kv_dim, kv_width, bias=False, dtype=dtype, rngs=rngs)
-
-        def bias(width: int, wanted: bool) -> nnx.Param | None:
-            return nnx.Param(jnp.zeros((width,))) if wanted else None
-
-        self.q_bias = bias(q_width, qkv_bias)
-        self.k_bias = bias(hk * head_dim, qkv_bias and qk_norm)
-        self.v_bias = bias(hk * head_dim, qkv_bias)
+        self.q_bias = nnx.Param(jnp.zeros((q_width,))) if qkv_bias else None
         self.o = linear(q_width, dim, dtype=dtype, rngs=rngs)
         self.q_norm = RMSNorm(head_dim) if qk_norm else None
-        self.k_norm = RMSNorm(head_dim) if qk_norm else None
 
     def __call__(
         self,
@@ -187,54 +249,31 @@ class Attention(nnx.Module):
             if context is not None or kv is not None:
                 raise ValueError("a self-attention takes no context; build it with kv_dim")
             q, k, v = jnp.split(self.qkv(x), [h * dh, (h + self.num_kv_heads) * dh], axis=-1)
-            kv = self._heads(k, v)
+            kv = self.memory.heads(k, v)
         else:
             if kv is None:  # else ``context`` is ignored: ``kv`` stands for it
                 if context is None:
                     raise ValueError("a cross-attention needs its context (or kv=memory_kv(...))")
-                kv = self.memory_kv(context)
+                kv = self.memory(context)
             q = self.q(x)
         q = _add_bias(q, self.q_bias).reshape(b, t, h, dh)
-        k, v = kv.k, kv.v
-        s = k.shape[1]
         if self.q_norm is not None:
             q = self.q_norm(q)
         if positions is not None:  # self-attention: queries and keys share positions
-            q, k = apply_rope(q, positions, rope_theta), apply_rope(k, positions, rope_theta)
-        mask = None
-        if key_mask is not None:
-            mask = key_mask[:, None, None, :]  # (B, 1, 1, S)
+            q = apply_rope(q, positions, rope_theta)
+            kv = MemoryKV(k=apply_rope(kv.k, positions, rope_theta), v=kv.v)
+        mask = key_mask_4d(key_mask)
         if causal:
-            tri = jnp.tril(jnp.ones((t, s), bool))[None, None]
+            tri = jnp.tril(jnp.ones((t, kv.k.shape[1]), bool))[None, None]
             mask = tri if mask is None else mask & tri
-        if self.implementation == "cudnn":
-            if q.dtype not in (jnp.bfloat16, jnp.float16) or jax.default_backend() != "gpu":
-                raise ConfigError(
-                    f"attention 'cudnn' needs an NVIDIA GPU and bfloat16 compute (here: "
-                    f"{jax.default_backend()}, {q.dtype}); set the config's attention to 'xla'"
-                )
-            if mask is not None:  # cuDNN takes the mask as a bias of the full (T, S)
-                mask = jnp.broadcast_to(mask, (mask.shape[0], 1, t, s))
-        out = jax.nn.dot_product_attention(
-            q, k.astype(q.dtype), v.astype(q.dtype), mask=mask, implementation=self.implementation
-        )  # (B, T, N, Dh)
-        return self.o(out.reshape(b, t, h * dh))
-
-    def _heads(self, k: jax.Array, v: jax.Array) -> MemoryKV:
-        """Projected keys and values (B, S, Hk * Dh) -> biased, QK-normed, split into heads."""
-        b, s, _ = k.shape
-        hk, dh = self.num_kv_heads, self.head_dim
-        k = _add_bias(k, self.k_bias).reshape(b, s, hk, dh)
-        if self.k_norm is not None:
-            k = self.k_norm(k)
-        return MemoryKV(k=k, v=_add_bias(v, self.v_bias).reshape(b, s, hk, dh))
+        return self.o(attend(q, kv, mask, self.implementation))
 
     def memory_kv(self, context: Float[Array, "B S Ck"]) -> MemoryKV:
         """The keys and values of ``context`` (a cross-attention's): all of the attention that
         does not depend on the queries, so a context shared by many calls is projected once."""
-        if self.kv is None:
+        if self.qkv is not None:
             raise ValueError("memory_kv is for a cross-attention (built with kv_dim)")
-        return self._heads(*jnp.split(self.kv(context), 2, axis=-1))
+        return self.memory(context)
 
 
 def _add_bias(x: jax.Array, bias: nnx.Param | None) -> jax.Array:

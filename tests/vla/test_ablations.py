@@ -27,8 +27,8 @@ def _keys(params, prefix):
 def test_no_upp_drops_the_predictor_and_the_state_branch():
     full, ablated = _policy().abstract_params(), _policy(use_upp=False).abstract_params()
     assert "upp" in full and "upp" not in ablated
-    assert any("attn_state" in k for k in _keys(full, "action"))
-    assert not any("attn_state" in k or "gate" in k for k in _keys(ablated, "action"))
+    assert any("kv_state" in k for k in _keys(full, "action"))
+    assert not any("kv_state" in k or "gate" in k for k in _keys(ablated, "action"))
     policy = _policy(use_upp=False)
     params = policy.init(jax.random.key(0))
     out = jit(policy.sample_actions)(

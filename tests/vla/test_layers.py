@@ -8,6 +8,7 @@ from flax import nnx
 
 from hexjax.errors import ConfigError
 from hexjax.vla import HexPolicy, get_config
+from hexjax.vla.action_expert import DiTBlock
 from hexjax.vla.layers import Attention, BankLinear, dropout
 
 
@@ -89,22 +90,22 @@ def test_fused_projections_compute_textbook_attention():
     cross = Attention(
         12, num_heads=4, head_dim=3, kv_dim=5, qkv_bias=True, dtype=jnp.float32, rngs=rngs
     )
-    assert self_attn.k_bias is None and cross.k_bias is None
+    assert self_attn.memory.k_bias is None and cross.memory.k_bias is None
     for i, layer in enumerate((self_attn, cross)):  # non-zero biases, so a mix-up shows
-        for j, b in enumerate((layer.q_bias, layer.v_bias, layer.o.bias)):
+        for j, b in enumerate((layer.q_bias, layer.memory.v_bias, layer.o.bias)):
             b[...] = jax.random.normal(jax.random.key(10 * i + j), b.shape)
     x = np.asarray(jax.random.normal(jax.random.key(1), (1, 6, 12)))
     ctx = np.asarray(jax.random.normal(jax.random.key(2), (1, 4, 5)))
     w = np.asarray(self_attn.qkv.kernel[...])
     want = _reference_attention(
         x[0], x[0], w[:, :12], self_attn.q_bias[...], w[:, 12:18], w[:, 18:],
-        self_attn.v_bias[...], self_attn.o.kernel[...], self_attn.o.bias[...], 4, 2,
+        self_attn.memory.v_bias[...], self_attn.o.kernel[...], self_attn.o.bias[...], 4, 2,
     )  # fmt: skip
     np.testing.assert_allclose(self_attn(jnp.asarray(x))[0], want, rtol=1e-4, atol=1e-5)
-    wkv = np.asarray(cross.kv.kernel[...])
+    wkv = np.asarray(cross.memory.kv.kernel[...])
     want = _reference_attention(
         x[0], ctx[0], cross.q.kernel[...], cross.q_bias[...], wkv[:, :12], wkv[:, 12:],
-        cross.v_bias[...], cross.o.kernel[...], cross.o.bias[...], 4, 4,
+        cross.memory.v_bias[...], cross.o.kernel[...], cross.o.bias[...], 4, 4,
     )  # fmt: skip
     np.testing.assert_allclose(
         cross(jnp.asarray(x), jnp.asarray(ctx))[0], want, rtol=1e-4, atol=1e-5
@@ -131,5 +132,34 @@ def test_attention_switch_reaches_every_attention():
     )
     graphdef = HexPolicy(cfg).graphdef
     model = nnx.merge(graphdef, HexPolicy(cfg).abstract_params())
-    found = [m.implementation for _, m in nnx.iter_graph(model) if isinstance(m, Attention)]
-    assert len(found) >= 6 and set(found) == {"cudnn"}
+    kinds = (Attention, DiTBlock)  # a DiT block runs its two cross-attentions itself
+    found = [type(m) for _, m in nnx.iter_graph(model) if isinstance(m, kinds)]
+    impls = {m.implementation for _, m in nnx.iter_graph(model) if isinstance(m, kinds)}
+    assert DiTBlock in found and found.count(Attention) >= 5 and impls == {"cudnn"}
+
+
+def test_dit_block_cross_attentions_split_their_joint_projections_in_order():
+    """The DiT block's two cross-attentions share one query product and one batched output
+    product: slice i of each belongs to memory i (0: VL, 1: UPP tokens)."""
+    cfg = get_config("tiny")
+    block = DiTBlock(cfg, dtype=jnp.float32, rngs=nnx.Rngs(0))
+    for j, b in enumerate(
+        (block.q_cross.bias, block.kv_vl.v_bias, block.kv_state.v_bias, block.o_cross_bias)
+    ):
+        b[...] = jax.random.normal(jax.random.key(j), b.shape)
+    a = cfg.action
+    hd = a.num_heads * a.head_dim
+    xn = np.asarray(jax.random.normal(jax.random.key(5), (1, 7, a.width)))
+    vl = np.asarray(jax.random.normal(jax.random.key(6), (1, 5, cfg.vlm.width)))
+    state = np.asarray(jax.random.normal(jax.random.key(7), (1, 4, cfg.upp.width)))
+    kv = block.memory_kv(jnp.asarray(vl), jnp.asarray(state))
+    h_vl, h_p = block.cross_attend(jnp.asarray(xn), kv, jnp.ones((1, 5), bool))
+    wq, bq = np.asarray(block.q_cross.kernel[...]), np.asarray(block.q_cross.bias[...])
+    for i, (proj, ctx, got) in enumerate(((block.kv_vl, vl, h_vl), (block.kv_state, state, h_p))):
+        wkv = np.asarray(proj.kv.kernel[...])
+        want = _reference_attention(
+            xn[0], ctx[0], wq[:, i * hd : (i + 1) * hd], bq[i * hd : (i + 1) * hd],
+            wkv[:, :hd], wkv[:, hd:], proj.v_bias[...], block.o_cross[...][i],
+            block.o_cross_bias[...][i], a.num_heads, a.num_heads,
+        )  # fmt: skip
+        np.testing.assert_allclose(got[0], want, rtol=1e-4, atol=1e-5)

@@ -100,10 +100,11 @@ def test_tiny_training_fits_the_modes_of_a_conditional_multimodal_toy():
     last = {k: v[-30:].mean() for k, v in h.items()}
     assert np.isfinite(h["loss/total"]).all()
     assert last["loss/action"] < 0.6 * first["loss/action"]
-    # in 300 steps the UPP fits the scale of the states (to 0.16-0.33 of the first loss over
-    # parameter seeds 0-2); carrying each part's own state to its future slots takes longer
-    # (asserted by the slow test below)
-    assert last["loss/state"] < 0.4 * first["loss/state"]
+    # in 300 steps the UPP's forecast goes from worse than predicting zero (its initial scale) to
+    # better (over parameter seeds 0-3: 0.325-0.329 against 0.333); carrying each part's own
+    # state to its future slots takes longer (asserted by the slow test below)
+    zero = _zero_prediction_loss(batches, "future_state", "future_mask")
+    assert last["loss/state"] < zero < first["loss/state"], (last["loss/state"], zero)
     assert (h["optim/grad_norm"] > 0).all() and h["optim/lr_upp"][-1] < h["optim/lr_upp"][50]
 
     cfg = policy.config
