@@ -8,7 +8,8 @@
 #            layer stacks as scans and all written out (the unroll switches)
 #   kernels  `small`'s latency (bf16, 4 flow steps) over what sets its kernel launches: scans or
 #            written out, XLA's or cuDNN's attention, with and without while loops inside XLA's
-#            CUDA graphs (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL); 8 programs
+#            CUDA graphs (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL); 8 programs;
+#            then `paper` (scans, 4 and 10 flow steps) with either attention
 #   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call and GPU busy time vs latency
@@ -90,6 +91,9 @@ if wanted kernels; then
   XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" \
     stage "${KERNELS_S:-150}" python3 bench/bench_vla.py "${KERNELS[@]}" \
     --json "$OUT/bench_kernels_small_cmdbuf.json"
+  stage "${KERNELS_PAPER_S:-150}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
+    --skip-training --iters 20 --flow-steps 4 10 --attention xla cudnn \
+    --json "$OUT/bench_kernels_paper.json"
 fi
 if wanted trace; then
   stage "${TRACE_S:-180}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
