@@ -38,7 +38,8 @@ from hexjax.vla.config import HexConfig
 from hexjax.vla.optim import OptimConfig, TrainState
 from hexjax.vla.policy import HexPolicy
 
-FORMAT = "hexjax.vla_run/1"
+# 2: fused attention projections, no key biases (the parameter tree of /1 does not load)
+FORMAT = "hexjax.vla_run/2"
 SIDECAR = "run.json"
 CHECKPOINTS = runs.CHECKPOINTS
 ITEMS = ("params", "opt_state")
@@ -99,7 +100,10 @@ def config_diff(a: Any, b: Any, prefix: str = "") -> list[str]:
 # --- sidecar ------------------------------------------------------------------------------------
 def _check_format(sidecar: dict) -> None:
     if sidecar.get("format") != FORMAT:
-        raise ValueError(f"format {sidecar.get('format')!r}, expected {FORMAT!r}")
+        raise ValueError(
+            f"format {sidecar.get('format')!r}: this hexjax reads {FORMAT!r} runs, whose "
+            "parameters another layout does not fit"
+        )
 
 
 def read_sidecar(run: str | Path) -> dict:

@@ -166,6 +166,17 @@ def test_a_corrupt_checkpoint_is_a_checkpoint_error_naming_the_fix(runs, tmp_pat
         load_policy(run)
 
 
+def test_a_run_of_an_older_parameter_layout_is_refused_by_name(runs, tmp_path):
+    """Runs written before the fused attention projections (format /1) hold another parameter
+    tree: refused from the sidecar, before orbax meets the mismatch."""
+    run = tmp_path / "run"
+    shutil.copytree(runs["first"], run)
+    sidecar = json.loads((run / "run.json").read_text())
+    (run / "run.json").write_text(json.dumps(dict(sidecar, format="hexjax.vla_run/1")))
+    with pytest.raises(CheckpointError, match=r"vla_run/1'.*reads 'hexjax.vla_run/2'.*--overwrite"):
+        load_policy(run)
+
+
 def test_bad_inputs_name_the_fix(runs, tmp_path, capsys):
     data = runs["data"]
     code = train_vla.main(["--data", str(tmp_path / "nope"), "--out", str(tmp_path / "a"), *FLAGS])
