@@ -18,11 +18,11 @@
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
 # each: STAGES=experts and STAGES=trace (the rest was measured on 2026-12-12 and 2026-12-13,
 # kernels included: BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S,
-# SMALL_S, PAPER_S, LATENCY_S and KERNELS_S per config, KERNELS_PAPER_S, TRACE_S, CAMERA_S,
-# EXPERTS_S) and writes JSON as rows finish, so a stage
-# that runs out of time still returns what it measured. On an H100 each MJX or VLA program takes
-# 10-70 s to compile: a stage with N programs needs N x 40 s or so. $OUT receives log.txt
-# (versions, card, every printed table) and one JSON per stage (at most 10 files).
+# SMALL_S, PAPER_S, LATENCY_S per config, KERNELS_S per flag set, KERNELS_PAPER_S, TRACE_S,
+# CAMERA_S, EXPERTS_S) and writes JSON as rows finish, so a stage that runs out of time still
+# returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a stage
+# with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed
+# table) and one JSON per stage (at most 10 files).
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
 #     .whl        bash ../shared/gpu/fetch_wheels.sh
