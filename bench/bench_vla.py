@@ -22,7 +22,6 @@ Results print as a table and, with ``--json PATH``, as JSON.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import itertools
 import json
 import os
@@ -139,10 +138,8 @@ def bench_inference(
         sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
         for steps in flow_steps:
             cache = policy.init_cache(1)
-            jaxpr = jax.make_jaxpr(functools.partial(policy.sample_actions, num_steps=steps))(
-                p, obs, cache, jax.random.key(0)
-            )
-            lowered = sample.lower(p, obs, cache, jax.random.key(0), num_steps=steps)
+            traced = sample.trace(p, obs, cache, jax.random.key(0), num_steps=steps)
+            lowered = traced.lower()  # one trace serves the count and the compile
             t0 = time.perf_counter()
             compiled = lowered.compile()
             compile_s = time.perf_counter() - t0
@@ -161,7 +158,9 @@ def bench_inference(
                     "unroll_flow": unrolled,
                     "unroll_layers": unrolled,
                     "attention": impl,
-                    "dots_per_call": executed_dots(jaxpr.jaxpr),  # matrix products (any backend)
+                    "dots_per_call": executed_dots(
+                        traced.jaxpr.jaxpr
+                    ),  # matrix products (any backend)
                     "compile_s": compile_s,
                     "latency_ms_median": 1e3 * statistics.median(t),
                     "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
