@@ -8,7 +8,8 @@ way to the limits, blended over the whole 2-4 s interval) never hold an arm stra
 swing it over a second or more; mirror_pose's gestures do both (arms up, then down and out within
 a second). The run trained on the defaults to 35.6 M steps fell in 4 of 4 mirror_pose episodes
 on the CPU, 3.8-6.2 s in: three within 0.35 s of the switch to the second gesture, the fourth
-2.2 s after it (2026-12-13). It goes on from there with ``ARMS``. (An earlier 60.9 M run on the
+2.2 s after it (2026-12-13). That run was lost between sessions; the next starts from scratch
+with ``ARMS``. (An earlier 60.9 M run on the
 defaults, before the stand reference's retrace fix, passed 4 of 4.) As there, training runs no
 evaluation of its own (a checkpoint every 5 M steps, curves of the training episodes);
 ``train_wbc`` closes with the MJX evaluation.

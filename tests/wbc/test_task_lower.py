@@ -17,6 +17,7 @@ from hexjax import embodiment
 from hexjax.errors import ConfigError
 from hexjax.sim.tasks import locomotion, registry
 from hexjax.sim.tasks.base import TaskAction, TaskConfig
+from hexjax.sim.tasks.experts.program import base_tolerance
 from hexjax.sim.tasks.lower import ControllerLegs, _check_robot_first
 from hexjax.wbc.controller import WholeBodyController
 from hexjax.wbc.skills.command import make_command
@@ -49,8 +50,6 @@ def test_a_task_refuses_a_controller_without_a_skill_it_uses():
 def test_experts_end_base_moves_looser_on_trained_controllers():
     """A walking robot sways as it steps: on a controller the experts' base tolerances are the
     stepping ones, on the kinematic base the rigid ones (the envs are built, not compiled)."""
-    from hexjax.sim.tasks.experts.program import base_tolerance
-
     controller, _ = _controller()
     stepping = registry.make_env("human_assistant", "compact", FREE_LEGS, lower=controller)
     rigid = registry.make_env("human_assistant", "compact")
