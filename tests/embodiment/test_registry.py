@@ -87,3 +87,21 @@ def test_g1_has_the_expected_dofs():
     assert emb.action_dims["waist"] == 3
     assert emb.state_dims["left_hand"] == 0 and emb.state_dims["head"] == 0
     assert emb.state_dims["others"] == 6  # gravity + gyro
+
+
+@pytest.mark.parametrize("name", REAL)
+def test_real_robot_holds_its_stand_pose_in_c_mujoco(name):
+    # The MJX smoke test runs every robot only with -m slow; this keeps each one's stand covered.
+    m = embodiment.load(name).mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    mujoco.mj_forward(m, d)
+    pelvis = m.body("pelvis").id
+    height0, xy0 = d.xpos[pelvis, 2], d.xpos[pelvis, :2].copy()
+    for _ in range(round(2.0 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+        assert d.xpos[pelvis, 2] > 0.9 * height0, f"{name} sagged or fell at t={d.time:.2f} s"
+    assert d.xmat[pelvis][8] > 0.99, "the pelvis stays upright"
+    assert np.linalg.norm(d.xpos[pelvis, :2] - xy0) < 0.05, "and does not walk off"
+    soles = {m.geom(d.contact[i].geom[k]).name for i in range(d.ncon) for k in (0, 1)}
+    assert not any("knee" in g for g in soles), "only the soles touch the floor"

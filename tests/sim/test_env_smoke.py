@@ -17,6 +17,10 @@ from hexjax.errors import ConfigError
 from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv, PushConfig, delay_action
 
 STAND_STEPS = 100  # 2 s at ctrl_dt = 0.02
+# Each robot costs 20-30 s of MJX compiles on the 2-core CPU. The default run keeps one of each
+# kind (legged built-in, wheeled, a Unitree model); the rest run with -m slow. Every robot's
+# stand pose is also held in C MuJoCo by tests/embodiment.
+DEFAULT_SMOKE = ("compact", "wheeled", "g1")
 
 
 @functools.cache
@@ -32,7 +36,13 @@ def _compiled(name: str):
     return env, reset, jax.jit(env.step)
 
 
-@pytest.mark.parametrize("name", embodiment.names())
+@pytest.mark.parametrize(
+    "name",
+    [
+        n if n in DEFAULT_SMOKE else pytest.param(n, marks=pytest.mark.slow)
+        for n in embodiment.names()
+    ],
+)
 def test_reset_step_and_stand_for_two_seconds(name):
     env, reset, step = _compiled(name)
     state = reset(jax.random.PRNGKey(0))
