@@ -9,6 +9,8 @@ by brax or not: ``PPOConfig.run_evals``) and a JSON sidecar
 (``hexjax.wbc.checkpoint``), ``metrics.json``, ``curves.png`` and, after a final evaluation,
 ``eval.json``. An existing folder is refused unless ``--overwrite`` (start again) or ``--resume``
 (continue from its latest checkpoint; see :data:`RESUME_HELP` for what comes back).
+``--init-from RUN`` starts a new stand or walk run from another trained run's policy, value and
+normaliser (:func:`init_params` says which runs fit); the sidecar records where it came from.
 """
 
 from __future__ import annotations
@@ -250,7 +252,7 @@ def plot_curves(history: list[dict], path: Path, title: str) -> None:
 POLICY_SWITCHES = ("reference_feedforward", "observe_reference")
 
 
-def _check_same_policy_io(previous: dict, cfg: TrainConfig, run: Path) -> None:
+def _check_same_policy_io(previous: dict, cfg: TrainConfig, run: Path, verb="resume it") -> None:
     """Refuse to resume with other policy inputs or outputs than the run was trained with."""
     from hexjax.errors import CheckpointError
 
@@ -262,24 +264,83 @@ def _check_same_policy_io(previous: dict, cfg: TrainConfig, run: Path) -> None:
         if trained is not None and trained != wanted:
             flag = f"--tracking.{'' if trained else 'no-'}{name.replace('_', '-')}"
             raise CheckpointError(
-                f"{run} was trained with {name}={trained}; resume it with {flag}, or train a "
-                "new run"
+                f"{run} was trained with {name}={trained}; {verb} with {flag}, or train a new run"
             )
+
+
+NETWORK_FIELDS = ("policy_hidden_layer_sizes", "value_hidden_layer_sizes", "activation")
+
+
+def init_params(
+    cfg: TrainConfig, observation_size: int, action_size: int, out: Path | None = None
+) -> tuple[tuple, dict]:
+    """The ``(normalizer, policy, value)`` a new run starts from with ``cfg.init_from``, and
+    what its sidecar records of them (folder, step, skill, commit).
+
+    The source must be a PPO run (or release) of the same robot whose policy reads and writes
+    what this run's does: the same observation and action sizes, tracking switches and network.
+    """
+    from hexjax.errors import CheckpointError
+    from hexjax.wbc import checkpoint
+
+    source = Path(str(cfg.init_from).format(robot=cfg.robot))
+    if out is not None and source.resolve() == Path(out).resolve():
+        raise CheckpointError(
+            f"--init-from {source} is this run's own folder; continue it with --resume instead"
+        )
+    if not source.is_dir():
+        raise CheckpointError(
+            f"--init-from {source}: no such run folder; train that skill first, or start from "
+            "scratch with --init-from None"
+        )
+    previous = checkpoint.read_sidecar(source)
+    checkpoint.check_run(previous, source, cfg.robot, None)
+    if get(previous["skill"]).trainer != "ppo":
+        raise CheckpointError(
+            f"--init-from {source}: a {previous['skill']} run (AMP) has no tracking policy to "
+            "start from; pass a stand or walk run"
+        )
+    for key, want in (("observation_size", observation_size), ("action_size", action_size)):
+        if int(previous[key]) != want:
+            raise CheckpointError(
+                f"--init-from {source}: its policy has {key} {previous[key]}, this run's {want}; "
+                "pass a run trained with the same observations and actions, or --init-from None"
+            )
+    _check_same_policy_io(previous, cfg, source, verb="start from it")
+    trained_ppo = previous["config"]["ppo"]
+    for name in NETWORK_FIELDS:
+        trained, wanted = trained_ppo.get(name), getattr(cfg.ppo, name)
+        if isinstance(trained, list):
+            trained = tuple(trained)
+        if trained != wanted:
+            flag = f"--ppo.{name.replace('_', '-')}"
+            raise CheckpointError(
+                f"--init-from {source}: its networks have {name}={trained}, this run's "
+                f"{wanted}; pass {flag} to match, or --init-from None"
+            )
+    step, params = checkpoint.restore(source, previous)
+    record = {
+        "run": str(source),
+        "step": step,
+        "skill": previous["skill"],
+        "git_commit": previous.get("git_commit"),
+    }
+    return params, record
 
 
 def train(cfg: TrainConfig) -> dict:
     """Train (or resume) one skill into ``cfg.out``; returns the final evaluation metrics (none
     with ``final_eval`` off)."""
-    from hexjax import embodiment
+    from hexjax import embodiment, runs
     from hexjax.eval_wbc import EvalArgs, evaluate, print_metrics
-    from hexjax.wbc import checkpoint
+    from hexjax.wbc import checkpoint, warm_start
     from hexjax.wbc.skills import registry
 
     spec = get(cfg.skill)
     emb = embodiment.load(cfg.robot)
-    run = checkpoint.prepare_run(cfg.out, cfg.overwrite, cfg.resume)
-    start, restore, history, wall_before = 0, None, [], 0.0
+    start, restore, history, wall_before, init = 0, None, [], 0.0, None
     if cfg.resume:
+        run = checkpoint.prepare_run(cfg.out, cfg.overwrite, cfg.resume)
         previous = checkpoint.read_sidecar(run)
         checkpoint.check_run(previous, run, cfg.robot, cfg.skill)
         _check_same_policy_io(previous, cfg, run)
@@ -289,10 +350,22 @@ def train(cfg: TrainConfig) -> dict:
             history = json.loads((run / "metrics.json").read_text())
             history = [h for h in history if h.get("step", 0.0) <= start]
         motions = registry.load_run_motions(run, emb, cfg.skill)
+        env = registry.make_env(emb, cfg, motions)
+        init = previous.get("init_from")  # the run started from it once; its checkpoints hold it
     else:
+        out = runs.check_run_folder(cfg.out, cfg.overwrite, cfg.resume, checkpoint.SIDECAR)
         motions = registry.load_motions(emb, cfg)
+        env = registry.make_env(emb, cfg, motions)
+        if cfg.init_from is not None:  # checked before --overwrite deletes anything
+            restore, init = init_params(cfg, env.observation_size, env.action_size, out)
+            observations = warm_start.sample_observations(env, seed=cfg.ppo.seed)
+            restore, init["adapted_inputs"] = warm_start.adapt(restore, observations)
+            print(
+                f"{out}: starting from {init['run']} (step {init['step']}, {init['skill']}; "
+                f"inputs it never saw move, fitted to this skill: {init['adapted_inputs']})"
+            )
+        run = checkpoint.prepare_run(cfg.out, cfg.overwrite, cfg.resume)
         registry.save_motions(run, motions)
-    env = registry.make_env(emb, cfg, motions)
     sidecar = {
         "format_version": checkpoint.FORMAT_VERSION,
         "robot": cfg.robot,
@@ -306,6 +379,8 @@ def train(cfg: TrainConfig) -> dict:
         "wall_time_s": wall_before,
         "metrics": history[-1] if history else {},
     }
+    if init is not None:
+        sidecar["init_from"] = init
     checkpoint.write_sidecar(run, sidecar)
 
     clock = _RunClock(run, sidecar, wall_before)

@@ -1,4 +1,4 @@
-"""Recipe: the stand skill: 80 M env steps, two calls on an H100 (8-10 minutes each).
+"""Recipe: the stand skill, started from the released walk: 40 M env steps, one call on an H100.
 
 Tracking of the stand postures (selected by commanded torso height, retraced through the stand
 pose when the posture changes) while the arms and waist follow random targets under pushes,
@@ -6,20 +6,22 @@ latency and domain randomisation; 8192 envs, the walk recipe's PPO and physics s
 targets span the whole joint range and are reached in 0.4-2 s (``ARMS``). The defaults (half
 way to the limits, blended over the whole 2-4 s interval) never hold an arm straight up, and
 swing it over a second or more; mirror_pose's gestures do both (arms up, then down and out within
-a second). The run trained on the defaults to 35.6 M steps fell in 4 of 4 mirror_pose episodes
-on the CPU, 3.8-6.2 s in: three within 0.35 s of the switch to the second gesture, the fourth
-2.2 s after it (2026-12-13). That run was lost between sessions; the next starts from scratch
-with ``ARMS``. (An earlier 60.9 M run on the
-defaults, before the stand reference's retrace fix, passed 4 of 4.) As there, training runs no
-evaluation of its own (a checkpoint every 5 M steps, curves of the training episodes);
-``train_wbc`` closes with the MJX evaluation.
+a second). A run trained on the defaults to 35.6 M steps fell in 4 of 4 mirror_pose episodes on
+the CPU, 3.8-6.2 s in: three within 0.35 s of the switch to the second gesture, the fourth 2.2 s
+after it (2026-12-13).
 
-Measured on an H100 80GB HBM3 (2026-12-13, ``train/gpu_wbc.sh`` with ``TRAIN_S=500``, commit
-67a99e9): 35.6 M steps in 462 s of wall time (the first 5.1 M at 159 s: set-up and compile about
-110 s, then brax ``training/sps`` 104k). Training episodes lasted 62 control steps (of 1000) at
-5 M, 191 at 20 M, 502 at 30 M and 711 at 36 M, still rising; the 35.6 M checkpoint falls in 33 %
-of the 20 s MJX evaluation episodes, so the recipe holds 80 M steps (the walk needed 74 M). A
-600 s call holds about 36 M steps at ``TRAIN_S=500`` and 45 M at 560: go on with ``RESUME=1``.
+The run starts from the released walk of the same robot (``init_from``: its policy, value and
+observation normaliser; the stand and walk policies read and write the same vectors), which
+already balances under pushes with its arms moving: the stand has to learn the postures and the
+wider arm targets, not balance from nothing. The inputs the walk never saw move (its mode and
+torso-height command) are fitted first (``hexjax.wbc.warm_start``): unfitted, the walk falls in
+the stand env within 24 control steps; fitted, in 2-7.8 s, or not at all in 10 s (2 of 16).
+From scratch (``--init-from None``) the stand took
+two calls: 35.6 M steps in 462 s of wall time on an H100 80GB HBM3 (set-up and compile about
+110 s, then 104k env steps/s), with training episodes of 62 control steps (of 1000) at 5 M, 191
+at 20 M, 502 at 30 M and 711 at 36 M, and that checkpoint falling in 33 % of the 20 s MJX
+evaluation episodes. Training runs no evaluation of its own (a checkpoint every 2.5 M steps,
+curves of the training episodes); ``train_wbc`` closes with the MJX evaluation.
 
     python train/wbc_stand.py --robot compact --out runs/compact_stand [any train_wbc flag]
 """
@@ -40,8 +42,11 @@ ARMS = dict(upper_fraction=1.0, waist_fraction=0.5, upper_move_s=(0.4, 2.0))
 
 
 def recipe() -> TrainConfig:
-    ppo = dataclasses.replace(PPO, num_timesteps=80_000_000, num_evals=17)
-    cfg = coarse_physics(dataclasses.replace(default_config("stand"), ppo=ppo))
+    ppo = dataclasses.replace(PPO, num_timesteps=40_000_000, num_evals=17)
+    cfg = dataclasses.replace(
+        default_config("stand"), ppo=ppo, init_from="ckpts/{robot}/walk", keep_checkpoints=6
+    )
+    cfg = coarse_physics(cfg)
     command = dataclasses.replace(cfg.tracking.command, **ARMS)
     return dataclasses.replace(cfg, tracking=dataclasses.replace(cfg.tracking, command=command))
 

@@ -8,6 +8,7 @@ import json
 import typing
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -155,6 +156,63 @@ def test_resume_refuses_missing_runs_and_other_skills(tmp_path):
         train_wbc.train(dataclasses.replace(default_config("walk"), out=run, resume=True))
 
 
+def test_init_from_refuses_runs_whose_policy_does_not_fit(tmp_path):
+    source = _fake_run(tmp_path / "walk")  # observation 5, action 2, TINY_PPO's networks
+    ppo = dataclasses.replace(PPOConfig(), **TINY_PPO)
+    cfg = dataclasses.replace(default_config("stand"), ppo=ppo, init_from=str(source))
+    params, record = train_wbc.init_params(cfg, 5, 2)
+    step, saved = checkpoint.restore(source, checkpoint.read_sidecar(source))
+    assert record["run"] == str(source) and record["step"] == step == 7
+    assert record["skill"] == "walk"
+    for got, want in zip(jax.tree.leaves(params), jax.tree.leaves(saved), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+    with pytest.raises(CheckpointError, match="observation_size 5, this run's 6"):
+        train_wbc.init_params(cfg, 6, 2)
+    with pytest.raises(CheckpointError, match="action_size 2, this run's 3"):
+        train_wbc.init_params(cfg, 5, 3)
+    wider = dataclasses.replace(ppo, policy_hidden_layer_sizes=(32,))
+    with pytest.raises(CheckpointError, match="--ppo.policy-hidden-layer-sizes"):
+        train_wbc.init_params(dataclasses.replace(cfg, ppo=wider), 5, 2)
+    with pytest.raises(CheckpointError, match="robot 'compact', not 'g1'"):
+        train_wbc.init_params(dataclasses.replace(cfg, robot="g1"), 5, 2)
+    with pytest.raises(CheckpointError, match="no such run folder.*--init-from None"):
+        train_wbc.init_params(dataclasses.replace(cfg, init_from=str(tmp_path / "none")), 5, 2)
+    with pytest.raises(CheckpointError, match="own folder.*--resume"):
+        train_wbc.init_params(cfg, 5, 2, out=source)
+    # "{robot}" is --robot's name: ckpts/{robot}/walk for any robot
+    robot_path = str(tmp_path / "{robot}_walk")
+    _fake_run(tmp_path / "compact_walk")
+    assert train_wbc.init_params(dataclasses.replace(cfg, init_from=robot_path), 5, 2)[1][
+        "run"
+    ] == (str(tmp_path / "compact_walk"))
+    kneel_run = _fake_run(tmp_path / "kneel", skill="kneel")
+    with pytest.raises(CheckpointError, match="AMP"):
+        train_wbc.init_params(dataclasses.replace(cfg, init_from=str(kneel_run)), 5, 2)
+    with pytest.raises(ConfigError, match="AMP.*drop --init-from"):
+        dataclasses.replace(default_config("kneel"), init_from=str(source))
+    # A policy switch the source was trained without (format 2: no reference in its input).
+    sidecar = json.loads((source / "run.json").read_text())
+    sidecar["format_version"] = 2
+    del sidecar["config"]["tracking"]["observe_reference"]
+    (source / "run.json").write_text(json.dumps(sidecar))
+    with pytest.raises(CheckpointError, match="start from it with --tracking.no-observe-reference"):
+        train_wbc.init_params(cfg, 5, 2)
+
+
+def test_a_refused_init_from_deletes_and_writes_nothing(tmp_path, walk_motions):
+    old = tmp_path / "run"
+    (old / "keep.txt").parent.mkdir()
+    (old / "keep.txt").write_text("mine")
+    cfg = dataclasses.replace(
+        default_config("walk"), out=old, overwrite=True, motions=walk_motions,
+        init_from=str(tmp_path / "no_such_run"),
+    )  # fmt: skip
+    with pytest.raises(CheckpointError, match="no such run folder"):
+        train_wbc.train(cfg)
+    assert (old / "keep.txt").read_text() == "mine"  # --overwrite waited for the check
+
+
 # --- checkpoints -------------------------------------------------------------------------------
 def test_a_run_keeps_its_newest_checkpoints(tmp_path):
     run = _fake_run(tmp_path / "run")  # step 7, saved with the default keep
@@ -203,8 +261,8 @@ class _ReachWithTerms(PointMassReach):
         return state.replace(metrics={"reward/reach": jnp.zeros(())})
 
     def step(self, state, action):
-        state = super().step(state, action)
-        return state.replace(metrics={"reward/reach": state.reward})
+        state = super().step(state, action)  # keeps the "reward" brax's EvalWrapper adds
+        return state.replace(metrics={**state.metrics, "reward/reach": state.reward})
 
 
 def test_ppo_without_evaluations_checkpoints_and_records_training_episodes(tmp_path):
@@ -254,6 +312,40 @@ def test_ppo_without_evaluations_checkpoints_and_records_training_episodes(tmp_p
     assert [s for s, _ in reward[0][1]] == points
     train_wbc.plot_curves(history, run / "curves.png", "toy reach")
     assert (run / "curves.png").stat().st_size > 0
+
+
+def test_a_run_started_from_a_trained_run_begins_where_it_ended(tmp_path):
+    """A toy reach policy trained to > 18 per episode; a new run started from its checkpoint
+    scores as it did at its first evaluation, where a run from scratch scores under 5."""
+    ppo = PPOConfig(
+        num_timesteps=20_000, num_envs=32, episode_length=30, unroll_length=10, batch_size=32,
+        num_minibatches=4, learning_rate=3e-3, entropy_cost=1e-3, discounting=0.9,
+        policy_hidden_layer_sizes=(32, 32), value_hidden_layer_sizes=(32, 32), num_evals=2,
+        num_eval_envs=64, deterministic_eval=True,
+    )  # fmt: skip
+    cfg = dataclasses.replace(default_config("walk"), ppo=ppo, domain_randomization=False)
+
+    def run_from(folder: Path, restore, timesteps: int) -> list[dict]:
+        run = checkpoint.prepare_run(folder, overwrite=False, resume=False)
+        sidecar = {"robot": "compact", "skill": "walk", "config": checkpoint.to_jsonable(cfg)}
+        sidecar |= {"observation_size": 4, "action_size": 2}
+        checkpoint.write_sidecar(run, sidecar)
+        history: list[dict] = []
+        progress = train_wbc._Progress(timesteps, 0, enabled=False)
+        clock = train_wbc._RunClock(run, sidecar, wall_before=0.0)
+        run_cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(ppo, num_timesteps=timesteps))
+        train_wbc._train_ppo(_ReachWithTerms(), run_cfg, run, 0, restore, progress, history, clock)
+        return history
+
+    trained = run_from(tmp_path / "source", None, ppo.num_timesteps)
+    first, last = trained[0]["eval/episode_reward"], trained[-1]["eval/episode_reward"]
+    assert first < 5.0 and last > 18.0, trained
+    restore, _ = train_wbc.init_params(
+        dataclasses.replace(cfg, init_from=str(tmp_path / "source")), 4, 2
+    )
+    started = run_from(tmp_path / "started", restore, 1280)  # one training step
+    assert started[0]["step"] == 0.0
+    assert started[0]["eval/episode_reward"] > 18.0, started
 
 
 def test_curves_label_evaluation_episodes_and_amp_rewards():
