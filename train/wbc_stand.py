@@ -16,12 +16,12 @@ already balances under pushes with its arms moving: the stand has to learn the p
 wider arm targets, not balance from nothing. The inputs the walk never saw move (its mode and
 torso-height command) are fitted first (``hexjax.wbc.warm_start``): unfitted, the walk falls in
 the stand env within 24 control steps; fitted, in 2-7.8 s, or not at all in 10 s (2 of 16).
-From scratch (``--init-from None``) the stand took
-two calls: 35.6 M steps in 462 s of wall time on an H100 80GB HBM3 (set-up and compile about
-110 s, then 104k env steps/s), with training episodes of 62 control steps (of 1000) at 5 M, 191
-at 20 M, 502 at 30 M and 711 at 36 M, and that checkpoint falling in 33 % of the 20 s MJX
-evaluation episodes. Training runs no evaluation of its own (a checkpoint every 2.5 M steps,
-curves of the training episodes); ``train_wbc`` closes with the MJX evaluation.
+From scratch (``--init-from None``), one call reached 35.6 M steps in 462 s of wall time on an
+H100 80GB HBM3 (set-up and compile about 110 s, then 104k env steps/s), with training episodes of
+62 control steps (of 1000) at 5 M, 191 at 20 M, 502 at 30 M and 711 at 36 M; that checkpoint
+fell in 33 % of the 20 s MJX evaluation episodes, so from scratch needs a second call (80 M).
+Training runs no evaluation of its own (a checkpoint every 2.5 M steps, curves of the
+training episodes); ``train_wbc`` closes with the MJX evaluation.
 
     python train/wbc_stand.py --robot compact --out runs/compact_stand [any train_wbc flag]
 """
