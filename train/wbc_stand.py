@@ -16,6 +16,9 @@ already balances under pushes with its arms moving: the stand has to learn the p
 wider arm targets, not balance from nothing. The inputs the walk never saw move (its mode and
 torso-height command) are fitted first (``hexjax.wbc.warm_start``): unfitted, the walk falls in
 the stand env within 24 control steps; fitted, in 2-7.8 s, or not at all in 10 s (2 of 16).
+Measured on an H100 80GB HBM3 (2026-12-13, ``TRAIN_S=360``, commit 0f19248): 18.4 M steps in
+289 s of wall time (set-up and compile about 110 s, then 95-100k env steps/s), training episodes
+of 141 control steps at 5.2 M and 462 at 18.4 M, 2.3-2.4 times the from-scratch run's below.
 From scratch (``--init-from None``), one call reached 35.6 M steps in 462 s of wall time on an
 H100 80GB HBM3 (set-up and compile about 110 s, then 104k env steps/s), with training episodes of
 62 control steps (of 1000) at 5 M, 191 at 20 M, 502 at 30 M and 711 at 36 M; that checkpoint
