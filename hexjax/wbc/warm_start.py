@@ -49,7 +49,7 @@ def unseen_inputs(normalizer: RunningStatisticsState, min_std: float = MIN_STD) 
 def _zero_input_rows(params: Any, rows: np.ndarray, size: int) -> Any:
     """``params`` of a brax MLP with the first layer's kernel rows ``rows`` set to zero."""
     layers = params["params"]
-    first = next(iter(layers))  # flax keeps the layers in call order: hidden_0 first
+    first = "hidden_0" if "hidden_0" in layers else min(layers)  # brax's MLP names hidden_<i>
     kernel = layers[first].get("kernel")
     if kernel is None or kernel.ndim != 2 or kernel.shape[0] != size:
         raise CheckpointError(
