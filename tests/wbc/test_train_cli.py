@@ -202,7 +202,7 @@ def test_init_from_refuses_runs_whose_policy_does_not_fit(tmp_path):
 
 def test_a_refused_init_from_deletes_and_writes_nothing(tmp_path, walk_motions):
     old = tmp_path / "run"
-    (old / "keep.txt").parent.mkdir()
+    old.mkdir()
     (old / "keep.txt").write_text("mine")
     cfg = dataclasses.replace(
         default_config("walk"), out=old, overwrite=True, motions=walk_motions,
@@ -316,7 +316,7 @@ def test_ppo_without_evaluations_checkpoints_and_records_training_episodes(tmp_p
 
 def test_a_run_started_from_a_trained_run_begins_where_it_ended(tmp_path):
     """A toy reach policy trained to > 18 per episode; a new run started from its checkpoint
-    scores as it did at its first evaluation, where a run from scratch scores under 5."""
+    scores > 18 at its first evaluation, where the run from scratch scored under 5."""
     ppo = PPOConfig(
         num_timesteps=20_000, num_envs=32, episode_length=30, unroll_length=10, batch_size=32,
         num_minibatches=4, learning_rate=3e-3, entropy_cost=1e-3, discounting=0.9,
