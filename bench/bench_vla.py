@@ -158,9 +158,8 @@ def bench_inference(
                     "unroll_flow": unrolled,
                     "unroll_layers": unrolled,
                     "attention": impl,
-                    "dots_per_call": executed_dots(
-                        traced.jaxpr.jaxpr
-                    ),  # matrix products (any backend)
+                    # matrix products (any backend)
+                    "dots_per_call": executed_dots(traced.jaxpr.jaxpr),
                     "compile_s": compile_s,
                     "latency_ms_median": 1e3 * statistics.median(t),
                     "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),

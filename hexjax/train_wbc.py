@@ -307,11 +307,9 @@ def init_params(
                 "pass a run trained with the same observations and actions, or --init-from None"
             )
     _check_same_policy_io(previous, cfg, source, verb="start from it")
-    trained_ppo = previous["config"]["ppo"]
+    trained_ppo = checkpoint.from_jsonable(type(cfg.ppo), previous["config"]["ppo"])
     for name in NETWORK_FIELDS:
-        trained, wanted = trained_ppo.get(name), getattr(cfg.ppo, name)
-        if isinstance(trained, list):
-            trained = tuple(trained)
+        trained, wanted = getattr(trained_ppo, name), getattr(cfg.ppo, name)
         if trained != wanted:
             flag = f"--ppo.{name.replace('_', '-')}"
             raise CheckpointError(

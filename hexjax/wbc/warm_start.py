@@ -36,9 +36,7 @@ MIN_STD = 1e-3  # an input whose source standard deviation is below this was nev
 
 def _count(normalizer: RunningStatisticsState) -> float:
     count = normalizer.count
-    if hasattr(count, "hi"):  # brax's UInt64
-        return float(count.hi) * 2.0**32 + float(count.lo)
-    return float(count)
+    return float(count.to_numpy() if hasattr(count, "to_numpy") else count)  # brax's UInt64
 
 
 def unseen_inputs(normalizer: RunningStatisticsState, min_std: float = MIN_STD) -> np.ndarray:
@@ -56,9 +54,7 @@ def _zero_input_rows(params: Any, rows: np.ndarray, size: int) -> Any:
             f"the source network's first layer {first!r} is not a ({size}, width) kernel; "
             "start from a run with brax's MLP policy, or from scratch (--init-from None)"
         )
-    mask = np.zeros((size, 1), bool)
-    mask[rows] = True
-    kernel = jnp.where(jnp.asarray(mask), jnp.zeros_like(kernel), kernel)
+    kernel = kernel.at[jnp.asarray(rows)].set(0.0)
     return {**params, "params": {**layers, first: {**layers[first], "kernel": kernel}}}
 
 
