@@ -13,7 +13,9 @@ assisted way, which is what a weld that switches on would do, but per environmen
   are within ``radius`` of the box's left and right side points; the box then keeps its pose
   relative to the frame between the two hands (midpoint, heading of the torso). Moving the hands
   apart by more than ``release_gap`` from the narrowest they have held it releases it (the grasp
-  starts up to ``radius`` outside the walls, and the hands then close in on them). A released
+  starts up to ``radius`` outside the walls, and the hands then close in on them). The hold is
+  never counted narrower than the box itself: hand sites that sink into its walls (an arm that
+  sways as the robot walks) do not tighten it, or the sway back would drop the box. A released
   box is taken again only once both hands have been away from it (beyond ``radius``), so hands
   that let go beside the walls do not pick it straight back up.
 
@@ -49,7 +51,7 @@ class GraspState:
     holder: Int[Array, " O"]  # -1 free, 0 left hand, 1 right hand, 2 both hands
     rel_pos: Float[Array, "O 3"]  # object position in the holder frame
     rel_quat: Float[Array, "O 4"]  # object orientation in the holder frame
-    width: Float[Array, " O"]  # the narrowest hand distance of a two-hand grasp so far
+    width: Float[Array, " O"]  # the narrowest hand distance of a two-hand grasp so far, >= the box
     armed: Bool[Array, " O"]  # a two-hand grasp may start: the hands left it since its release
 
 
@@ -163,7 +165,11 @@ def update(
         width=jnp.where(
             started,
             hand_gap,
-            jnp.where(new_holder == 2, jnp.minimum(state.width, hand_gap), state.width),
+            jnp.where(
+                new_holder == 2,
+                jnp.maximum(jnp.minimum(state.width, hand_gap), 2.0 * spec.half_width),
+                state.width,
+            ),
         ),
         armed=armed & ~((state.holder == 2) & (new_holder < 0)),
     )

@@ -38,15 +38,17 @@ def test_box_is_released_by_parting_from_the_tightest_hold_and_not_taken_straigh
 
     state = step(grasp.initial(spec), radius - 0.01)  # the grasp starts inside the radius
     assert int(state.holder[0]) == 2
-    state = step(state, -0.005)  # the hands close in on the walls
+    state = step(state, 0.01)  # the hands close in on the walls
     assert int(state.holder[0]) == 2
-    tight = float(state.width[0])
-    np.testing.assert_allclose(tight, 2 * (spec.half_width[0] - 0.005), atol=1e-5)
-    state = step(state, -0.005 + 0.5 * gap - 0.005)  # parted by less than the gap: still held
+    np.testing.assert_allclose(float(state.width[0]), 2 * (spec.half_width[0] + 0.01), atol=1e-5)
+    state = step(state, -0.02)  # ... and sink into them: the hold is the box's own width
+    np.testing.assert_allclose(float(state.width[0]), 2 * spec.half_width[0], atol=1e-5)
+    # Back from there (a swaying arm), parted by less than the gap from the walls: still held.
+    state = step(state, 0.5 * gap - 0.005)
     assert int(state.holder[0]) == 2
     # Parted by more than the gap from the tightest hold, yet closer than where it started (the
     # start width would still hold it): released.
-    out = -0.005 + 0.5 * gap + 0.005
+    out = 0.5 * gap + 0.005
     assert out < radius - 0.01
     state = step(state, out)
     assert int(state.holder[0]) == -1
