@@ -189,13 +189,17 @@ def _train_amp(env, cfg: TrainConfig, run: Path, restore, progress, history, clo
     return result.params
 
 
-def _amp_restore(run: Path, start: int, params):
-    """What a resumed kneel run continues from (``None`` for a fresh run)."""
+def _amp_restore(run: Path, start: int, params, started_from: bool = False):
+    """What a kneel run continues from: ``None`` for a fresh run; with ``started_from``, a new
+    run's policy, value and normaliser from another run (``--init-from``), its discriminator and
+    optimisers new."""
     from hexjax.wbc import checkpoint
     from hexjax.wbc.amp_train import AMPRestore
 
     if params is None:
         return None
+    if started_from:
+        return AMPRestore(step=0, params=params, learner=None)
     learner = checkpoint.restore_learner(run, start)
     if learner is None:
         print(
@@ -271,17 +275,50 @@ def _check_same_policy_io(previous: dict, cfg: TrainConfig, run: Path, verb="res
 NETWORK_FIELDS = ("policy_hidden_layer_sizes", "value_hidden_layer_sizes", "activation")
 
 
+def _source_blocks(previous: dict, source: Path) -> tuple[tuple[str, int], ...]:
+    """The observation blocks of a run: from its sidecar, else (runs from before the sidecar
+    kept them) from the env its config and motions build."""
+    from hexjax.errors import CheckpointError
+
+    if "observation_blocks" in previous:
+        blocks = tuple((str(name), int(size)) for name, size in previous["observation_blocks"])
+    else:
+        from hexjax import embodiment
+        from hexjax.wbc import checkpoint
+        from hexjax.wbc.skills import registry
+
+        cfg = checkpoint.from_jsonable(TrainConfig, previous["config"])
+        emb = embodiment.load(previous["robot"])
+        motions = registry.load_run_motions(source, emb, previous["skill"])
+        blocks = registry.make_env(emb, cfg, motions).observation_blocks()
+    if sum(size for _, size in blocks) != int(previous["observation_size"]):
+        raise CheckpointError(
+            f"--init-from {source}: its sidecar's observation_size {previous['observation_size']} "
+            f"is not the {sum(size for _, size in blocks)} of its observation blocks, so it does "
+            "not describe its policy; start from another run, or from scratch (--init-from None)"
+        )
+    return blocks
+
+
 def init_params(
-    cfg: TrainConfig, observation_size: int, action_size: int, out: Path | None = None
+    cfg: TrainConfig,
+    observation_blocks: tuple[tuple[str, int], ...],
+    action_size: int,
+    out: Path | None = None,
 ) -> tuple[tuple, dict]:
     """The ``(normalizer, policy, value)`` a new run starts from with ``cfg.init_from``, and
-    what its sidecar records of them (folder, step, skill, commit).
+    what its sidecar records of them (folder, step, skill, commit, the source's observation
+    blocks, which ``warm_start.adapt`` maps onto this run's ``observation_blocks``).
 
-    The source must be a PPO run (or release) of the same robot whose policy reads and writes
-    what this run's does: the same observation and action sizes, tracking switches and network.
+    The source must be a run (or release) of the same robot with the same actions and networks;
+    its observation blocks must have the sizes this run's blocks of the same name have. Between
+    stand and walk, the tracking switches must match too. A kneel run starts from a stand: the
+    tracking blocks (phase, base velocity, reference) are dropped, and the stand's actions,
+    residuals around its standing reference, act around the stand pose the kneel's are scaled
+    about.
     """
     from hexjax.errors import CheckpointError
-    from hexjax.wbc import checkpoint
+    from hexjax.wbc import checkpoint, warm_start
 
     source = Path(str(cfg.init_from).format(robot=cfg.robot))
     if out is not None and source.resolve() == Path(out).resolve():
@@ -295,18 +332,18 @@ def init_params(
         )
     previous = checkpoint.read_sidecar(source)
     checkpoint.check_run(previous, source, cfg.robot, None)
-    if get(previous["skill"]).trainer != "ppo":
+    if int(previous["action_size"]) != action_size:
         raise CheckpointError(
-            f"--init-from {source}: a {previous['skill']} run (AMP) has no tracking policy to "
-            "start from; pass a stand or walk run"
+            f"--init-from {source}: its policy has action_size {previous['action_size']}, this "
+            f"run's {action_size}; pass a run of the same robot and actuators, or --init-from None"
         )
-    for key, want in (("observation_size", observation_size), ("action_size", action_size)):
-        if int(previous[key]) != want:
-            raise CheckpointError(
-                f"--init-from {source}: its policy has {key} {previous[key]}, this run's {want}; "
-                "pass a run trained with the same observations and actions, or --init-from None"
-            )
-    _check_same_policy_io(previous, cfg, source, verb="start from it")
+    blocks = _source_blocks(previous, source)
+    try:
+        warm_start.input_map(blocks, observation_blocks)
+    except CheckpointError as err:
+        raise CheckpointError(f"--init-from {source}: {err}") from None
+    if get(previous["skill"]).trainer == "ppo" and get(cfg.skill).trainer == "ppo":
+        _check_same_policy_io(previous, cfg, source, verb="start from it")
     trained_ppo = checkpoint.from_jsonable(type(cfg.ppo), previous["config"]["ppo"])
     for name in NETWORK_FIELDS:
         trained, wanted = getattr(trained_ppo, name), getattr(cfg.ppo, name)
@@ -322,6 +359,7 @@ def init_params(
         "step": step,
         "skill": previous["skill"],
         "git_commit": previous.get("git_commit"),
+        "observation_blocks": [list(b) for b in blocks],
     }
     return params, record
 
@@ -355,12 +393,16 @@ def train(cfg: TrainConfig) -> dict:
         motions = registry.load_motions(emb, cfg)
         env = registry.make_env(emb, cfg, motions)
         if cfg.init_from is not None:  # checked before --overwrite deletes anything
-            restore, init = init_params(cfg, env.observation_size, env.action_size, out)
+            blocks = env.observation_blocks()
+            restore, init = init_params(cfg, blocks, env.action_size, out)
             observations = warm_start.sample_observations(env, seed=cfg.ppo.seed)
-            restore, init["adapted_inputs"] = warm_start.adapt(restore, observations)
+            restore, init["adapted_inputs"] = warm_start.adapt(
+                restore, observations, init["observation_blocks"], blocks
+            )
             print(
                 f"{out}: starting from {init['run']} (step {init['step']}, {init['skill']}; "
-                f"inputs it never saw move, fitted to this skill: {init['adapted_inputs']})"
+                f"inputs it lacked or never saw move, fitted to this skill: "
+                f"{init['adapted_inputs']})"
             )
         run = checkpoint.prepare_run(cfg.out, cfg.overwrite, cfg.resume)
         registry.save_motions(run, motions)
@@ -372,6 +414,7 @@ def train(cfg: TrainConfig) -> dict:
         "git_commit": checkpoint.git_commit(),
         "device_kind": checkpoint.device_kind(),
         "observation_size": env.observation_size,
+        "observation_blocks": [list(b) for b in env.observation_blocks()],
         "action_size": env.action_size,
         "step": start,
         "wall_time_s": wall_before,
@@ -388,7 +431,8 @@ def train(cfg: TrainConfig) -> dict:
     elif spec.trainer == "ppo":  # both trainers checkpoint into `run` as they go
         _train_ppo(env, cfg, run, start, restore, progress, history, clock)
     else:
-        _train_amp(env, cfg, run, _amp_restore(run, start, restore), progress, history, clock)
+        amp_restore = _amp_restore(run, start, restore, started_from=not cfg.resume)
+        _train_amp(env, cfg, run, amp_restore, progress, history, clock)
     steps_per_s = progress.close()
     step = checkpoint.latest_step(run) or start
     wall = clock.seconds() - wall_before  # this call's part

@@ -4,7 +4,8 @@
 over physics substeps at ``sim_dt``, actions in [-1, 1] scaled around the standing pose, pushes,
 action latency, termination on a fall and on non-finite physics (the last finite physics state is
 kept, so NaN never propagates into a batch), and observations built from the canonical part state.
-Subclasses (skills, tasks) override ``_reward_terms``, ``_extra_obs`` and ``_terminated``.
+Subclasses (skills, tasks) override ``_reward_terms``, ``_extra_obs`` (with
+``_extra_obs_blocks``, the names and sizes of its entries) and ``_terminated``.
 
 The environment's own carry is one typed struct, ``EnvInfo``, stored under ``state.info["env"]``;
 the rest of ``state.info`` belongs to brax's wrappers (episode counters, auto-reset copies).
@@ -127,6 +128,13 @@ class HumanoidEnv(Env):
     @property
     def observation_size(self) -> int:
         return int(self._obs_index.size + self.action_size + self._extra_obs_size())
+
+    def observation_blocks(self) -> tuple[tuple[str, int], ...]:
+        """The observation vector as named consecutive blocks ``(name, size)``: what lets a
+        policy trained on one env's observations start on another's (``hexjax.wbc.warm_start``).
+        """
+        base = (("parts", int(self._obs_index.size)), ("last_action", int(self.action_size)))
+        return base + tuple((name, int(size)) for name, size in self._extra_obs_blocks())
 
     @property
     def backend(self) -> str:
@@ -266,8 +274,12 @@ class HumanoidEnv(Env):
         """Per-term rewards (already scaled); the base env rewards staying up."""
         return {"alive": jnp.ones(()), "upright": self.torso_up_z(data)}
 
+    def _extra_obs_blocks(self) -> tuple[tuple[str, int], ...]:
+        """``(name, size)`` of each part of ``_extra_obs``, in order."""
+        return ()
+
     def _extra_obs_size(self) -> int:
-        return 0
+        return sum(size for _, size in self._extra_obs_blocks())
 
     def _extra_obs(self, data: mjx.Data, info: EnvInfo) -> jax.Array:
         return jnp.zeros((0,))

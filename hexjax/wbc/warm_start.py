@@ -1,18 +1,23 @@
-"""Start a PPO skill from another skill's trained policy (``TrainConfig.init_from``).
+"""Start a skill from another skill's trained policy (``TrainConfig.init_from``).
 
-The stand and walk policies read the same observation vector, but each skill holds some of its
-entries fixed: the walk's mode one-hot always says "walk" and its torso-height command never
-moves. The source's observation normaliser learnt a standard deviation of zero there (brax clips
-it to 1e-6), so a value the source never saw comes out a million standard deviations wide and the
-policy falls within a few control steps. :func:`adapt` makes the source fit the new skill:
+Skills observe overlapping but different vectors, described by each env's
+``observation_blocks()`` (named consecutive blocks): stand and walk read the same blocks; the kneel
+reads the stand's without the tracking ones (gait phase, base velocity, reference). Each skill
+also holds some of its entries fixed: the walk's mode one-hot always says "walk" and its
+torso-height command never moves, so its observation normaliser learnt a standard deviation of
+zero there (brax clips it to 1e-6), and a value the source never saw comes out a million standard
+deviations wide: the policy falls within a few control steps. :func:`adapt` makes the source fit
+the new skill:
 
-- for every input the source saw (almost) constant, its normaliser takes the mean and standard
-  deviation of the new skill's observations (1 where those are constant too), consistently in
-  brax's Welford state, so that its next updates keep it sane;
-- the rows of those inputs in the policy's and value's first layers become zero: their weights
-  were never trained (a normalised input of zero carries no gradient), and with them at zero the
-  adapted networks compute exactly what the source computed on the inputs it knew. Training then
-  learns what the new inputs mean.
+- inputs of a block both skills have are taken over, normaliser statistics and first-layer rows;
+- inputs the source lacks, and inputs the source saw (almost) constant, take the mean and
+  standard deviation of the new skill's observations (1 where those are constant too),
+  consistently in brax's Welford state so that its next updates stay sane, and their rows in the
+  policy's and value's first layers are zero: such weights were never trained (a normalised input
+  of zero carries no gradient), and with them at zero the adapted networks compute exactly what
+  the source computed on the inputs it knew. Training then learns what the new inputs mean;
+- inputs only the source has are dropped: the adapted networks compute what the source did with
+  them at their running mean (a normalised zero).
 
 On the compact robot (2026-12-13, CPU, 16 episodes of 10 s in the stand env, no training): the
 released walk falls after 8-24 control steps in every episode; adapted, it falls after 101-391
@@ -39,13 +44,35 @@ def _count(normalizer: RunningStatisticsState) -> float:
     return float(count.to_numpy() if hasattr(count, "to_numpy") else count)  # brax's UInt64
 
 
-def unseen_inputs(normalizer: RunningStatisticsState, min_std: float = MIN_STD) -> np.ndarray:
-    """Indices of the observation entries the source's normaliser saw (almost) constant."""
-    return np.flatnonzero(np.asarray(normalizer.std) < min_std)
+Blocks = tuple[tuple[str, int], ...]  # an env's ``observation_blocks()``
 
 
-def _zero_input_rows(params: Any, rows: np.ndarray, size: int) -> Any:
-    """``params`` of a brax MLP with the first layer's kernel rows ``rows`` set to zero."""
+def input_map(source: Blocks, target: Blocks) -> np.ndarray:
+    """For each target input, the index of the same input in the source's observation (-1 where
+    the source has no block of that name); a block of both with other sizes is refused."""
+    offsets, at = {}, 0
+    for name, size in source:
+        offsets[name] = (at, int(size))
+        at += int(size)
+    index = []
+    for name, size in target:
+        if name not in offsets:
+            index += [-1] * int(size)
+            continue
+        start, source_size = offsets[name]
+        if source_size != int(size):
+            raise CheckpointError(
+                f"observation block {name!r} has {source_size} entries in the source, {size} "
+                "here; start from a run of the same robot and observation settings, or from "
+                "scratch (--init-from None)"
+            )
+        index += range(start, start + source_size)
+    return np.asarray(index, np.int64)
+
+
+def _input_rows(params: Any, index: np.ndarray, zero: np.ndarray, size: int) -> Any:
+    """``params`` of a brax MLP whose first layer reads the target's inputs: source kernel rows
+    ``index``, rows ``zero`` set to zero."""
     layers = params["params"]
     first = "hidden_0" if "hidden_0" in layers else min(layers)  # brax's MLP names hidden_<i>
     kernel = layers[first].get("kernel")
@@ -54,37 +81,52 @@ def _zero_input_rows(params: Any, rows: np.ndarray, size: int) -> Any:
             f"the source network's first layer {first!r} is not a ({size}, width) kernel; "
             "start from a run with brax's MLP policy, or from scratch (--init-from None)"
         )
-    kernel = kernel.at[jnp.asarray(rows)].set(0.0)
+    kernel = jnp.where(jnp.asarray(zero)[:, None], 0.0, kernel[jnp.asarray(np.maximum(index, 0))])
     return {**params, "params": {**layers, first: {**layers[first], "kernel": kernel}}}
 
 
 def adapt(
     params: tuple[RunningStatisticsState, Any, Any],
     observations: Float[Array, "N O"],
+    source_blocks: Blocks | None = None,
+    target_blocks: Blocks | None = None,
     min_std: float = MIN_STD,
 ) -> tuple[tuple[RunningStatisticsState, Any, Any], list[int]]:
     """The source's ``(normalizer, policy, value)`` fitted to a new skill whose observations
     ``observations`` (a batch from its reset states) come from; returns them and the indices of
-    the inputs it changed."""
+    the new skill's inputs that start afresh (absent from the source or never seen to move).
+
+    ``source_blocks`` and ``target_blocks`` (both or neither) are the two envs'
+    ``observation_blocks()``; without them both skills observe the same vector.
+    """
     normalizer, policy, value = params
     obs = np.asarray(observations, np.float64)
     size = int(np.asarray(normalizer.mean).shape[0])
-    if obs.ndim != 2 or obs.shape[1] != size:
+    if (source_blocks is None) != (target_blocks is None):
+        raise ValueError("pass both source_blocks and target_blocks, or neither")
+    if source_blocks is None:
+        source_blocks = target_blocks = (("observation", size),)
+    if sum(n for _, n in source_blocks) != size:
         raise CheckpointError(
-            f"observations of shape {obs.shape} do not fit the source's normaliser of {size} "
-            "inputs; the run started from must observe what this one does"
+            f"the source's normaliser has {size} inputs, its observation blocks "
+            f"{sum(n for _, n in source_blocks)}; the source run's sidecar does not describe it"
         )
-    rows = unseen_inputs(normalizer, min_std)
-    if rows.size == 0:
+    index = input_map(source_blocks, target_blocks)
+    if obs.ndim != 2 or obs.shape[1] != index.size:
+        raise CheckpointError(
+            f"observations of shape {obs.shape} do not fit this skill's {index.size} inputs; "
+            "pass observations of the env being trained"
+        )
+    source_std = np.asarray(normalizer.std)
+    fresh = (index < 0) | (source_std[np.maximum(index, 0)] < min_std)
+    if not fresh.any() and np.array_equal(index, np.arange(size)):
         return params, []
     mean, std = obs.mean(0), obs.std(0)
     new_std = np.where(std > min_std, std, 1.0)
-    unseen = np.zeros(size, bool)
-    unseen[rows] = True
 
     def fit(source, new):
         source = np.asarray(source)
-        return jnp.asarray(np.where(unseen, new, source), dtype=source.dtype)
+        return jnp.asarray(np.where(fresh, new, source[np.maximum(index, 0)]), dtype=source.dtype)
 
     normalizer = normalizer.replace(
         mean=fit(normalizer.mean, mean),
@@ -92,9 +134,9 @@ def adapt(
         # brax's Welford state: std = sqrt(summed_variance / count)
         summed_variance=fit(normalizer.summed_variance, new_std**2 * _count(normalizer)),
     )
-    policy = _zero_input_rows(policy, rows, size)
-    value = _zero_input_rows(value, rows, size)
-    return (normalizer, policy, value), [int(r) for r in rows]
+    policy = _input_rows(policy, index, fresh, size)
+    value = _input_rows(value, index, fresh, size)
+    return (normalizer, policy, value), [int(r) for r in np.flatnonzero(fresh)]
 
 
 def sample_observations(env, n: int = 256, seed: int = 0) -> jax.Array:

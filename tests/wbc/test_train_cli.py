@@ -72,18 +72,31 @@ def walk_motions(tmp_path_factory) -> Path:
     return path
 
 
-def _fake_run(folder: Path, robot: str = "compact", skill: str = "walk") -> Path:
-    """A run folder with a sidecar and an untrained checkpoint (no MJX, no training)."""
+FAKE_BLOCKS = (("parts", 3), ("command", 2))  # a fake run's observation
+
+
+def _fake_run(
+    folder: Path,
+    robot: str = "compact",
+    skill: str = "walk",
+    blocks=FAKE_BLOCKS,
+    cfg: TrainConfig | None = None,
+    observation_size: int | None = None,
+) -> Path:
+    """A run folder with a sidecar and an untrained checkpoint (no MJX, no training); with
+    ``blocks=None`` its sidecar gives ``observation_size`` and no blocks, as older runs' did."""
     ppo = dataclasses.replace(PPOConfig(), **{k: v for k, v in TINY_PPO.items()})
-    cfg = dataclasses.replace(default_config(skill), robot=robot, ppo=ppo, out=folder)
+    cfg = cfg or dataclasses.replace(default_config(skill), robot=robot, ppo=ppo, out=folder)
     run = checkpoint.prepare_run(folder, overwrite=False, resume=False)
     sidecar = {
         "robot": robot,
         "skill": skill,
         "config": checkpoint.to_jsonable(cfg),
-        "observation_size": 5,
+        "observation_size": observation_size or sum(n for _, n in blocks),
         "action_size": 2,
     }
+    if blocks is not None:
+        sidecar["observation_blocks"] = [list(b) for b in blocks]
     checkpoint.write_sidecar(run, sidecar)
     normalizer, params = checkpoint._templates(checkpoint.read_sidecar(run))
     checkpoint.save(run, 7, (normalizer, params["policy"], params["value"]))
@@ -157,47 +170,74 @@ def test_resume_refuses_missing_runs_and_other_skills(tmp_path):
 
 
 def test_init_from_refuses_runs_whose_policy_does_not_fit(tmp_path):
-    source = _fake_run(tmp_path / "walk")  # observation 5, action 2, TINY_PPO's networks
+    source = _fake_run(tmp_path / "walk")  # FAKE_BLOCKS, action 2, TINY_PPO's networks
     ppo = dataclasses.replace(PPOConfig(), **TINY_PPO)
     cfg = dataclasses.replace(default_config("stand"), ppo=ppo, init_from=str(source))
-    params, record = train_wbc.init_params(cfg, 5, 2)
+    params, record = train_wbc.init_params(cfg, FAKE_BLOCKS, 2)
     step, saved = checkpoint.restore(source, checkpoint.read_sidecar(source))
     assert record["run"] == str(source) and record["step"] == step == 7
-    assert record["skill"] == "walk"
+    assert record["skill"] == "walk" and record["observation_blocks"] == [
+        ["parts", 3],
+        ["command", 2],
+    ]
     for got, want in zip(jax.tree.leaves(params), jax.tree.leaves(saved), strict=True):
         np.testing.assert_array_equal(got, want)
 
-    with pytest.raises(CheckpointError, match="observation_size 5, this run's 6"):
-        train_wbc.init_params(cfg, 6, 2)
+    with pytest.raises(CheckpointError, match="block 'parts' has 3 entries in the source, 4 here"):
+        train_wbc.init_params(cfg, (("parts", 4), ("command", 2)), 2)
     with pytest.raises(CheckpointError, match="action_size 2, this run's 3"):
-        train_wbc.init_params(cfg, 5, 3)
+        train_wbc.init_params(cfg, FAKE_BLOCKS, 3)
     wider = dataclasses.replace(ppo, policy_hidden_layer_sizes=(32,))
     with pytest.raises(CheckpointError, match="--ppo.policy-hidden-layer-sizes"):
-        train_wbc.init_params(dataclasses.replace(cfg, ppo=wider), 5, 2)
+        train_wbc.init_params(dataclasses.replace(cfg, ppo=wider), FAKE_BLOCKS, 2)
     with pytest.raises(CheckpointError, match="robot 'compact', not 'g1'"):
-        train_wbc.init_params(dataclasses.replace(cfg, robot="g1"), 5, 2)
+        train_wbc.init_params(dataclasses.replace(cfg, robot="g1"), FAKE_BLOCKS, 2)
+    missing = dataclasses.replace(cfg, init_from=str(tmp_path / "none"))
     with pytest.raises(CheckpointError, match="no such run folder.*--init-from None"):
-        train_wbc.init_params(dataclasses.replace(cfg, init_from=str(tmp_path / "none")), 5, 2)
+        train_wbc.init_params(missing, FAKE_BLOCKS, 2)
     with pytest.raises(CheckpointError, match="own folder.*--resume"):
-        train_wbc.init_params(cfg, 5, 2, out=source)
+        train_wbc.init_params(cfg, FAKE_BLOCKS, 2, out=source)
     # "{robot}" is --robot's name: ckpts/{robot}/walk for any robot
     robot_path = str(tmp_path / "{robot}_walk")
     _fake_run(tmp_path / "compact_walk")
-    assert train_wbc.init_params(dataclasses.replace(cfg, init_from=robot_path), 5, 2)[1][
-        "run"
-    ] == (str(tmp_path / "compact_walk"))
+    started = train_wbc.init_params(dataclasses.replace(cfg, init_from=robot_path), FAKE_BLOCKS, 2)
+    assert started[1]["run"] == str(tmp_path / "compact_walk")
+    # A kneel (AMP) starts from a stand, whose tracking inputs it drops, and is a source too.
+    kneel = dataclasses.replace(default_config("kneel"), ppo=ppo, init_from=str(source))
+    assert train_wbc.init_params(kneel, FAKE_BLOCKS[:1], 2)[1]["skill"] == "walk"
     kneel_run = _fake_run(tmp_path / "kneel", skill="kneel")
-    with pytest.raises(CheckpointError, match="AMP"):
-        train_wbc.init_params(dataclasses.replace(cfg, init_from=str(kneel_run)), 5, 2)
-    with pytest.raises(ConfigError, match="AMP.*drop --init-from"):
-        dataclasses.replace(default_config("kneel"), init_from=str(source))
+    from_kneel = dataclasses.replace(cfg, init_from=str(kneel_run))
+    assert train_wbc.init_params(from_kneel, FAKE_BLOCKS, 2)[1]["skill"] == "kneel"
     # A policy switch the source was trained without (format 2: no reference in its input).
     sidecar = json.loads((source / "run.json").read_text())
     sidecar["format_version"] = 2
     del sidecar["config"]["tracking"]["observe_reference"]
     (source / "run.json").write_text(json.dumps(sidecar))
     with pytest.raises(CheckpointError, match="start from it with --tracking.no-observe-reference"):
-        train_wbc.init_params(cfg, 5, 2)
+        train_wbc.init_params(cfg, FAKE_BLOCKS, 2)
+    assert train_wbc.init_params(kneel, FAKE_BLOCKS[:1], 2)  # the kneel has no such switch
+
+
+def test_init_from_a_run_without_blocks_builds_its_env_to_read_them(tmp_path, walk_motions):
+    from hexjax.wbc.skills import registry
+
+    ppo = dataclasses.replace(PPOConfig(), **TINY_PPO)
+    cfg = dataclasses.replace(default_config("walk"), ppo=ppo, motions=walk_motions)
+    emb = embodiment.load("compact")
+    motions = registry.load_motions(emb, cfg)
+    blocks = registry.make_env(emb, cfg, motions).observation_blocks()
+    assert [name for name, _ in blocks][:3] == ["parts", "last_action", "command"]
+    size = sum(n for _, n in blocks)
+    old = _fake_run(tmp_path / "old", blocks=None, cfg=cfg, observation_size=size)
+    registry.save_motions(old, motions)
+    started = dataclasses.replace(cfg, skill="stand", init_from=str(old))
+    record = train_wbc.init_params(started, blocks, 2)[1]
+    assert record["observation_blocks"] == [list(b) for b in blocks]
+    sidecar = json.loads((old / "run.json").read_text())
+    sidecar["observation_size"] += 1
+    (old / "run.json").write_text(json.dumps(sidecar))
+    with pytest.raises(CheckpointError, match="does not describe"):
+        train_wbc.init_params(started, blocks, 2)
 
 
 def test_a_refused_init_from_deletes_and_writes_nothing(tmp_path, walk_motions):
@@ -328,7 +368,7 @@ def test_a_run_started_from_a_trained_run_begins_where_it_ended(tmp_path):
     def run_from(folder: Path, restore, timesteps: int) -> list[dict]:
         run = checkpoint.prepare_run(folder, overwrite=False, resume=False)
         sidecar = {"robot": "compact", "skill": "walk", "config": checkpoint.to_jsonable(cfg)}
-        sidecar |= {"observation_size": 4, "action_size": 2}
+        sidecar |= {"observation_size": 4, "observation_blocks": [["obs", 4]], "action_size": 2}
         checkpoint.write_sidecar(run, sidecar)
         history: list[dict] = []
         progress = train_wbc._Progress(timesteps, 0, enabled=False)
@@ -341,7 +381,7 @@ def test_a_run_started_from_a_trained_run_begins_where_it_ended(tmp_path):
     first, last = trained[0]["eval/episode_reward"], trained[-1]["eval/episode_reward"]
     assert first < 5.0 and last > 18.0, trained
     restore, _ = train_wbc.init_params(
-        dataclasses.replace(cfg, init_from=str(tmp_path / "source")), 4, 2
+        dataclasses.replace(cfg, init_from=str(tmp_path / "source")), (("obs", 4),), 2
     )
     started = run_from(tmp_path / "started", restore, 1280)  # one training step
     assert started[0]["step"] == 0.0

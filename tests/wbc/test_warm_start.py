@@ -1,4 +1,5 @@
-"""Starting a PPO skill from another's policy: inputs the source never saw move are fitted."""
+"""Starting a skill from another's policy: inputs the source lacks or never saw move are fitted,
+inputs only the source has are dropped."""
 
 import jax
 import jax.numpy as jnp
@@ -97,8 +98,51 @@ def test_nothing_changes_without_unseen_inputs_and_bad_shapes_are_refused():
     varied = params[0].replace(std=jnp.ones(OBS))
     same, rows = warm_start.adapt((varied, params[1], params[2]), _new_skill_observations())
     assert rows == [] and same[0] is varied and same[1] is params[1]
-    with pytest.raises(CheckpointError, match="do not fit the source's normaliser of 6"):
+    with pytest.raises(CheckpointError, match="do not fit this skill's 6 inputs"):
         warm_start.adapt(params, np.zeros((4, OBS + 1)))
     with pytest.raises(CheckpointError, match="first layer"):
         bad = {"params": {"hidden_0": {"kernel": jnp.zeros((OBS + 1, 8))}}}
         warm_start.adapt((params[0], bad, params[2]), _new_skill_observations())
+
+
+# Source observation: a(2) b(1) c(3); the target drops b, moves c before a and adds d(2).
+SOURCE_BLOCKS = (("a", 2), ("b", 1), ("c", 3))
+TARGET_BLOCKS = (("c", 3), ("a", 2), ("d", 2))
+TAKEN = [3, 4, 5, 0, 1]  # source index of each target input from a and c
+
+
+def test_blocks_map_inputs_by_name_and_refuse_other_sizes():
+    np.testing.assert_array_equal(
+        warm_start.input_map(SOURCE_BLOCKS, TARGET_BLOCKS), [*TAKEN, -1, -1]
+    )
+    with pytest.raises(CheckpointError, match="block 'c' has 3 entries in the source, 2 here"):
+        warm_start.input_map(SOURCE_BLOCKS, (("c", 2),))
+
+
+def test_a_policy_moves_to_another_observation_layout():
+    nets, params = _source()
+    rng = np.random.default_rng(3)
+    target_obs = rng.normal(size=(512, 7)).astype(np.float32)
+    adapted, fresh = warm_start.adapt(params, target_obs, SOURCE_BLOCKS, TARGET_BLOCKS)
+    # Source dim 1 (in a) and 3 (in c) were constant; d is new. Target: c = 0..2, a = 3..4.
+    assert fresh == [0, 4, 5, 6]
+    kernel = np.asarray(adapted[1]["params"]["hidden_0"]["kernel"])
+    assert kernel.shape[0] == 7 and np.all(kernel[fresh] == 0.0)
+    source_kernel = np.asarray(params[1]["params"]["hidden_0"]["kernel"])
+    np.testing.assert_array_equal(kernel[[1, 2, 3]], source_kernel[[4, 5, 0]])
+    np.testing.assert_array_equal(
+        np.asarray(adapted[0].mean)[[1, 2, 3]], np.asarray(params[0].mean)[[4, 5, 0]]
+    )
+    # On the target's inputs it knew, the adapted policy acts as the source did with the
+    # dropped input b at its running mean and the fresh ones at what it always saw.
+    make = ppo_networks.make_inference_fn(nets)
+    source = make((params[0], params[1]), deterministic=True)
+    target = make((adapted[0], adapted[1]), deterministic=True)
+    obs = jnp.asarray(target_obs[:16])
+    as_source = jnp.zeros((16, OBS)).at[:, jnp.asarray(TAKEN)].set(obs[:, :5])
+    as_source = as_source.at[:, 2].set(params[0].mean[2])
+    as_source = as_source.at[:, 1].set(CONSTANT[1]).at[:, 3].set(CONSTANT[3])
+    key = jax.random.PRNGKey(0)
+    np.testing.assert_allclose(target(obs, key)[0], source(as_source, key)[0], rtol=1e-5, atol=1e-6)
+    with pytest.raises(CheckpointError, match="observation blocks 5"):
+        warm_start.adapt(params, target_obs, SOURCE_BLOCKS[:2] + (("c", 2),), TARGET_BLOCKS)

@@ -285,8 +285,8 @@ class KneelEnv(SkillEnv):
         _, metrics = rewards.combine_rewards(terms, cfg)
         return {name: metrics[f"reward/{name}"] for name in KNEEL_TERMS}
 
-    def _extra_obs_size(self) -> int:
-        return self.command_obs_size
+    def _extra_obs_blocks(self) -> tuple[tuple[str, int], ...]:
+        return (("command", self.command_obs_size),)
 
     def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
         return self.command_obs(info.skill.command)

@@ -80,8 +80,9 @@ class TrainConfig:
     )  # the run folder (refused if it exists, unless --overwrite/--resume)
     overwrite: bool = False  # delete an existing run folder first
     resume: bool = False  # continue `out` from its latest checkpoint (PPO: Adam restarts)
-    # A new stand/walk run starts from the policy, value and normaliser of this trained run (or
-    # release) of the same robot, at step 0; "{robot}" stands for --robot. None: from scratch.
+    # A new run starts from the policy, value and normaliser of this trained run (or release) of
+    # the same robot, at step 0 (a kneel: from a stand); "{robot}" stands for --robot. None: from
+    # scratch.
     init_from: str | None = None
     ppo: PPOConfig = PPOConfig()
     amp: AMPConfig = AMPConfig()
@@ -97,12 +98,7 @@ class TrainConfig:
     progress: bool = True  # show a progress bar
 
     def __post_init__(self):
-        spec = get(self.skill)
-        if self.init_from is not None and spec.trainer != "ppo":
-            raise ConfigError(
-                f"init_from starts a PPO skill (stand, walk) from a trained run; {self.skill} "
-                "trains with AMP and starts from scratch: drop --init-from"
-            )
+        get(self.skill)  # refuses an unknown skill, naming the known ones
         if self.keep_checkpoints < 1:
             raise ConfigError(f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
 

@@ -431,9 +431,13 @@ class TrackingEnv(SkillEnv):
             errors["ee"] > self.tracking.max_ee_error
         )
 
-    def _extra_obs_size(self) -> int:
-        size = self.command_obs_size + 2 + 3 * self.tracking.observe_base_velocity
-        return size + (len(self.tracked_joints) + 3) * self.tracking.observe_reference
+    def _extra_obs_blocks(self) -> tuple[tuple[str, int], ...]:
+        blocks = [("command", self.command_obs_size), ("phase", 2)]
+        if self.tracking.observe_base_velocity:
+            blocks.append(("base_velocity", 3))
+        if self.tracking.observe_reference:
+            blocks += [("reference_gap", len(self.tracked_joints)), ("reference_command", 3)]
+        return tuple(blocks)
 
     def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
         carry = info.skill
