@@ -55,7 +55,7 @@ run = pathlib.Path(sys.argv[1]); plot_curves(json.loads((run / 'metrics.json').r
 run / 'curves.png', sys.argv[2])" "$RUN" "$ROBOT $SKILL"
   fi
   if [ -f "$RUN/curves.png" ]; then cp "$RUN/curves.png" "$OUT/${ROBOT}_${SKILL}_curves.png"; fi
-  tar czf "$OUT/${ROBOT}_${SKILL}.tar.gz" -C "$RUNS" "${ROBOT}_${SKILL}"
+  train/pack_run.sh "$RUN" "$OUT"  # only the newest checkpoint if all of them would not come back
 done
 
 python3 - "$RUNS" "$OUT/summary.json" "$(( $(date +%s) - START ))" <<'PY'

@@ -5,6 +5,12 @@ and backwards) and the posture task reward (kneel when commanded, stand back up 
 flips); 4096 envs, 16 M steps at the walk recipe's physics step (``sim_dt`` 0.004),
 discriminator (1024, 512) as in the AMP paper. Go on with ``--resume --ppo.num-timesteps N``.
 
+The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
+``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
+the compact robot, before any training (CPU, MJX, 16 episodes of 20 s, kneel commanded for the
+first 10): from the 18.4 M-step stand, 11.9 s up on average and 3 of 16 never fell; untrained,
+3.0 s and all fell.
+
     python train/wbc_kneel.py --robot compact --out runs/compact_kneel [any train_wbc flag]
 """
 
@@ -26,7 +32,9 @@ def recipe() -> TrainConfig:
         PPO, num_timesteps=16_000_000, num_envs=4096, batch_size=128, num_evals=7
     )
     amp = AMPConfig(disc_batch_size=4096, disc_updates_per_iteration=8, replay_size=500_000)
-    cfg = dataclasses.replace(default_config("kneel"), ppo=ppo, amp=amp)
+    cfg = dataclasses.replace(
+        default_config("kneel"), ppo=ppo, amp=amp, init_from="ckpts/{robot}/stand"
+    )
     env = dataclasses.replace(cfg.kneel.env, sim_dt=SIM_DT)
     return dataclasses.replace(cfg, kneel=dataclasses.replace(cfg.kneel, env=env))
 
