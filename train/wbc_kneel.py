@@ -4,6 +4,9 @@ PPO on a mix of the AMP style reward (discriminator on (s, s') pairs of the knee
 and backwards) and the posture task reward (kneel when commanded, stand back up when the command
 flips); 4096 envs, 16 M steps at the walk recipe's physics step (``sim_dt`` 0.004),
 discriminator (1024, 512) as in the AMP paper. Go on with ``--resume --ppo.num-timesteps N``.
+On an H100 80GB HBM3 (2026-12-13, from the 41.9 M stand, evaluating at each of 7 points then):
+about 200 s of set-up and compile, 90k env steps/s between evaluations, 75-90 s per evaluation;
+4.6 M steps in two calls, evaluation reward 8.5 at 2.3 M and 28.2 at 4.6 M steps.
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
@@ -27,9 +30,10 @@ from wbc_walk import PPO, SIM_DT  # noqa: E402
 
 
 def recipe() -> TrainConfig:
-    # num_evals: the AMP trainer evaluates at each point (the walk recipe's 31 are checkpoints only)
+    # A checkpoint every 2 M steps, no evaluation there (the walk recipe's run_evals off: each
+    # cost about 75 s of an H100, 1000 sequential steps); curves of the per-iteration rewards.
     ppo = dataclasses.replace(
-        PPO, num_timesteps=16_000_000, num_envs=4096, batch_size=128, num_evals=7
+        PPO, num_timesteps=16_000_000, num_envs=4096, batch_size=128, num_evals=9
     )
     amp = AMPConfig(disc_batch_size=4096, disc_updates_per_iteration=8, replay_size=500_000)
     cfg = dataclasses.replace(

@@ -19,6 +19,10 @@ the stand env within 24 control steps; fitted, in 2-7.8 s, or not at all in 10 s
 Measured on an H100 80GB HBM3 (2026-12-13, ``TRAIN_S=360``, commit 0f19248): 18.4 M steps in
 289 s of wall time (set-up and compile about 110 s, then 95-100k env steps/s), training episodes
 of 141 control steps at 5.2 M and 462 at 18.4 M, 2.3-2.4 times the from-scratch run's below.
+A second call (``--resume``, commit 134b9af) took it to 41.9 M steps in 354 s more (102k env
+steps/s once compiled; training episodes fell to 159 steps right after the resume, whose Adam
+state starts afresh, and climbed to 736): that is ``ckpts/compact/stand``, 642 s of wall time in
+all, falling in 12.5 % of 64 MJX and 9.4 % of 32 C MuJoCo evaluation episodes of 20 s.
 From scratch (``--init-from None``), one call reached 35.6 M steps in 462 s of wall time on an
 H100 80GB HBM3 (set-up and compile about 110 s, then 104k env steps/s), with training episodes of
 62 control steps (of 1000) at 5 M, 191 at 20 M, 502 at 30 M and 711 at 36 M; that checkpoint

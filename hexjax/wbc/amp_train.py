@@ -195,7 +195,8 @@ def train_amp(
 
     Deterministic given ``cfg.ppo.seed``. ``progress_fn(step, metrics)`` is called after every
     iteration; ``cfg.ppo.num_evals`` evenly spaced evaluations (task reward only) add
-    ``eval/episode_reward`` to the metrics of the iterations they follow. ``checkpoint_fn`` is
+    ``eval/episode_reward`` to the metrics of the iterations they follow (none with
+    ``cfg.ppo.run_evals`` off: the points stay, for checkpoints). ``checkpoint_fn`` is
     called at the same points (once, after the last iteration, when ``num_evals`` is 0), after
     ``progress_fn``, so a run stopped from outside keeps what it learned.
 
@@ -386,7 +387,7 @@ def train_amp(
     # The expert array is an argument, not a closed-over constant baked into the compiled graph.
     iteration = jax.jit(iteration, donate_argnums=(0, 1))
     evaluator = None
-    if pc.num_evals > 0:
+    if pc.num_evals > 0 and pc.run_evals:
         evaluator = acting.Evaluator(
             wrap_env(eval_env or env, pc, pc.num_eval_envs, randomization_fn, key_eval_models),
             functools.partial(make_policy, deterministic=pc.deterministic_eval),

@@ -77,8 +77,8 @@ class PPOConfig:
     # steps at every point, a fixed cost however many envs train). Progress and checkpoints still
     # come at each point, with the metrics of the training episodes instead: brax's
     # ``episode/sum_reward``, ``episode/length``, ``episode/<env metric>``, each the mean over the
-    # last 100 training episodes to end (stochastic policy, randomised envs). brax PPO only: the
-    # AMP trainer (kneel) has its own loop and evaluates at its num_evals points regardless.
+    # last 100 training episodes to end (stochastic policy, randomised envs). The AMP trainer
+    # (kneel) honours it too: off, its curves are its per-iteration rewards (task, style).
     run_evals: bool = True
     num_eval_envs: int = 128
     deterministic_eval: bool = False

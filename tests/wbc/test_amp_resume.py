@@ -247,6 +247,18 @@ def test_train_amp_randomises_its_envs_and_checkpoints_at_each_evaluation(expert
     assert steps == [2 * STEPS, 4 * STEPS]
     evaluated = [h["step"] for h in result.history if "eval/episode_reward" in h]
     assert evaluated == steps
+    # run_evals off: the same checkpoints, no evaluation (and no evaluation envs drawn).
+    keys.clear(), steps.clear()
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, run_evals=False))
+    result = train_amp(
+        GainedVelocity(),
+        expert,
+        cfg,
+        randomization_fn=spy,
+        checkpoint_fn=lambda step, params, learner: steps.append(step),
+    )
+    assert keys == [(4, 2)] and steps == [2 * STEPS, 4 * STEPS]
+    assert not any("eval/episode_reward" in h for h in result.history)
 
 
 def test_kneel_env_wrapped_for_amp_gets_a_model_per_env():
