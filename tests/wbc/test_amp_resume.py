@@ -228,37 +228,32 @@ def test_wrap_env_gives_every_env_its_own_model():
 
 
 def test_train_amp_randomises_its_envs_and_checkpoints_at_each_evaluation(expert):
-    keys, steps = [], []
+    def train(ppo_changes: dict):
+        keys, steps = [], []
 
-    def spy(sys, rng):
-        keys.append(rng.shape)
-        return _gains(sys, rng)
+        def spy(sys, rng):
+            keys.append(rng.shape)
+            return _gains(sys, rng)
 
-    cfg = _with_steps(AMP, 4 * STEPS)
-    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, num_evals=2, num_eval_envs=2))
-    result = train_amp(
-        GainedVelocity(),
-        expert,
-        cfg,
-        randomization_fn=spy,
-        checkpoint_fn=lambda step, params, learner: steps.append(step),
-    )
+        cfg = _with_steps(AMP, 4 * STEPS)
+        cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, **ppo_changes))
+        result = train_amp(
+            GainedVelocity(),
+            expert,
+            cfg,
+            randomization_fn=spy,
+            checkpoint_fn=lambda step, params, learner: steps.append(step),
+        )
+        evaluated = [h["step"] for h in result.history if "eval/episode_reward" in h]
+        return keys, steps, evaluated
+
+    keys, steps, evaluated = train(dict(num_evals=2, num_eval_envs=2))
     assert keys == [(4, 2), (2, 2)]  # one key per training env, then per evaluation env
     assert steps == [2 * STEPS, 4 * STEPS]
-    evaluated = [h["step"] for h in result.history if "eval/episode_reward" in h]
     assert evaluated == steps
     # run_evals off: the same checkpoints, no evaluation (and no evaluation envs drawn).
-    keys.clear(), steps.clear()
-    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, run_evals=False))
-    result = train_amp(
-        GainedVelocity(),
-        expert,
-        cfg,
-        randomization_fn=spy,
-        checkpoint_fn=lambda step, params, learner: steps.append(step),
-    )
-    assert keys == [(4, 2)] and steps == [2 * STEPS, 4 * STEPS]
-    assert not any("eval/episode_reward" in h for h in result.history)
+    keys, steps, evaluated = train(dict(num_evals=2, num_eval_envs=2, run_evals=False))
+    assert keys == [(4, 2)] and steps == [2 * STEPS, 4 * STEPS] and evaluated == []
 
 
 def test_kneel_env_wrapped_for_amp_gets_a_model_per_env():
