@@ -19,7 +19,10 @@ padded (P * Da) action vector.
 The memories do not change while one chunk is denoised, so their keys and values
 (``ActionExpert.memory_kv``, one ``BlockMemory`` per block) can be projected once per observation
 and passed to every flow step as ``kv``; given the raw memories instead, each block projects them
-itself. Both run the same ops on the same numbers.
+itself. Likewise everything that depends on the flow time alone (``ActionExpert.time_conditioning``:
+the time embedding, the time features of the encoder, every block's AdaLN modulation and the
+output's) can be computed for all the Euler steps at once, before the loop, and passed to each
+step as ``time``. Both ways run the same ops on the same numbers.
 """
 
 from __future__ import annotations
@@ -59,6 +62,16 @@ class BlockMemory:
 
     vl: MemoryKV
     state: MemoryKV | None
+
+
+@struct.dataclass
+class TimeConditioning:
+    """What a flow step takes from its flow time alone (``ActionExpert.time_conditioning``)."""
+
+    temb: Float[Array, "B w"]  # time embedding
+    tau: Float[Array, "B w"]  # time features concatenated to the action encoder's input
+    mods: tuple[jax.Array, jax.Array]  # every block's AdaLN (scale, shift), (L, B, w) each
+    out: tuple[jax.Array, jax.Array]  # the output AdaLN's (shift, scale), (B, w) each
 
 
 class DiTBlock(nnx.Module):
@@ -195,6 +208,19 @@ class ActionExpert(nnx.Module):
         state = None if state is None else state.astype(self.dtype)
         return map_blocks(self.blocks, lambda block: block.memory_kv(vl, state))
 
+    def time_conditioning(self, lam: Float[Array, " B"]) -> TimeConditioning:
+        """Everything a flow step computes from lambda alone. Every block's AdaLN modulation is
+        one batched product for all of them instead of one per block; ``sample_actions`` goes
+        further and computes this once for all its Euler steps."""
+        step = self.time_step(lam)  # (B,)
+        temb = self.time_out(
+            jax.nn.silu(self.time_in(sinusoidal(step, _TIME_FEATURES).astype(self.dtype)))
+        )  # (B, w)
+        mods = map_blocks(self.blocks, lambda block: block.modulation(temb))
+        shift, scale = jnp.split(self.out_ada(jax.nn.silu(temb)), 2, axis=-1)
+        tau = sinusoidal(step, self.cfg.action.width)
+        return TimeConditioning(temb=temb, tau=tau, mods=mods, out=(shift, scale))
+
     def __call__(
         self,
         x_t: Float[Array, "B T A"],
@@ -206,38 +232,33 @@ class ActionExpert(nnx.Module):
         key: jax.Array | None = None,
         *,
         kv: BlockMemory | None = None,
+        time: TimeConditioning | None = None,
     ) -> Float[Array, "B T A"]:
         """Velocity prediction v(x_t, lambda) for the flattened, padded action chunk.
 
         ``kv = memory_kv(vl, state)`` replaces the raw memories (then pass None for them);
         without it each block projects ``vl`` and ``state`` inline (the training path).
+        ``time = time_conditioning(lam)`` precomputed replaces lambda's own computation.
         """
         w, t_len = self.cfg.action.width, x_t.shape[1]
-        step = self.time_step(lam)  # (B,)
-        temb = self.time_out(
-            jax.nn.silu(self.time_in(sinusoidal(step, _TIME_FEATURES).astype(self.dtype)))
-        )  # (B, w)
-        tau = jnp.broadcast_to(sinusoidal(step, w)[:, None], (x_t.shape[0], t_len, w))
+        time = self.time_conditioning(lam) if time is None else time
+        tau = jnp.broadcast_to(time.tau[:, None], (x_t.shape[0], t_len, w))
         h = self.enc1(x_t, embodiment_id)  # (B, T, w)
         h = jax.nn.swish(self.enc2(jnp.concatenate([h, tau.astype(h.dtype)], -1), embodiment_id))
         h = self.enc3(h, embodiment_id) + self.pos_embed[...][:t_len].astype(self.dtype)
         vl = None if vl is None else vl.astype(self.dtype)
         state = None if state is None else state.astype(self.dtype)
 
-        # Every block's AdaLN modulation depends on the flow time alone: one batched product
-        # for all of them, before the layer loop, instead of one per block.
-        mods = map_blocks(self.blocks, lambda block: block.modulation(temb))
-
         def body(block, x, k, per_block):  # this block's slices of ``kv`` and ``mods``
             block_kv, mod = per_block
-            return block(x, temb, vl, vl_mask, state, k, kv=block_kv, mod=mod)
+            return block(x, time.temb, vl, vl_mask, state, k, kv=block_kv, mod=mod)
 
         n = self.cfg.action.num_blocks
         h = scan_blocks(
-            self.blocks, body, h, n, key, remat=self.remat, per_layer=(kv, mods),
+            self.blocks, body, h, n, key, remat=self.remat, per_layer=(kv, time.mods),
             unroll=self.cfg.action.unroll_layers,
         )  # fmt: skip
-        shift, scale = jnp.split(self.out_ada(jax.nn.silu(temb)), 2, axis=-1)
+        shift, scale = time.out
         h = self.norm_out(h) * (1 + scale[:, None]) + shift[:, None]
         h = self.proj_out(h)  # (B, T, output_dim)
         v = self.dec2(jax.nn.relu(self.dec1(h, embodiment_id)), embodiment_id)

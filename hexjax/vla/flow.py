@@ -8,6 +8,7 @@ steps from lambda = 0 to 1.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -39,31 +40,43 @@ def target_velocity(noise: jax.Array, data: jax.Array) -> jax.Array:
 
 
 def euler_sample(
-    velocity: Callable[[jax.Array, jax.Array], jax.Array],
+    velocity: Callable[..., jax.Array],
     x0: jax.Array,
     num_steps: int,
     *,
     unroll: bool = False,
+    per_step: Any = None,
 ) -> jax.Array:
     """Integrate ``x' = velocity(x, lambda)`` from ``x0`` at lambda = 0 to lambda = 1.
 
-    ``velocity`` gets lambda as a (B,) array (B = x0.shape[0]). The loop is a ``lax.scan``, so the
-    model is compiled once whatever ``num_steps``. ``unroll`` writes the steps out one after the
-    other instead: a program ``num_steps`` times longer to compile, but with no device-side loop
-    between the steps, so that at batch 1 (where the GPU waits on kernel launches, not on
-    arithmetic) the whole denoise can be captured and launched as one command buffer.
+    ``velocity`` gets lambda as a (B,) array (B = x0.shape[0]); with ``per_step`` (a pytree whose
+    leaves have a leading axis ``num_steps``: what depends on the step's lambda alone, computed
+    for all steps before the loop, see :func:`step_times`) it is called as
+    ``velocity(x, lambda, per_step_i)``. The loop is a ``lax.scan``, so the model is compiled once
+    whatever ``num_steps``. ``unroll`` writes the steps out one after the other instead: a program
+    ``num_steps`` times longer to compile, but with no device-side loop between the steps, so
+    that at batch 1 (where the GPU waits on kernel launches, not on arithmetic) the whole denoise
+    can be captured and launched as one command buffer.
     """
     dt = 1.0 / num_steps
-    batch = x0.shape[0]
+    lams = step_times(num_steps, x0.shape[0])
 
-    def step(x, i):
-        lam = jnp.full((batch,), i * dt, jnp.float32)
-        return x + dt * velocity(x, lam), None
+    def step(x, xs):
+        lam, extra = xs
+        v = velocity(x, lam) if per_step is None else velocity(x, lam, extra)
+        return x + dt * v, None
 
     if unroll:
         x = x0
         for i in range(num_steps):
-            x, _ = step(x, float(i))
+            extra = None if per_step is None else jax.tree.map(lambda a, i=i: a[i], per_step)
+            x, _ = step(x, (lams[i], extra))
         return x
-    x, _ = jax.lax.scan(step, x0, jnp.arange(num_steps, dtype=jnp.float32))
+    x, _ = jax.lax.scan(step, x0, (lams, per_step))
     return x
+
+
+def step_times(num_steps: int, batch: int) -> Float[Array, "S B"]:
+    """The lambda of each Euler step of :func:`euler_sample`, (num_steps, batch)."""
+    lam = jnp.arange(num_steps, dtype=jnp.float32) * (1.0 / num_steps)
+    return jnp.broadcast_to(lam[:, None], (num_steps, batch))

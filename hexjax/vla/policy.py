@@ -30,7 +30,13 @@ from flax import nnx
 from hexjax.errors import ConfigError
 from hexjax.vla.batch import Batch, HistoryCache, Observation, PolicyOutput
 from hexjax.vla.config import HexConfig
-from hexjax.vla.flow import euler_sample, interpolate, sample_time, target_velocity
+from hexjax.vla.flow import (
+    euler_sample,
+    interpolate,
+    sample_time,
+    step_times,
+    target_velocity,
+)
 from hexjax.vla.layers import sub_key
 from hexjax.vla.model import HexModel, VLMFactory
 from hexjax.vla.upp import UPPOutput, no_upp_output
@@ -202,7 +208,8 @@ class HexPolicy:
         """One control step: encode the frame once, update the cache, denoise an action chunk
         with ``num_steps`` Euler steps (``config.action.flow_steps`` by default). The action
         expert's cross-attention keys and values of the VL memory and the UPP tokens are
-        projected once, before the Euler loop, and reused by every flow step."""
+        projected once, before the Euler loop, and reused by every flow step, and what each step
+        takes from its flow time alone is computed for all of them before the loop too."""
         cfg = self.config
         model = self.model(params)
         b, t, flat = obs.batch_size, cfg.action.chunk_len, cfg.num_parts * cfg.action_dim
@@ -212,14 +219,16 @@ class HexPolicy:
         upp = self._upp(model, obs, memory, memory_mask, None)
         dim_mask = obs.action_dim_mask.reshape(b, 1, flat)
         kv = model.action.memory_kv(memory, upp.tokens)  # per block, fixed over the flow steps
+        steps = num_steps or cfg.action.flow_steps
+        # what each flow step takes from its lambda alone, for all the steps in one batch
+        times = jax.vmap(model.action.time_conditioning)(step_times(steps, b))
 
-        def velocity(x, lam):
-            v = model.action(x, lam, obs.embodiment_id, None, memory_mask, None, kv=kv)
+        def velocity(x, lam, time):
+            v = model.action(x, lam, obs.embodiment_id, None, memory_mask, None, kv=kv, time=time)
             return v * dim_mask  # padded dims stay exactly zero
 
         x0 = jax.random.normal(rng, (b, t, flat)) * dim_mask
-        steps = num_steps or cfg.action.flow_steps
-        actions = euler_sample(velocity, x0, steps, unroll=cfg.action.unroll_flow)
+        actions = euler_sample(velocity, x0, steps, unroll=cfg.action.unroll_flow, per_step=times)
         return PolicyOutput(
             actions=actions.reshape(b, t, cfg.num_parts, cfg.action_dim),
             future_states=upp.future_states,

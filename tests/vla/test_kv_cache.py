@@ -187,3 +187,35 @@ def test_memory_projections_do_not_scale_with_flow_steps(use_upp):
     assert count(cached, 2) == count(uncached, 2) - 2 * per_step + attentions
     # the counter does see the flow loop: the expert's other dots grow with the steps
     assert count(cached, 5, None) - count(cached, 2, None) > 3 * per_step
+
+
+def test_what_depends_on_the_flow_time_alone_is_computed_before_the_loop(tiny_params):
+    """``sample_actions`` computes the time conditioning of all its Euler steps in one batch:
+    each extra step adds the dots of one expert call given ``time`` (and ``kv``), not those of
+    the time embedding and the AdaLN modulations, and given ``time`` a call equals one without."""
+    policy = HexPolicy(TINY)
+    expert = policy.model(tiny_params).action
+    b, t, flat = 1, TINY.action.chunk_len, TINY.num_parts * TINY.action_dim
+    keys = jax.random.split(jax.random.key(5), 3)
+    x, lam, ids = jax.random.normal(keys[0], (b, t, flat)), jnp.array([0.5]), jnp.array([0])
+    vl = jax.random.normal(keys[1], (b, 6, TINY.vlm.width))
+    mask = jnp.ones((b, 6), bool)
+    kv = expert.memory_kv(vl, jax.random.normal(keys[2], (b, 7, TINY.upp.width)))
+    time = expert.time_conditioning(lam)
+
+    def dots(fn, *args):
+        return executed_dots(jax.make_jaxpr(fn)(*args).jaxpr)
+
+    def one_step(x, time=None):
+        return expert(x, lam, ids, None, mask, None, kv=kv, time=time)
+
+    given, inline = dots(one_step, x, time), dots(one_step, x)
+    assert inline > given  # the time embedding and the modulations are dots of their own
+    np.testing.assert_allclose(one_step(x, time), one_step(x), rtol=1e-6, atol=1e-6)
+    obs, cache = TINY.fake_obs(b), policy.init_cache(b)
+
+    def sampled(steps):
+        fn = functools.partial(policy.sample_actions, num_steps=steps)
+        return dots(fn, tiny_params, obs, cache, jax.random.key(0))
+
+    assert sampled(5) - sampled(2) == 3 * given
