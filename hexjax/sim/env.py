@@ -127,7 +127,7 @@ class HumanoidEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return int(self._obs_index.size + self.action_size + self._extra_obs_size())
+        return sum(size for _, size in self.observation_blocks())
 
     def observation_blocks(self) -> tuple[tuple[str, int], ...]:
         """The observation vector as named consecutive blocks ``(name, size)``: what lets a

@@ -70,9 +70,9 @@ def input_map(source: Blocks, target: Blocks) -> np.ndarray:
     return np.asarray(index, np.int64)
 
 
-def _input_rows(params: Any, index: np.ndarray, zero: np.ndarray, size: int) -> Any:
+def _input_rows(params: Any, taken: np.ndarray, zero: np.ndarray, size: int) -> Any:
     """``params`` of a brax MLP whose first layer reads the target's inputs: source kernel rows
-    ``index``, rows ``zero`` set to zero."""
+    ``taken``, rows ``zero`` set to zero."""
     layers = params["params"]
     first = "hidden_0" if "hidden_0" in layers else min(layers)  # brax's MLP names hidden_<i>
     kernel = layers[first].get("kernel")
@@ -81,7 +81,7 @@ def _input_rows(params: Any, index: np.ndarray, zero: np.ndarray, size: int) -> 
             f"the source network's first layer {first!r} is not a ({size}, width) kernel; "
             "start from a run with brax's MLP policy, or from scratch (--init-from None)"
         )
-    kernel = jnp.where(jnp.asarray(zero)[:, None], 0.0, kernel[jnp.asarray(np.maximum(index, 0))])
+    kernel = jnp.where(jnp.asarray(zero)[:, None], 0.0, kernel[jnp.asarray(taken)])
     return {**params, "params": {**layers, first: {**layers[first], "kernel": kernel}}}
 
 
@@ -117,8 +117,8 @@ def adapt(
             f"observations of shape {obs.shape} do not fit this skill's {index.size} inputs; "
             "pass observations of the env being trained"
         )
-    source_std = np.asarray(normalizer.std)
-    fresh = (index < 0) | (source_std[np.maximum(index, 0)] < min_std)
+    taken = np.maximum(index, 0)  # the source input each target input reads (if not fresh)
+    fresh = (index < 0) | (np.asarray(normalizer.std)[taken] < min_std)
     if not fresh.any() and np.array_equal(index, np.arange(size)):
         return params, []
     mean, std = obs.mean(0), obs.std(0)
@@ -126,7 +126,7 @@ def adapt(
 
     def fit(source, new):
         source = np.asarray(source)
-        return jnp.asarray(np.where(fresh, new, source[np.maximum(index, 0)]), dtype=source.dtype)
+        return jnp.asarray(np.where(fresh, new, source[taken]), dtype=source.dtype)
 
     normalizer = normalizer.replace(
         mean=fit(normalizer.mean, mean),
@@ -134,8 +134,8 @@ def adapt(
         # brax's Welford state: std = sqrt(summed_variance / count)
         summed_variance=fit(normalizer.summed_variance, new_std**2 * _count(normalizer)),
     )
-    policy = _input_rows(policy, index, fresh, size)
-    value = _input_rows(value, index, fresh, size)
+    policy = _input_rows(policy, taken, fresh, size)
+    value = _input_rows(value, taken, fresh, size)
     return (normalizer, policy, value), [int(r) for r in np.flatnonzero(fresh)]
 
 
