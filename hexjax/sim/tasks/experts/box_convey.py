@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from hexjax.sim.tasks import box_convey, locomotion
 from hexjax.sim.tasks import geometry as geo
-from hexjax.sim.tasks.experts.program import Step, View, base_tolerance
+from hexjax.sim.tasks.experts.program import Step, View, base_tolerance, settle
 
 WIDE = 0.07  # m outside the box's sides before closing in
 LIFT = 0.04  # m the hands raise the box before the robot stands up
@@ -103,6 +103,11 @@ def program(env) -> tuple[Step, ...]:
         Step("rise", rise, 2.0),
         Step("turn", turn, 5.0),
         Step("walk", walk, 8.0),
+        # Brake in walk mode (zero velocity) before the squat. Squatting straight out of the
+        # walk's last steps, the compact controllers' base lurched forward 0.26 m in 0.5 s and
+        # the robot fell (2 of 4); a settle in stand mode fell as often (the stand skill, handed
+        # the walk's momentum, ran forward).
+        Step("settle", settle(0.6, speed=None, mode=WALKING), 1.0),
         Step("lower", lower, 2.0),
         Step("release", release, 1.5),
         Step("stand", stand_up, 1e6),

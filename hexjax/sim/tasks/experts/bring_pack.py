@@ -15,7 +15,7 @@ from hexjax.sim.tasks import bring_pack as bp
 from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks.experts.ik import IKConfig
 from hexjax.sim.tasks.experts.pick_place import pick_place, rest
-from hexjax.sim.tasks.experts.program import Step, View, base_tolerance
+from hexjax.sim.tasks.experts.program import Step, View, base_tolerance, settle
 
 IK = IKConfig()
 YAW_RATE = 1.2  # rad/s, the fastest turn commanded
@@ -30,7 +30,9 @@ RELEASE_MARGIN = 0.02
 SLOT_Y = 0.05  # m: each object's spot, left or right of the box centre
 CLEARANCE = 0.03  # m between an object's bottom and the box rim while carried
 BOTH = jnp.ones(2, bool)
-HOLD_GAIN = 2.0  # 1/s: base velocity per metre of drift from the start while turning
+# 1/s: base velocity per metre of drift from the start while turning (at 2 the compact walk,
+# holding the box, kept drifting 0.1 m off and turn_back always ran out of time)
+HOLD_GAIN = 5.0
 HOLD_SPEED = 0.3  # m/s, the fastest correction
 # A turn is done this close to its heading and to where it started (program.base_tolerance):
 TURN_TOL = (0.03, 0.05)  # rad, (rigid base, trained controllers)
@@ -115,6 +117,7 @@ def program(env) -> tuple[Step, ...]:
         Step("box_close", close_in, 1.5),
         Step("box_lift", lift, 1.5),
         Step("turn_back", turn(0.0), 6.0),
+        Step("settle", settle(), 1.0),  # the held box swung with a walk's last steps
         Step("box_over", over, 2.5),
         Step("box_lower", lower, 1.5),
         Step("box_release", let_go, 1.5),

@@ -64,6 +64,12 @@ def root_xy_adr(emb) -> np.ndarray:
     return emb.qpos_adr(emb.base_joints[:2]) if emb.base_joints else np.arange(2)
 
 
+def root_vxy_adr(emb) -> np.ndarray:
+    """qvel addresses of the base's x, y velocity (a free joint's linear velocity is in world
+    axes, like its position)."""
+    return emb.dof_adr(emb.base_joints[:2]) if emb.base_joints else np.arange(2)
+
+
 def base_tolerance(env, rigid: float, stepping: float) -> float:
     """How close a base move must come to be done: ``rigid`` on the kinematic base or wheels
     (they stop where commanded), ``stepping`` on trained whole-body controllers (a walking robot
@@ -94,6 +100,11 @@ class View:
         """The base's own position (floating root or wheeled base joints): the point a turn on
         the spot keeps still, unlike the torso site, which may sit off the turning axis."""
         return self.d.qpos[root_xy_adr(self.env.embodiment)]
+
+    @property
+    def root_speed(self) -> Float[Array, ""]:
+        """The base's horizontal speed (m/s)."""
+        return jnp.linalg.norm(self.d.qvel[root_vxy_adr(self.env.embodiment)])
 
     @property
     def base_yaw(self) -> Float[Array, ""]:
@@ -130,6 +141,22 @@ class Step:
     name: str
     fn: Callable[[View], Goal]
     max_s: float = 4.0  # time budget; the program moves on when it runs out
+
+
+def settle(min_s: float = 0.4, speed: float | None = 0.05, **goal):
+    """A step function that holds still after a base move: done once ``min_s`` have passed and
+    (unless ``speed`` is None) the base moves slower than ``speed`` m/s. A trained controller
+    stops a walk with a step or two of momentum; an arm move or squat on top of that sways what
+    the hands hold or tips the robot over. ``goal`` (e.g. ``mode``) passes on to ``View.goal``:
+    in walk mode the legs keep stepping in place, so the base sways and only the time counts."""
+
+    def fn(v: View) -> Goal:
+        done = v.carry.t_phase > min_s
+        if speed is not None:
+            done = done & (v.root_speed < speed)
+        return v.goal(**goal, done=done)
+
+    return fn
 
 
 class ScriptedExpert:
