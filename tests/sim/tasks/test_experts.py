@@ -139,3 +139,30 @@ def test_a_goal_walks_while_its_base_moves_and_keeps_a_named_mode():
     assert int(view.goal(velocity=[0.0, 0.0, 0.5]).mode) == walk  # turning in place
     assert int(view.goal(velocity=[0.03, 0.0, 0.0]).mode) == stand  # below WALK_SPEED
     assert int(view.goal(velocity=[0.3, 0.0, 0.0], mode=kneel).mode) == kneel
+
+
+def test_settle_waits_for_its_time_and_for_the_base_to_stop():
+    from mujoco import mjx
+
+    from hexjax.sim.tasks.experts.program import ExpertCarry, View, settle
+    from hexjax.sim.tasks.locomotion import MODES
+
+    env = registry.make_env("walk_stop", "compact")
+    nu = env.sys.nu
+    d = mjx.make_data(env.sys)
+
+    def view(t_phase, vxy):
+        carry = ExpertCarry(
+            jnp.zeros((), int), jnp.asarray(t_phase), jnp.zeros(nu), jnp.zeros(2), jnp.zeros(2)
+        )
+        qvel = d.qvel.at[:2].set(jnp.asarray(vxy))  # the floating root's world x, y velocity
+        return View(d.replace(qvel=qvel), None, carry, env, jnp.zeros(()))
+
+    step = settle(0.4, speed=0.05)
+    assert not bool(step(view(0.2, [0.0, 0.0])).done)  # too early
+    assert not bool(step(view(0.6, [0.04, 0.04])).done)  # 0.057 m/s: still moving
+    assert bool(step(view(0.6, [0.03, -0.03])).done)
+    assert int(step(view(0.6, [0.0, 0.0])).mode) == MODES.index("stand")
+    timed = settle(0.4, speed=None, mode=MODES.index("walk"))  # steps in place: time only
+    assert bool(timed(view(0.6, [0.3, 0.0])).done) and not bool(timed(view(0.2, [0.0, 0.0])).done)
+    assert int(timed(view(0.6, [0.0, 0.0])).mode) == MODES.index("walk")
