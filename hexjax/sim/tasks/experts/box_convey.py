@@ -2,8 +2,12 @@
 grasp takes it), lift, stand up, turn to the table, walk until the box is over it, squat, part
 the hands, stand up.
 
-While the robot rises, turns and walks the arms are not driven: their targets hold, so the hands
-(and the box between them) move with the torso.
+While the robot rises the arms keep the hands on the box's side walls: left on their joint targets,
+the hands drifted 6 cm apart as the compact controllers rose (all 4 envs), where the two-hand grasp
+lets go. While it turns and walks the arms are not driven: their targets hold, so the hands (and
+the box between them) move with the torso. (Goals about the box's centre there chase its offset
+from the hands' midpoint, and the box drifted 0.47 m sideways in a walk; goals about that midpoint
+made the hands oscillate against the box walls and drop it.)
 """
 
 from __future__ import annotations
@@ -59,7 +63,7 @@ def program(env) -> tuple[Step, ...]:
         return v.goal(hand=goal, hand_on=both, height=low, done=near(v, goal, 0.02))
 
     def rise(v):
-        return v.goal(done=torso_z(v) > stand - 0.01)
+        return v.goal(hand=sides(v, 0.0), hand_on=both, done=torso_z(v) > stand - 0.01)
 
     def yaw_rate(v: View):
         err = task.heading_error(task.features(v.d, v.info, v.t), v.info.carry)
