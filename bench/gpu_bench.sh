@@ -14,7 +14,8 @@
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call and GPU busy time vs latency
 #   camera   head-camera images/s at batch 1, 64, 1024
-#   experts  scripted-expert success per task at 256 envs (compact, seen setting)
+#   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
+#            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
 # each: STAGES=experts and STAGES=trace (the rest was measured on 2026-12-12 and 2026-12-13,
 # kernels included: BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S,
@@ -110,6 +111,8 @@ if wanted camera; then
     --json "$OUT/bench_camera.json"
 fi
 if wanted experts; then
+  # EXPERTS_FLAGS adds bench_experts flags, e.g. "--controllers ckpts/{robot} --tasks box_convey"
+  # shellcheck disable=SC2086  # a list of flags
   stage "${EXPERTS_S:-240}" python3 bench/bench_experts.py --envs 256 --robots compact \
-    --variants default --out "$OUT/experts.json"
+    --variants default --out "$OUT/experts.json" ${EXPERTS_FLAGS:-}
 fi
