@@ -12,10 +12,13 @@ Backends:
   functions, applied with jax on the CPU to a ``Frame`` read from ``MjData``. Its fall rate is
   comparable with the MJX one.
 
-Metrics (printed, and written to ``<ckpt>/eval[_mujoco].json``): fall rate; base velocity error
-(the mean velocity over each command segment, after a 1 s settling time, against the command);
-reference tracking error (RMS joint error and mean foot error to the reference); kneel success
-(reached the kneel height in the first half, back at stand height at the end, never fell).
+Metrics (printed, and written to ``<ckpt>/eval[_mujoco].json``): fall rate, and the part of it
+that fell within ``PUSH_WINDOW_S`` (3 s) after a push (with pushes every 5-10 s about a third of
+the time lies in such a window; a share far above that means the kicks, not the skill's own
+motion, bring it down); base velocity error (the mean velocity over each command segment, after
+a 1 s settling time, against the command); reference tracking error (RMS joint error and mean
+foot error to the reference); kneel success (reached the kneel height in the first half, back at
+stand height at the end, never fell).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from hexjax.errors import HexjaxError
 from hexjax.wbc.skills.registry import EvalConfig
 
 SETTLE_S = 1.0
+PUSH_WINDOW_S = 3.0  # a fall this soon after a push counts towards fall_rate_after_push
 
 
 @dataclass(frozen=True)
@@ -88,7 +92,8 @@ def _measure(env, kneel: bool, data, info) -> dict:
     import jax.numpy as jnp
 
     out = {
-        "done": env._fallen(data) | env._terminated(data, info) | ~jnp.all(jnp.isfinite(data.qpos))
+        "done": env._fallen(data) | env._terminated(data, info) | ~jnp.all(jnp.isfinite(data.qpos)),
+        "next_push": info.next_push,  # redrawn at each push: where it changes, a push happened
     }
     command = info.skill.command
     if kneel:
@@ -227,6 +232,20 @@ def _pad(x: np.ndarray, length: int) -> np.ndarray:
     return np.concatenate([x, fill])
 
 
+def _fall_rate_after_push(trace: dict, fell: np.ndarray, dt: float) -> float:
+    """Share of episodes whose fall came within ``PUSH_WINDOW_S`` after a push. A push shows as
+    a change of the scheduled next push step (one step late in the MJX trace, which measures
+    after the step: nothing next to a 3 s window)."""
+    pushes = np.diff(trace["next_push"], axis=1) != 0  # (N, T - 1): pushed between t and t + 1
+    window = int(round(PUSH_WINDOW_S / dt))
+    first = np.argmax(fell, axis=1)
+    after = [
+        fell[n, -1] and bool(pushes[n, max(0, first[n] - window) : first[n]].any())
+        for n in range(fell.shape[0])
+    ]
+    return float(np.mean(after))
+
+
 def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float]:
     """Metrics from per-step traces of shape (N episodes, T steps, ...)."""
     fell = np.cumsum(trace["done"].astype(int), axis=1) > 0  # (N, T) latched
@@ -237,6 +256,8 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float]:
         # time up before the fall (the whole episode without one): progress while all episodes fall
         "mean_time_up_s": float(np.mean(alive.sum(axis=1)) * dt),
     }
+    if "next_push" in trace:
+        out["fall_rate_after_push"] = _fall_rate_after_push(trace, fell, dt)
     if kneel:
         h, mode = trace["height_error"], trace["mode"]
         tol = 0.05

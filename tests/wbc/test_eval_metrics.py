@@ -8,15 +8,15 @@ import pytest
 from hexjax.eval_wbc import summarize
 
 
-def _tracking_trace(steps: int = 10) -> dict:
-    done = np.zeros((2, steps), bool)
+def _tracking_trace(steps: int = 10, episodes: int = 2) -> dict:
+    done = np.zeros((episodes, steps), bool)
     done[0, 3] = True  # episode 0 falls at its 4th step (3 steps up); episode 1 never does
     return {
         "done": done,
-        "command": np.zeros((2, steps, 3)),
-        "velocity": np.zeros((2, steps, 3)),
-        "pose_error": np.ones((2, steps)),
-        "ee_error": np.full((2, steps), 0.1),
+        "command": np.zeros((episodes, steps, 3)),
+        "velocity": np.zeros((episodes, steps, 3)),
+        "pose_error": np.ones((episodes, steps)),
+        "ee_error": np.full((episodes, steps), 0.1),
     }
 
 
@@ -32,3 +32,22 @@ def test_time_up_is_the_whole_episode_without_falls():
     trace["done"][:] = False
     out = summarize(trace, kneel=False, dt=0.1)
     assert out["fall_rate"] == 0.0 and out["mean_time_up_s"] == pytest.approx(1.0)
+
+
+def test_fall_rate_after_push_counts_falls_within_the_window_after_a_push():
+    steps, dt = 50, 0.1  # the window (3 s) is 30 steps
+    trace = _tracking_trace(steps, episodes=4)
+    trace["done"][:] = False
+    next_push = np.full((4, steps), 10**6)
+    next_push[0, 5:] = 99  # pushed at step 5 ...
+    trace["done"][0, 20:] = True  # ... fell 1.5 s later: counts
+    next_push[1, 2:] = 99  # pushed at step 2, fell 4.3 s later: does not
+    trace["done"][1, 45] = True
+    trace["done"][2, 30] = True  # fell, never pushed
+    next_push[3, 10:] = 99  # pushed, never fell
+    trace["next_push"] = next_push
+    out = summarize(trace, kneel=False, dt=dt)
+    assert out["fall_rate"] == 0.75
+    assert out["fall_rate_after_push"] == 0.25
+    trace["next_push"][1, 20:] = 300  # a second push 2.5 s before episode 1's fall
+    assert summarize(trace, kneel=False, dt=dt)["fall_rate_after_push"] == 0.5
