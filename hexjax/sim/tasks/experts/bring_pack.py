@@ -9,6 +9,8 @@ between the hands).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 
 from hexjax.sim.tasks import bring_pack as bp
@@ -34,6 +36,9 @@ BOTH = jnp.ones(2, bool)
 # holding the box, kept drifting 0.1 m off and turn_back always ran out of time)
 HOLD_GAIN = 5.0
 HOLD_SPEED = 0.3  # m/s, the fastest correction
+# m above the box centre the idle hand waits at while the other one packs: a hand left by a wall
+# let the two-hand grasp (which needs only both hands near the walls) take the box again
+PARK_DZ = 0.1
 # A turn is done this close to its heading and to where it started (program.base_tolerance):
 TURN_TOL = (0.03, 0.05)  # rad, (rigid base, trained controllers)
 DRIFT_TOL = (0.03, 0.06)  # m
@@ -123,6 +128,20 @@ def program(env) -> tuple[Step, ...]:
         Step("box_release", let_go, 1.5),
         Step("hands_up", raise_hands, 1.0),
     ]
+
+    def park_idle(fn, arm):
+        """``fn``'s goal, with the hand other than ``arm(v)`` at least ``PARK_DZ`` over the box."""
+
+        def wrapped(v: View):
+            g = fn(v)
+            idle = jnp.arange(2) != arm(v)
+            lifted = v.hands.at[:, 2].set(jnp.maximum(v.hands[:, 2], box(v)[2] + PARK_DZ))
+            return g.replace(
+                hand=jnp.where(idle[:, None], lifted, g.hand), hand_on=g.hand_on | idle
+            )
+
+        return wrapped
+
     for k, (name, *_rest) in enumerate(bp.OBJECTS):
         index = k + 1  # grasp object index (the box is 0)
         half = float(bp.HALF_HEIGHT[k])
@@ -140,5 +159,6 @@ def program(env) -> tuple[Step, ...]:
         def carry_z(v: View, half=half):
             return box(v)[2] + bp.BOX_HZ + half + CLEARANCE
 
-        steps += pick_place(name, index, arm, target, carry_z)
+        picks = pick_place(name, index, arm, target, carry_z)
+        steps += [dataclasses.replace(p, fn=park_idle(p.fn, arm)) for p in picks]
     return (*steps, Step("rest", rest, 1e6))
