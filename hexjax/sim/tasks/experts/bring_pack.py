@@ -1,6 +1,7 @@
 """Bring-and-pack expert: turn around, take the box by its side walls with both hands, lift it,
 turn back, set it on the work table in front, let go by moving the hands apart, then pack each
-object with the hand on its side (``pick_place``) into that side of the box.
+object with the hand on its side (``pick_place``) into that side of the box, while the other
+hand waits over the box.
 
 While the robot turns the arms hold their joint targets, so a held box turns with the torso.
 The box moves by moving both hands by the box's own position error (the grasp keeps it rigid
