@@ -121,19 +121,25 @@ def test_mirror_pose_postures_point_along_every_gesture(robot):
             assert np.linalg.norm(stand.site_xpos[ik.site[arm]] - hand) > 0.1
 
 
-def test_a_goal_walks_while_its_base_moves_and_keeps_a_named_mode():
+def _view(env, data=None, t_phase=0.0):
+    """A program ``View`` of ``data`` (default: the model's initial state) in a phase's
+    ``t_phase``-th second, with no task info."""
     from mujoco import mjx
 
     from hexjax.sim.tasks.experts.program import ExpertCarry, View
+
+    data = mjx.make_data(env.sys) if data is None else data
+    carry = ExpertCarry(
+        jnp.zeros((), int), jnp.asarray(t_phase), jnp.zeros(env.sys.nu), jnp.zeros(2), jnp.zeros(2)
+    )
+    return View(data, None, carry, env, jnp.zeros(()))
+
+
+def test_a_goal_walks_while_its_base_moves_and_keeps_a_named_mode():
     from hexjax.sim.tasks.locomotion import MODES
 
     stand, walk, kneel = (MODES.index(m) for m in ("stand", "walk", "kneel"))
-    env = registry.make_env("walk_stop", "compact")
-    nu = env.sys.nu
-    carry = ExpertCarry(
-        jnp.zeros((), int), jnp.zeros(()), jnp.zeros(nu), jnp.zeros(2), jnp.zeros(2)
-    )
-    view = View(mjx.make_data(env.sys), None, carry, env, jnp.zeros(()))
+    view = _view(registry.make_env("walk_stop", "compact"))
     assert int(view.goal().mode) == stand
     assert int(view.goal(velocity=[0.3, 0.0, 0.0]).mode) == walk
     assert int(view.goal(velocity=[0.0, 0.0, 0.5]).mode) == walk  # turning in place
@@ -144,19 +150,15 @@ def test_a_goal_walks_while_its_base_moves_and_keeps_a_named_mode():
 def test_settle_waits_for_its_time_and_for_the_base_to_stop():
     from mujoco import mjx
 
-    from hexjax.sim.tasks.experts.program import ExpertCarry, View, settle
+    from hexjax.sim.tasks.experts.program import settle
     from hexjax.sim.tasks.locomotion import MODES
 
     env = registry.make_env("walk_stop", "compact")
-    nu = env.sys.nu
     d = mjx.make_data(env.sys)
 
     def view(t_phase, vxy):
-        carry = ExpertCarry(
-            jnp.zeros((), int), jnp.asarray(t_phase), jnp.zeros(nu), jnp.zeros(2), jnp.zeros(2)
-        )
         qvel = d.qvel.at[:2].set(jnp.asarray(vxy))  # the floating root's world x, y velocity
-        return View(d.replace(qvel=qvel), None, carry, env, jnp.zeros(()))
+        return _view(env, d.replace(qvel=qvel), t_phase)
 
     step = settle(0.4, speed=0.05)
     assert not bool(step(view(0.2, [0.0, 0.0])).done)  # too early
