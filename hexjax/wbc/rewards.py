@@ -89,6 +89,18 @@ def upper_body_reward(
     return jnp.exp(-jnp.sum(jnp.square(q_upper - q_upper_target), axis=-1) / sigma)
 
 
+def height_reward(
+    height: Float[Array, "..."], target_height: Float[Array, "..."] | float, sigma: float
+) -> Float[Array, "..."]:
+    """``exp(-(h - h_target)^2 / sigma)``: the commanded torso height (stand tall, half-kneel).
+
+    The bounded counterpart of :func:`base_height_cost`: a skill whose per-step reward can go
+    negative teaches the policy to end its episodes early (falling stops the cost), so a skill
+    that must travel far in height (the half-kneel, 0.3 m) rewards it instead.
+    """
+    return jnp.exp(-jnp.square(height - target_height) / sigma)
+
+
 # ---------------------------------------------------------------------------------------------
 # Regularisers: costs >= 0 (weight them negatively).
 
@@ -163,6 +175,7 @@ class RewardConfig:
     # Command tracking (positive), off by default.
     command_velocity: float = 0.0
     upper_body: float = 0.0
+    height: float = 0.0
     # Regularisers (negative when on), off by default.
     action_rate: float = 0.0
     torque: float = 0.0
@@ -179,6 +192,7 @@ class RewardConfig:
     # Kernel widths of the command terms (squared error at which the reward is 1/e).
     command_velocity_sigma: float = 0.25
     upper_body_sigma: float = 0.25
+    height_sigma: float = 0.02  # m^2: 1/e at 0.14 m from the commanded height
     # Soft joint range as a fraction of the hard range, for joint_limit_cost.
     joint_limit_soft_fraction: float = 0.9
 
@@ -186,7 +200,7 @@ class RewardConfig:
         for name in ("pose_scale", "velocity_scale", "end_effector_scale", "com_scale"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"RewardConfig.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("command_velocity_sigma", "upper_body_sigma"):
+        for name in ("command_velocity_sigma", "upper_body_sigma", "height_sigma"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"RewardConfig.{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 < self.joint_limit_soft_fraction <= 1.0:
@@ -203,6 +217,7 @@ TERM_NAMES: tuple[str, ...] = (
     "com",
     "command_velocity",
     "upper_body",
+    "height",
     "action_rate",
     "torque",
     "joint_limit",

@@ -69,6 +69,10 @@ def test_command_terms_by_hand():
     close(R.command_velocity_reward(v, v_cmd, 0.25), math.exp(-1))
     # (0.3^2 + 0.4^2) / 0.5 = 0.5
     close(R.upper_body_reward(jnp.array([0.3, 0.4]), jnp.zeros(2), 0.5), math.exp(-0.5))
+    # (0.72 - 1.02)^2 / 0.02 = 4.5, batched over two heights
+    np.testing.assert_allclose(
+        R.height_reward(jnp.array([0.72, 1.02]), 1.02, 0.02), [math.exp(-4.5), 1.0], rtol=1e-5
+    )
 
 
 def test_regularisers_by_hand():

@@ -384,10 +384,18 @@ def test_kneel_task_rewards_the_commanded_posture(emb, kneel_env):
         return {k: float(v) for k, v in kneel_env._reward_terms(data, data, action, info).items()}
 
     assert pose(kneeling, True)["pose"] == pytest.approx(kneel_env.kneel.reward.pose, rel=1e-5)
-    assert pose(kneeling, True)["base_height"] == pytest.approx(0.0, abs=1e-8)
+    assert pose(kneeling, True)["height"] == pytest.approx(kneel_env.kneel.reward.height, rel=1e-5)
     assert pose(standing, True)["pose"] < 0.5 * pose(kneeling, True)["pose"]
     assert pose(standing, False)["pose"] == pytest.approx(kneel_env.kneel.reward.pose, rel=1e-5)
-    assert pose(kneeling, False)["base_height"] < pose(standing, False)["base_height"]
+    assert pose(kneeling, False)["height"] < 0.5 * pose(standing, False)["height"]
+    # The posture terms are rewards, wanted posture or not: falling (which ends the episode)
+    # never earns more than staying up in the wrong one.
+    weights = kneel_env.kneel.reward
+    for data in (kneeling, standing):
+        for kneel in (True, False):
+            terms = pose(data, kneel)
+            for name in ("pose", "height", "upper_body"):
+                assert 0 < terms[name] <= getattr(weights, name) + 1e-6
 
 
 # --- registry ----------------------------------------------------------------------------------

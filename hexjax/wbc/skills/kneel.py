@@ -51,24 +51,30 @@ FEET: tuple[str, ...] = ("left_foot", "right_foot")
 LEG_PARTS: tuple[str, ...] = ("left_leg", "right_leg")
 KNEEL_TERMS: tuple[str, ...] = (
     "pose",
-    "base_height",
+    "height",
     "upper_body",
     "action_rate",
     "torque",
     "joint_limit",
     "orientation",
 )
+# The posture terms are rewards in (0, 1] summing to 1, the regularisers small: the per-step
+# reward stays positive, so falling never pays. (A squared height cost, -10 (h - h*)^2, made it
+# -0.45 per step at the start of every kneel; 16 M steps of AMP from the stand then learned to
+# fall forward within a second of the kneel command, in every episode.) The pose kernel is wider
+# than the tracking skills' (0.5 against 2 per rad^2): kneeling from the stand starts 6-7 rad^2 off.
 KNEEL_REWARD = rewards.RewardConfig(
-    pose=0.6,
+    pose=0.5,
     velocity=0.0,
     end_effector=0.0,
     com=0.0,
     upper_body=0.2,
-    base_height=-10.0,
+    height=0.3,
     action_rate=-0.01,
     torque=-1e-5,
     joint_limit=-1.0,
     orientation=-1.0,
+    pose_scale=0.5,
 )
 
 
@@ -271,7 +277,7 @@ class KneelEnv(SkillEnv):
         gravity = -data.site_xmat[self._imu].reshape(3, 3)[2, :]
         terms = {
             "pose": rewards.pose_reward(data.qpos[self._leg_qadr], legs, cfg.pose_scale),
-            "base_height": rewards.base_height_cost(self.torso_height(data), height),
+            "height": rewards.height_reward(self.torso_height(data), height, cfg.height_sigma),
             "upper_body": rewards.upper_body_reward(
                 data.qpos[self._upper_qadr], carry.command.upper, cfg.upper_body_sigma
             ),

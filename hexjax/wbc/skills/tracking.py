@@ -413,6 +413,9 @@ class TrackingEnv(SkillEnv):
             "upper_body": rewards.upper_body_reward(
                 data.qpos[self._upper_qadr], carry.command.upper, cfg.upper_body_sigma
             ),
+            "height": rewards.height_reward(
+                self.torso_height(data), carry.command.height, cfg.height_sigma
+            ),
             "action_rate": rewards.action_rate_cost(action, carry.prev_action),
             "torque": rewards.torque_cost(data.actuator_force),
             "joint_limit": rewards.joint_limit_cost(
