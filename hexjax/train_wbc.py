@@ -251,22 +251,25 @@ def plot_curves(history: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-# Tracking switches that change what the policy's inputs or outputs mean: a run resumes only
-# with the values it was trained with (the network would go on from parameters made for others).
-POLICY_SWITCHES = ("reference_feedforward", "observe_reference")
+# Switches that change what the policy's inputs or outputs mean, per config section: a run
+# resumes only with the values it was trained with (the network would go on from parameters made
+# for others).
+POLICY_SWITCHES = {
+    "tracking": ("reference_feedforward", "observe_reference"),
+    "kneel": ("posture_feedforward",),
+}
 
 
 def _check_same_policy_io(previous: dict, cfg: TrainConfig, run: Path, verb="resume it") -> None:
     """Refuse to resume with other policy inputs or outputs than the run was trained with."""
     from hexjax.errors import CheckpointError
 
-    if cfg.skill == "kneel":
-        return
-    trained_cfg = previous["config"].get("tracking", {})
-    for name in POLICY_SWITCHES:
-        trained, wanted = trained_cfg.get(name), getattr(cfg.tracking, name)
+    section = "kneel" if cfg.skill == "kneel" else "tracking"
+    trained_cfg = previous["config"].get(section, {})
+    for name in POLICY_SWITCHES[section]:
+        trained, wanted = trained_cfg.get(name), getattr(getattr(cfg, section), name)
         if trained is not None and trained != wanted:
-            flag = f"--tracking.{'' if trained else 'no-'}{name.replace('_', '-')}"
+            flag = f"--{section}.{'' if trained else 'no-'}{name.replace('_', '-')}"
             raise CheckpointError(
                 f"{run} was trained with {name}={trained}; {verb} with {flag}, or train a new run"
             )
@@ -313,9 +316,9 @@ def init_params(
     The source must be a run (or release) of the same robot with the same actions and networks;
     its observation blocks must have the sizes this run's blocks of the same name have. Between
     stand and walk, the tracking switches must match too. A kneel run starts from a stand: the
-    tracking blocks (phase, base velocity, reference) are dropped, and the stand's actions,
-    residuals around its standing reference, act around the stand pose the kneel's are scaled
-    about.
+    gait phase, base velocity and reference command are dropped; the reference gap and the
+    actions, residuals around the stand's standing reference, become the kneel's, residuals
+    around its clip (which starts standing).
     """
     from hexjax.errors import CheckpointError
     from hexjax.wbc import checkpoint, warm_start

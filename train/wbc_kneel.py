@@ -1,12 +1,16 @@
-"""Recipe: the half-kneel skill as released (AMP), sized for one GPU call.
+"""Recipe: the half-kneel skill (AMP), sized for one GPU call (not released yet).
 
 PPO on a mix of the AMP style reward (discriminator on (s, s') pairs of the kneel clip, forwards
 and backwards) and the posture task reward (kneel when commanded, stand back up when the command
-flips); 4096 envs, 16 M steps at the walk recipe's physics step (``sim_dt`` 0.004),
+flips); 4096 envs, 20 M steps at the walk recipe's physics step (``sim_dt`` 0.004),
 discriminator (1024, 512) as in the AMP paper. Go on with ``--resume --ppo.num-timesteps N``.
-On an H100 80GB HBM3 (2026-12-13, from the 41.9 M stand, evaluating at each of 7 points then):
-about 200 s of set-up and compile, 90k env steps/s between evaluations, 75-90 s per evaluation;
-4.6 M steps in two calls, evaluation reward 8.5 at 2.3 M and 28.2 at 4.6 M steps.
+On an H100 80GB HBM3 (2026-12-14, from the 41.9 M stand): about 110 s of set-up and compile,
+then 20 M steps in 265 s (about 90k env steps/s). Two runs there learnt no kneel, for two reasons
+since fixed: with a squared height cost the per-step reward was negative at every kneel command
+and the policy learnt to fall forward (16 M steps, all 64 evaluation episodes fell within 1 s);
+with a bounded reward it learnt to stand through every command (20 M steps; even started at the
+clip's lowest frame it stood up), because leg actions about the stand pose could not reach the
+half-kneel. Leg actions are now residuals around the clip (``KneelConfig.posture_feedforward``).
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
@@ -33,7 +37,7 @@ def recipe() -> TrainConfig:
     # A checkpoint every 2 M steps, no evaluation there (the walk recipe's run_evals off: each
     # cost about 75 s of an H100, 1000 sequential steps); curves of the per-iteration rewards.
     ppo = dataclasses.replace(
-        PPO, num_timesteps=16_000_000, num_envs=4096, batch_size=128, num_evals=9
+        PPO, num_timesteps=20_000_000, num_envs=4096, batch_size=128, num_evals=9
     )
     amp = AMPConfig(disc_batch_size=4096, disc_updates_per_iteration=8, replay_size=500_000)
     cfg = dataclasses.replace(

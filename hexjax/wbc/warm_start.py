@@ -2,7 +2,7 @@
 
 Skills observe overlapping but different vectors, described by each env's
 ``observation_blocks()`` (named consecutive blocks): stand and walk read the same blocks; the kneel
-reads the stand's without the tracking ones (gait phase, base velocity, reference). Each skill
+reads the stand's without gait phase, base velocity and reference command. Each skill
 also holds some of its entries fixed: the walk's mode one-hot always says "walk" and its
 torso-height command never moves, so its observation normaliser learnt a standard deviation of
 zero there (brax clips it to 1e-6), and a value the source never saw comes out a million standard

@@ -30,7 +30,7 @@ from hexjax.wbc.skills.command import (
     make_command,
     upper_joint_names,
 )
-from hexjax.wbc.skills.kneel import KneelEnv
+from hexjax.wbc.skills.kneel import KneelConfig, KneelEnv
 from hexjax.wbc.skills.tracking import TrackingConfig, TrackingEnv, select_clip
 
 ROBOT = "compact"
@@ -371,6 +371,48 @@ def test_kneel_env_emits_amp_features_of_the_documented_size(emb, kneel_env):
     assert pairs[0, f] < pairs[0, 0] and pairs[frames - 1, f] > pairs[frames - 1, 0]
 
 
+def test_kneel_actions_are_residuals_around_the_clip_frame_the_command_has_reached(emb, kneel_env):
+    clip = kneel_clip(emb)
+    lowest = len(clip.qpos) - 1  # the test clip goes straight down
+    fed = np.asarray(emb.actuator_ids(kneel_env.feedforward_joints))
+    fed_qpos = np.asarray(emb.qpos_adr(kneel_env.feedforward_joints))
+    carry = kneel_env._initial_carry(jax.random.PRNGKey(0))
+    carry = kneel_env.follow_command(carry, fresh=True)
+    assert float(carry.phase) == 0.0  # a fresh start stands at the clip's first frame
+    kneel = carry.replace(command=kneel_env.posture_command(carry.command, jnp.asarray(True)))
+
+    def ctrl(carry, value=0.0):
+        action = jnp.full(kneel_env.action_size, value)
+        return np.asarray(kneel_env._ctrl(kneel_env.compose_action(action, carry)))[fed]
+
+    # Zero action: the PD targets are the clip's next frame, one frame further down each step.
+    np.testing.assert_allclose(ctrl(kneel), clip.qpos[1][fed_qpos], atol=1e-5)
+    down = kneel
+    for _ in range(lowest + 3):  # past the lowest frame it holds there
+        down = kneel_env.advance(down, jax.random.PRNGKey(1), sample=False)
+    assert float(down.phase) == pytest.approx(1.0)
+    np.testing.assert_allclose(ctrl(down), clip.qpos[lowest][fed_qpos], atol=1e-5)
+    # The stand command takes it back up the clip.
+    up = down.replace(command=kneel_env.posture_command(down.command, jnp.asarray(False)))
+    up = kneel_env.advance(up, jax.random.PRNGKey(2), sample=False)
+    assert float(up.phase) == pytest.approx(1.0 - 1.0 / lowest)
+    np.testing.assert_allclose(ctrl(up), clip.qpos[lowest - 2][fed_qpos], atol=1e-5)
+    # The observation's reference gap is that next frame minus the joints now.
+    data = _mj_data(emb, clip.qpos[0])
+    info = SimpleNamespace(skill=kneel)
+    gap = np.asarray(kneel_env._extra_obs(data, info))[-len(fed) :]
+    np.testing.assert_allclose(gap, clip.qpos[1][fed_qpos] - clip.qpos[0][fed_qpos], atol=1e-5)
+    # Without the feed-forward the legs act around the stand pose, and the observation has no gap.
+    off = KneelEnv(emb, [clip], KneelConfig(posture_feedforward=False))
+    assert off.feedforward_joints is None
+    assert [name for name, _ in off.observation_blocks()][-1] == "command"
+    np.testing.assert_allclose(
+        np.asarray(off._ctrl(off.compose_action(jnp.zeros(off.action_size), down)))[fed],
+        emb.default_ctrl[fed],
+        atol=1e-6,
+    )
+
+
 def test_kneel_task_rewards_the_commanded_posture(emb, kneel_env):
     clip = kneel_clip(emb)
     kneeling = _mj_data(emb, clip.qpos[-1])
@@ -457,14 +499,15 @@ def test_a_stand_reference_retraces_its_posture_before_taking_the_next(emb):
 
 
 @functools.cache
-def _controller():
+def _controller(kneel_feedforward: bool = False):
     emb = embodiment.load(ROBOT)
     # Leg actions as stand-pose offsets, so the applied leg action names the active policy.
     offsets = TrackingConfig(reference_feedforward=False)
+    kneel = KneelConfig(posture_feedforward=kneel_feedforward)
     envs = {
         "stand": TrackingEnv(emb, stand_library(emb), offsets, mode=STAND),
         "walk": TrackingEnv(emb, walk_library(emb), offsets, mode=WALK),
-        "kneel": KneelEnv(emb, [kneel_clip(emb)]),
+        "kneel": KneelEnv(emb, [kneel_clip(emb)], kneel),
     }
     size = envs["walk"].action_size
     policies = {
@@ -496,6 +539,23 @@ def test_controller_switches_the_active_policy_at_each_mode_change(walk_resets):
     np.testing.assert_allclose(np.asarray(leg_action), expected, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(t), np.arange(1, len(modes) + 1))  # one carry
     assert np.isfinite(np.asarray(ctrl)).all()
+
+
+def test_the_kneel_switched_to_starts_down_its_clip_from_the_first_frame(walk_resets):
+    controller, emb = _controller(kneel_feedforward=True)
+    kneel_env = controller.envs[KNEEL]
+    data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
+    modes = jnp.asarray([STAND] * 4 + [KNEEL] * 3)
+
+    def run(state, mode):
+        _, state = controller.act(state, data, make_command(emb, "stand").replace(mode=mode))
+        return state, state.info.skill.phase
+
+    state = controller.init(make_command(emb, "stand"), jax.random.PRNGKey(0))
+    _, phase = jax.jit(lambda s: jax.lax.scan(run, s, modes))(state)
+    assert float(phase[3]) > 0  # the stand's own reference phase
+    lowest = int(kneel_env._lowest[0])
+    np.testing.assert_allclose(np.asarray(phase[4:]), np.arange(1, 4) / lowest, atol=1e-6)
 
 
 def test_a_skill_switched_to_reads_the_clip_its_command_selects(walk_resets):

@@ -167,6 +167,14 @@ def test_resume_refuses_missing_runs_and_other_skills(tmp_path):
     (run / "run.json").write_text(json.dumps(sidecar))
     with pytest.raises(CheckpointError, match="--tracking.no-observe-reference"):
         train_wbc.train(dataclasses.replace(default_config("walk"), out=run, resume=True))
+    # A format-3 kneel run: its leg actions were offsets from the stand pose.
+    kneel = _fake_run(tmp_path / "kneel", skill="kneel")
+    sidecar = json.loads((kneel / "run.json").read_text())
+    sidecar["format_version"] = 3
+    del sidecar["config"]["kneel"]["posture_feedforward"]
+    (kneel / "run.json").write_text(json.dumps(sidecar))
+    with pytest.raises(CheckpointError, match="--kneel.no-posture-feedforward"):
+        train_wbc.train(dataclasses.replace(default_config("kneel"), out=kneel, resume=True))
 
 
 def test_init_from_refuses_runs_whose_policy_does_not_fit(tmp_path):

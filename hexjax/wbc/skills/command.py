@@ -251,6 +251,7 @@ class SkillEnv(HumanoidEnv):
         self.root_dadr = int(m.jnt_dofadr[free])
         self.root_body = int(m.jnt_bodyid[free])
         self.stand_height = self._stand_height
+        self.feedforward_joints: tuple[str, ...] | None = None  # see _set_feedforward
 
     # --- commands ------------------------------------------------------------------------------
     @property
@@ -383,18 +384,41 @@ class SkillEnv(HumanoidEnv):
         return len(MODES) + 3 + 1 + self.upper_size
 
     # --- actions -------------------------------------------------------------------------------
+    def _set_feedforward(self, joints: tuple[str, ...]) -> None:
+        """Make the actions of ``joints`` residuals around :meth:`feedforward` (skills call this
+        in ``__init__``; without it those actions stay offsets from the stand pose)."""
+        self.feedforward_joints = tuple(joints)
+        self._fed_act = jnp.asarray(self.embodiment.actuator_ids(joints))
+        self._fed_lo = self._ctrl_lo[self._fed_act]
+        self._fed_hi = self._ctrl_hi[self._fed_act]
+
+    def feedforward(self, carry: SkillCarry) -> Float[Array, " J"]:
+        """Targets of ``feedforward_joints`` at the next control step, which their actions are
+        residuals around (hook for the skills that call :meth:`_set_feedforward`)."""
+        raise NotImplementedError(f"{type(self).__name__} has no feed-forward")
+
     def compose_action(self, action: Float[Array, " A"], carry: SkillCarry) -> Float[Array, " A"]:
-        """Policy action -> env action: upper-body entries become normalised absolute targets."""
+        """Policy action -> env action: upper-body entries become normalised absolute targets, and
+        so do the fed joints' (the feed-forward plus ``action_scale`` times the action)."""
         action = jnp.clip(action, -1.0, 1.0)
         target = (
             carry.command.upper + self.command_config.upper_residual_scale * action[self._upper_act]
         )
-        return action.at[self._upper_act].set(to_unit(target, self._upper_lo, self._upper_hi))
+        action = action.at[self._upper_act].set(to_unit(target, self._upper_lo, self._upper_hi))
+        if self.feedforward_joints is None:
+            return action
+        target = self.feedforward(carry) + self.config.action_scale * action[self._fed_act]
+        return action.at[self._fed_act].set(to_unit(target, self._fed_lo, self._fed_hi))
 
     def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
         ctrl = super()._ctrl(action)
         upper = from_unit(action[self._upper_act], self._upper_lo, self._upper_hi)
-        return ctrl.at[self._upper_act].set(upper)
+        ctrl = ctrl.at[self._upper_act].set(upper)
+        if self.feedforward_joints is None:
+            return ctrl
+        return ctrl.at[self._fed_act].set(
+            from_unit(action[self._fed_act], self._fed_lo, self._fed_hi)
+        )
 
     # --- brax Env interface --------------------------------------------------------------------
     def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:

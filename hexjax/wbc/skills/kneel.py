@@ -12,6 +12,16 @@ The posture command flips every few seconds during training. Episodes start stan
 part of them, at a random frame of a kneel clip with its velocities (reference-state
 initialisation), so the policy sees the whole motion early.
 
+The half-kneel bends the knee 1.6 rad and the hip 1.4 rad from the stand, beyond what actions
+scaled about the stand pose reach (``action_scale`` 0.5 rad). With ``posture_feedforward`` (the
+default) the leg actions are residuals around the clip instead, as the tracking skills' are
+around their reference: a posture phase runs down the clip's frames (one per control step) while
+kneeling is commanded and back up them otherwise, the PD targets are that frame plus
+``action_scale`` times the action, and the policy observes the frame's gap to its joints
+(``reference_gap``, as the stand does, so a kneel started from the stand keeps what its stand
+learnt of that input). The style and task rewards still decide how the robot moves; the
+feed-forward only makes the posture reachable.
+
 AMP features of one state (``F = 10 + 2 L + 3 C`` values, ``L`` leg joints, ``C = 2`` feet):
 root height (1), gravity in the root frame (3), root linear and angular velocity in the root frame
 (3 + 3), leg joint positions and velocities (2 L), foot positions in the root frame (3 C). Arms,
@@ -89,6 +99,11 @@ class KneelConfig:
     command: CommandConfig = CommandConfig(interval_s=(3.0, 6.0))
     reward: rewards.RewardConfig = KNEEL_REWARD
     clip_start_prob: float = 0.5  # episodes starting at a random frame of a kneel clip
+    # Leg (and every other non-upper-body joint's) actions are residuals around the clip frame the
+    # posture command has reached (on the way down while kneeling is commanded, back up
+    # otherwise), as the tracking skills' are around theirs. Off: offsets from the stand pose,
+    # which at action_scale 0.5 rad cannot reach the half-kneel (knee +1.6, hip -1.4 rad).
+    posture_feedforward: bool = True
     success_height_tol: float = 0.05  # torso height (m) within this of the target: posture reached
 
     def __post_init__(self):
@@ -143,7 +158,7 @@ class KneelEnv(SkillEnv):
         self._clip_len = jnp.asarray(lengths)
         # Each clip's lowest frame (torso height) is a kneel target (leg joints, torso height): a
         # clip may kneel down and stand back up. An episode kneels towards the clip it drew.
-        data, heights, legs = mujoco.MjData(m), [], []
+        data, heights, legs, lowest_frames = mujoco.MjData(m), [], [], []
         torso = embodiment.site_id("torso")
         for qpos, _, _ in frames:
             frame_heights = []
@@ -152,10 +167,19 @@ class KneelEnv(SkillEnv):
                 mujoco.mj_kinematics(m, data)
                 frame_heights.append(float(data.site_xpos[torso, 2]))
             lowest = int(np.argmin(frame_heights))
+            if lowest == 0:
+                raise ConfigError(f"kneel clip {clips[len(heights)].name!r} never goes down")
+            lowest_frames.append(lowest)
             heights.append(frame_heights[lowest])
             legs.append(qpos[lowest][np.asarray(self._leg_qadr)])
         self._kneel_heights = jnp.asarray(heights)  # (K,)
         self._kneel_legs = jnp.asarray(np.stack(legs))  # (K, L)
+        # The posture phase runs from the clip's first frame (0) to its lowest (1) in real time.
+        self._lowest = jnp.asarray(lowest_frames)  # (K,)
+        if config.posture_feedforward:
+            fed = tuple(j for j in embodiment.joint_names if j not in set(self.upper_names))
+            self._set_feedforward(fed)
+            self._fed_qadr = jnp.asarray(embodiment.qpos_adr(fed))
         self._stand_legs = self._default_qpos[self._leg_qadr]
         self.kneel_height = min(heights)
         if self.kneel_height < config.env.fall_height_fraction * self.stand_height + 0.05:
@@ -180,29 +204,52 @@ class KneelEnv(SkillEnv):
         height = self._posture(mode, jnp.asarray(clip))[1]
         return command.replace(mode=mode, height=height, velocity=jnp.zeros(3))
 
+    def _frame(self, carry: SkillCarry, phase: jax.Array) -> jax.Array:
+        """The clip frame of a posture phase (0: the first frame, 1: the lowest)."""
+        return jnp.round(phase * self._lowest[carry.clip]).astype(jnp.int32)
+
+    def _advance_phase(self, carry: SkillCarry) -> jax.Array:
+        """Down the clip while kneeling is commanded, back up it otherwise, one frame a step."""
+        step = jnp.where(carry.command.mode == KNEEL, 1.0, -1.0) / self._lowest[carry.clip]
+        return jnp.clip(carry.phase + step, 0.0, 1.0)
+
+    def follow_command(self, carry: SkillCarry, fresh: bool | jax.Array = False) -> SkillCarry:
+        """A fresh start (a reset, the controller switching here from a standing skill) is at the
+        clip's first frame, and takes a clip of this skill's (the carry may hold another's)."""
+        carry = super().follow_command(carry, fresh)
+        clip = jnp.where(fresh, jnp.clip(carry.clip, 0, self._lowest.shape[0] - 1), carry.clip)
+        phase = jnp.where(fresh, 0.0, carry.phase)
+        return carry.replace(clip=clip, from_clip=clip, phase=phase)
+
+    def feedforward(self, carry: SkillCarry) -> Float[Array, " J"]:
+        """The clip's frame at the next control step's posture phase, at the fed joints."""
+        frame = self._frame(carry, self._advance_phase(carry))
+        return self._clip_qpos[carry.clip, frame][self._fed_qadr]
+
     def _sample_command(self, key: jax.Array, carry: SkillCarry) -> Command:
         """The posture flips at every resample: kneel, then stand back up, then kneel ..."""
         return self.posture_command(carry.command, carry.command.mode != KNEEL, carry.clip)
 
     def _initial_carry(self, key: jax.Array) -> SkillCarry:
-        key_carry, key_mode, key_clip, key_phase = jax.random.split(key, 4)
+        """A random clip and posture command; with ``clip_start_prob`` a random posture phase
+        (the episode starts at that frame of the clip), else phase 0 (standing)."""
+        key_carry, key_mode, key_clip, key_phase, key_start = jax.random.split(key, 5)
         carry = super()._initial_carry(key_carry)
         clip = jax.random.randint(key_clip, (), 0, self._clip_qpos.shape[0])
         command = self.posture_command(carry.command, jax.random.bernoulli(key_mode), clip)
-        phase = jax.random.uniform(key_phase, ())
+        from_clip = jax.random.uniform(key_start) < self.kneel.clip_start_prob
+        phase = jnp.where(from_clip, jax.random.uniform(key_phase, ()), 0.0)
         return carry.replace(command=command, clip=clip, from_clip=clip, phase=phase)
 
     def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
-        key_start, key_noise = jax.random.split(key)
-        k = jnp.minimum(
-            (carry.phase * self._clip_len[carry.clip]).astype(jnp.int32),
-            self._clip_len[carry.clip] - 1,
-        )
+        """The clip's frame at the carry's posture phase (the way down: the way up passes the
+        same poses), or at phase 0 the stand pose with joint noise."""
+        k = self._frame(carry, carry.phase)
         qpos = self._clip_qpos[carry.clip, k].at[self.root_qadr : self.root_qadr + 2].set(0.0)
         qpos = qpos.at[self._upper_qadr].set(carry.command.upper)
         qvel = self._clip_qvel[carry.clip, k].at[self._upper_dadr].set(0.0)
-        stand_qpos, stand_qvel = super()._initial_state(key_noise, carry)
-        from_clip = jax.random.uniform(key_start) < self.kneel.clip_start_prob
+        stand_qpos, stand_qvel = super()._initial_state(key, carry)
+        from_clip = carry.phase > 0
         return jnp.where(from_clip, qpos, stand_qpos), jnp.where(from_clip, qvel, stand_qvel)
 
     def posture_error(self, data, carry: SkillCarry) -> dict[str, jax.Array]:
@@ -292,10 +339,16 @@ class KneelEnv(SkillEnv):
         return {name: metrics[f"reward/{name}"] for name in KNEEL_TERMS}
 
     def _extra_obs_blocks(self) -> tuple[tuple[str, int], ...]:
-        return (("command", self.command_obs_size),)
+        blocks = (("command", self.command_obs_size),)
+        if self.feedforward_joints is not None:  # named as the tracking skills' (warm starts)
+            blocks += (("reference_gap", len(self.feedforward_joints)),)
+        return blocks
 
     def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
-        return self.command_obs(info.skill.command)
+        parts = [self.command_obs(info.skill.command)]
+        if self.feedforward_joints is not None:
+            parts.append(self.feedforward(info.skill) - data.qpos[self._fed_qadr])
+        return jnp.concatenate(parts)
 
 
 __all__ = ["FEET", "KNEEL_REWARD", "KNEEL_TERMS", "KneelConfig", "KneelEnv"]

@@ -65,10 +65,8 @@ from hexjax.wbc.skills.command import (
     SkillCarry,
     SkillEnv,
     SkillInfo,
-    from_unit,
     heading_mat,
     quat_to_mat,
-    to_unit,
 )
 
 TRACKED_SITES: tuple[str, ...] = ("left_foot", "right_foot")
@@ -228,9 +226,8 @@ class TrackingEnv(SkillEnv):
         self.tracked_joints = tracked
         self._track_qadr = jnp.asarray(embodiment.qpos_adr(tracked))
         self._track_dadr = jnp.asarray(embodiment.dof_adr(tracked))
-        self._fed_act = jnp.asarray(embodiment.actuator_ids(tracked))  # every joint is actuated
-        self._fed_lo = self._ctrl_lo[self._fed_act]
-        self._fed_hi = self._ctrl_hi[self._fed_act]
+        if config.reference_feedforward:
+            self._set_feedforward(tracked)  # every joint is actuated
         self._sites = jnp.asarray([embodiment.site_id(s) for s in TRACKED_SITES])
         self.by_velocity = mode == WALK
         self._cmd_lo = jnp.min(self.ref.commands, axis=0)
@@ -320,22 +317,10 @@ class TrackingEnv(SkillEnv):
         k = frame_index(self.ref, ahead.phase)
         return self.ref.qpos[played_clip(ahead), k][self._track_qadr]
 
-    def compose_action(self, action: Float[Array, " A"], carry: SkillCarry) -> Float[Array, " A"]:
-        """Tracked-joint entries -> normalised absolute targets: the reference pose at the next
-        control step plus ``action_scale`` times the action (with ``reference_feedforward``)."""
-        applied = super().compose_action(action, carry)
-        if not self.tracking.reference_feedforward:
-            return applied
-        target = self.next_reference(carry) + self.config.action_scale * applied[self._fed_act]
-        return applied.at[self._fed_act].set(to_unit(target, self._fed_lo, self._fed_hi))
-
-    def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
-        ctrl = super()._ctrl(action)
-        if not self.tracking.reference_feedforward:
-            return ctrl
-        return ctrl.at[self._fed_act].set(
-            from_unit(action[self._fed_act], self._fed_lo, self._fed_hi)
-        )
+    def feedforward(self, carry: SkillCarry) -> Float[Array, " J"]:
+        """With ``reference_feedforward``, tracked-joint actions are residuals around the
+        reference pose at the next control step."""
+        return self.next_reference(carry)
 
     # --- what the robot does vs the reference --------------------------------------------------
     def base_velocity(self, data) -> Float[Array, " 3"]:
