@@ -155,7 +155,6 @@ class KneelEnv(SkillEnv):
         self._clip_qvel = jnp.asarray(
             np.stack([np.pad(v, ((0, pad - len(v)), (0, 0)), mode="edge") for _, v, _ in frames])
         )  # (K, T, nv)
-        self._clip_len = jnp.asarray(lengths)
         # Each clip's lowest frame (torso height) is a kneel target (leg joints, torso height): a
         # clip may kneel down and stand back up. An episode kneels towards the clip it drew.
         data, heights, legs, lowest_frames = mujoco.MjData(m), [], [], []
