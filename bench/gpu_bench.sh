@@ -6,6 +6,9 @@
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
 #   latency  `sample_actions` latency only, bf16, `small` and `paper`, with the Euler loop and the
 #            layer stacks as scans and all written out (the unroll switches)
+#   ab       `small`'s latency (bf16, 4 flow steps, scans and written out) of this tree and of
+#            the tree in $BASELINE (another commit: `git archive C | tar -x -C .baseline`, carried),
+#            alternately, twice each, in one process per side and round (4 runs of 2 programs)
 #   kernels  `small`'s latency (bf16, 4 flow steps) over what sets its kernel launches: scans or
 #            written out, XLA's or cuDNN's attention, with and without while loops inside XLA's
 #            CUDA graphs (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL); 8 programs;
@@ -17,13 +20,14 @@
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
 #            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
-# each: STAGES=experts and STAGES=trace (the rest was measured on 2026-12-12 and 2026-12-13,
-# kernels included: BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S,
-# SMALL_S, PAPER_S, LATENCY_S per config, KERNELS_S per flag set, KERNELS_PAPER_S, TRACE_S,
-# CAMERA_S, EXPERTS_S) and writes JSON as rows finish, so a stage that runs out of time still
-# returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a stage
-# with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed
-# table) and one JSON per stage (at most 10 files).
+# each: STAGES=experts, STAGES=trace, and STAGES=ab with BASELINE holding the tree of ae27740^
+# (before the time conditioning was hoisted out of the Euler loop); the rest was measured on
+# 2026-12-12 to 2026-12-14 (BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S,
+# SMALL_S, PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S,
+# TRACE_S, CAMERA_S, EXPERTS_S) and writes JSON as rows finish, so a stage that runs out of time
+# still returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a
+# stage with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed
+# table) and one JSON per stage or run (at most 10 files).
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
 #     .whl        bash ../shared/gpu/fetch_wheels.sh
@@ -80,6 +84,19 @@ if wanted latency; then
   for CONFIG in small paper; do
     stage "${LATENCY_S:-150}" python3 bench/bench_vla.py --config "$CONFIG" --dtypes bfloat16 \
       --skip-training --iters 20 --unroll False True --json "$OUT/bench_latency_$CONFIG.json"
+  done
+fi
+if wanted ab; then
+  BASE_DIR=$PWD/${BASELINE:?STAGES=ab needs BASELINE=a folder holding the other tree}
+  for ROUND in 1 2; do
+    for SIDE in baseline current; do
+      DIR=$PWD
+      if [ "$SIDE" = baseline ]; then DIR=$BASE_DIR; fi
+      (cd "$DIR" && export PYTHONPATH=/tmp/site:$DIR &&
+        stage "${AB_S:-120}" python3 bench/bench_vla.py \
+        --config small --dtypes bfloat16 --skip-training --iters 30 --flow-steps 4 \
+        --unroll False True --json "$OUT/ab_${SIDE}_small_$ROUND.json")
+    done
   done
 fi
 if wanted kernels; then
