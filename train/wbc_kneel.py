@@ -14,9 +14,9 @@ half-kneel. Leg actions are now residuals around the clip (``KneelConfig.posture
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
-the compact robot, before any training (CPU, MJX, 16 episodes of 20 s, kneel commanded for the
-first 10): from the 18.4 M-step stand, 11.9 s up on average and 3 of 16 never fell; untrained,
-3.0 s and all fell.
+the compact robot, before any training (CPU, MJX, 8 episodes, kneel commanded from the start):
+the released 41.9 M-step stand follows the clip's feed-forward 50-70 % of the way down, and all 8
+fall 2.0-2.4 s after the command.
 
     python train/wbc_kneel.py --robot compact --out runs/compact_kneel [any train_wbc flag]
 """
