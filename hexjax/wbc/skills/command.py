@@ -229,6 +229,10 @@ class SkillEnv(HumanoidEnv):
         self.command_config = command
         m = embodiment.mj_model
         self.upper_names = upper_joint_names(embodiment)
+        # every other joint (legs, and hands where they are joints): what a reference drives
+        self.lower_names = tuple(
+            j for j in embodiment.joint_names if j not in set(self.upper_names)
+        )
         self._upper_qadr = jnp.asarray(embodiment.qpos_adr(self.upper_names))
         self._upper_dadr = jnp.asarray(embodiment.dof_adr(self.upper_names))
         self._upper_act = jnp.asarray(embodiment.actuator_ids(self.upper_names))

@@ -176,9 +176,8 @@ class KneelEnv(SkillEnv):
         # The posture phase runs from the clip's first frame (0) to its lowest (1) in real time.
         self._lowest = jnp.asarray(lowest_frames)  # (K,)
         if config.posture_feedforward:
-            fed = tuple(j for j in embodiment.joint_names if j not in set(self.upper_names))
-            self._set_feedforward(fed)
-            self._fed_qadr = jnp.asarray(embodiment.qpos_adr(fed))
+            self._set_feedforward(self.lower_names)  # the stand's tracked joints, in its order
+            self._fed_qadr = jnp.asarray(embodiment.qpos_adr(self.lower_names))
         self._stand_legs = self._default_qpos[self._leg_qadr]
         self.kneel_height = min(heights)
         if self.kneel_height < config.env.fall_height_fraction * self.stand_height + 0.05:

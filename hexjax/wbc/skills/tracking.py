@@ -222,7 +222,7 @@ class TrackingEnv(SkillEnv):
         super().__init__(embodiment, config.env, config.command, mode)
         self.tracking = config
         self.ref = make_reference(library, embodiment, self.root_qadr)
-        tracked = tuple(j for j in embodiment.joint_names if j not in set(self.upper_names))
+        tracked = self.lower_names
         self.tracked_joints = tracked
         self._track_qadr = jnp.asarray(embodiment.qpos_adr(tracked))
         self._track_dadr = jnp.asarray(embodiment.dof_adr(tracked))
