@@ -13,7 +13,7 @@
 #            written out, XLA's or cuDNN's attention, with and without while loops inside XLA's
 #            CUDA graphs (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL); 8 programs;
 #            then `paper` (scans, 4 and 10 flow steps) with either attention
-#   trace    a profiler trace of `small`'s sample_actions (bf16, 4 and 10 flow steps, the Euler
+#   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call and GPU busy time vs latency
 #   camera   head-camera images/s at batch 1, 64, 1024
@@ -115,10 +115,13 @@ if wanted kernels; then
     --json "$OUT/bench_kernels_paper.json"
 fi
 if wanted trace; then
+  # TRACE_STEPS: the flow steps to trace (default 4; "4 10" needs TRACE_S=300 or so, the
+  # written-out 10-step program alone compiles for about 90 s)
+  read -r -a STEPS <<< "${TRACE_STEPS:-4}"
   stage "${TRACE_S:-180}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
-    --skip-training --iters 20 --unroll False True --trace /tmp/vla_trace \
-    --json "$OUT/bench_vla_trace.json"
-  for RUN in 4 10 4_unrolled 10_unrolled; do
+    --skip-training --iters 20 --flow-steps "${STEPS[@]}" --unroll False True \
+    --trace /tmp/vla_trace --json "$OUT/bench_vla_trace.json"
+  for RUN in "${STEPS[@]}" "${STEPS[@]/%/_unrolled}"; do
     stage 60 python3 bench/trace_summary.py "/tmp/vla_trace/small_bfloat16_$RUN" --calls 3 \
       --json "$OUT/trace_small_bf16_$RUN.json"
   done

@@ -46,12 +46,16 @@ def test_manifest_names_what_trained_the_release(release):
 def test_released_skill_keeps_the_robot_up_in_c_mujoco(release):
     manifest = json.loads((release / "manifest.json").read_text())
     before = {p: p.read_bytes() for p in release.iterdir() if p.is_file()}
-    short = EvalConfig(episodes=2, seconds=6.0, seed=7, max_cpu_episodes=2)
+    # The kneel is commanded for the first half of an episode: 5 s to go down (3 s) and hold.
+    seconds = 10.0 if manifest["skill"] == "kneel" else 6.0
+    short = EvalConfig(episodes=2, seconds=seconds, seed=7, max_cpu_episodes=2)
     metrics = evaluate(EvalArgs(ckpt=release, backend="mujoco", eval=short))
     assert metrics["step"] == manifest["step"] and metrics["episodes"] == 2
     assert metrics["fall_rate"] == 0.0
     if manifest["skill"] == "walk":
         assert metrics["forward_velocity_error"] < 0.2  # released: 0.084 over 32 x 20 s
+    if manifest["skill"] == "kneel":  # down to the kneel height and back up to the stand's
+        assert metrics["kneel_success"] == 1.0  # released: 0.875 of 32 x 20 s
     # No --out: the release's own evaluations are left as released.
     assert eval_wbc.is_release(release)
     assert {p: p.read_bytes() for p in release.iterdir() if p.is_file()} == before

@@ -1,16 +1,23 @@
-"""Recipe: the half-kneel skill (AMP), sized for one GPU call (not released yet).
+"""Recipe: the half-kneel skill (AMP), sized for one GPU call; the release is two of them.
 
 PPO on a mix of the AMP style reward (discriminator on (s, s') pairs of the kneel clip, forwards
 and backwards) and the posture task reward (kneel when commanded, stand back up when the command
 flips); 4096 envs, 20 M steps at the walk recipe's physics step (``sim_dt`` 0.004),
 discriminator (1024, 512) as in the AMP paper. Go on with ``--resume --ppo.num-timesteps N``.
-On an H100 80GB HBM3 (2026-12-14, from the 41.9 M stand): about 110 s of set-up and compile,
-then 20 M steps in 265 s (about 90k env steps/s). Two runs there learnt no kneel, for two reasons
-since fixed: with a squared height cost the per-step reward was negative at every kneel command
-and the policy learnt to fall forward (16 M steps, all 64 evaluation episodes fell within 1 s);
-with a bounded reward it learnt to stand through every command (20 M steps; even started at the
-clip's lowest frame it stood up), because leg actions about the stand pose could not reach the
-half-kneel. Leg actions are now residuals around the clip (``KneelConfig.posture_feedforward``).
+Leg actions are residuals around the kneel clip frame a posture phase has reached
+(``KneelConfig.posture_feedforward``), as the stand's are around its reference.
+
+``ckpts/compact/kneel`` (H100 80GB HBM3, 2026-12-14, commit 4c274aa): this recipe from the
+released 41.9 M stand, 20.1 M steps in 357 s of wall time (about 110 s of it set-up and
+compile, then 90k env steps/s), then ``--resume --ppo.num-timesteps 40000000`` to 40.1 M
+(695 s in all). MJX evaluation, 64 episodes of 20 s, kneel commanded for the first 10: at 20 M
+the kneel height was reached in every episode and a third fell (kneel success 0.67); at 40 M
+kneel success 0.98, one fall. In C MuJoCo (32 episodes) kneel success 0.875, 4 falls.
+
+Two earlier runs learnt no kneel, for two reasons since fixed: with a squared height cost the
+per-step reward was negative at every kneel command and the policy learnt to fall forward
+(16 M steps, all 64 evaluation episodes fell within 1 s); with leg actions about the stand pose
+(no feed-forward) it stood through every command, as no action could reach the half-kneel.
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
