@@ -19,6 +19,13 @@ per-step reward was negative at every kneel command and the policy learnt to fal
 (16 M steps, all 64 evaluation episodes fell within 1 s); with leg actions about the stand pose
 (no feed-forward) it stood through every command, as no action could reach the half-kneel.
 
+The release trained with the head's targets left to the policy; under the task envs the high
+level drives the head, and with the head pitched down (``kneel_pick``: 0.7 rad, and already at
+0.3 rad) the released kneel falls 1.5-2.2 s into the descent, in every episode, where with the
+head at its stand pose it kneels and holds (CPU, 2 episodes). The recipe now draws head targets
+over the whole range (``CommandConfig.head_fraction``); its next call resumes the release with
+them (BUILD.md).
+
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
 the compact robot, before any training (CPU, MJX, 8 episodes, kneel commanded from the start):
@@ -51,7 +58,11 @@ def recipe() -> TrainConfig:
         default_config("kneel"), ppo=ppo, amp=amp, init_from="ckpts/{robot}/stand"
     )
     env = dataclasses.replace(cfg.kneel.env, sim_dt=SIM_DT)
-    return dataclasses.replace(cfg, kneel=dataclasses.replace(cfg.kneel, env=env))
+    # The head anywhere in its range (the task's high level tilts it to look down: kneel_pick
+    # at 0.7 rad); the released kneel trained without this and falls with the head pitched.
+    command = dataclasses.replace(cfg.kneel.command, head_fraction=1.0)
+    kneel = dataclasses.replace(cfg.kneel, env=env, command=command)
+    return dataclasses.replace(cfg, kneel=kneel)
 
 
 if __name__ == "__main__":

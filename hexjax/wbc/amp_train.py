@@ -99,7 +99,8 @@ class AMPResult:
 
     ``params`` is ``(obs_normalizer, policy, value)`` as brax's ``ppo.train`` returns it, so
     ``make_policy(params, deterministic=True)`` gives the policy ``(obs, key) -> (action, extras)``.
-    ``history`` holds one dict of metrics per iteration (with ``"step"``, env steps so far).
+    ``history`` holds one dict of metrics per iteration (with ``"step"``, env steps so far, and
+    the ``episode/`` means of :func:`episode_means` when a training episode ended in it).
     """
 
     make_policy: Callable[..., types.Policy]
@@ -144,6 +145,28 @@ class AMPPairWrapper(envs.Wrapper):
             "amp_pair": jnp.concatenate([previous, current], axis=-1),  # (E, 2F)
         }
         return state.replace(info=info)
+
+
+# What each unroll step keeps of the env state: brax's episode wrapper's running sums and end
+# flags (for the training-episode curves), the truncation flag (for the value bootstrap) and the
+# AMP pair.
+UNROLL_FIELDS = ("truncation", "amp_pair", "episode_metrics", "episode_done")
+EPISODES_ENDED = "episode/ended"
+
+
+def episode_means(extras: dict) -> dict[str, jax.Array]:
+    """Means over the training episodes that ended in an unroll, as brax's PPO logs them:
+    ``episode/length`` and ``episode/reward/<term>`` (each term summed over its episode), plus
+    ``episode/ended``, their count. The task reward's sum is left out: the AMP curves plot the
+    mixed per-step reward instead."""
+    done = extras["episode_done"]  # (B, T)
+    ended = jnp.sum(done)
+    means = {
+        f"episode/{name}": jnp.sum(value * done) / jnp.maximum(ended, 1.0)
+        for name, value in extras["episode_metrics"].items()
+        if name != "sum_reward"
+    }
+    return {**means, EPISODES_ENDED: ended}
 
 
 def _batch_major(x: jax.Array) -> jax.Array:
@@ -296,7 +319,7 @@ def train_amp(
             env_state, key = carry
             key_now, key_next = jax.random.split(key)
             env_state, data = acting.generate_unroll(
-                train_env, env_state, policy, key_now, pc.unroll_length, ("truncation", "amp_pair")
+                train_env, env_state, policy, key_now, pc.unroll_length, UNROLL_FIELDS
             )
             return (env_state, key_next), data
 
@@ -375,6 +398,7 @@ def train_amp(
             replay=replay,
         )
         metrics = {
+            **episode_means(data.extras["state_extras"]),
             **{f"ppo/{k}": jnp.mean(v) for k, v in ppo_metrics.items()},
             **{f"disc/{k}": jnp.mean(v) for k, v in disc_metrics.items()},
             "amp/policy_score": jnp.mean(d_policy),
@@ -409,6 +433,8 @@ def train_amp(
         key_it = jax.random.fold_in(key_train, it)
         state, env_state, metrics = iteration(state, env_state, expert_pairs, key_it)
         record = {k: float(v) for k, v in jax.device_get(metrics).items()}
+        if record.pop(EPISODES_ENDED) == 0:  # no episode ended in this iteration
+            record = {k: v for k, v in record.items() if not k.startswith("episode/")}
         step = start + (it + 1 - first) * steps_per_iteration
         record["step"] = float(step)
         at_mark = (it + 1) * marks // num_iterations > it * marks // num_iterations

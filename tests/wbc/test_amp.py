@@ -168,6 +168,10 @@ def test_amp_raises_policy_score_and_style_reward():
     result = train_amp(VelocityImitation(), expert, TOY_AMP, lambda step, m: seen.append(step))
     history = result.history
     assert len(history) == len(seen) == 32 and seen[-1] == 32 * 1280
+    # 40 steps per env and iteration: two 20-step episodes end in each (the toy never ends one
+    # early), and the curves' episode lengths say so.
+    assert {h["episode/length"] for h in history} == {20.0}
+    assert not any("episode/sum_reward" in h or "episode/ended" in h for h in history)
     # Skip iteration 0 (the untrained discriminator scores everything near 0).
     early = history[1:4]
     late = history[-3:]

@@ -634,3 +634,53 @@ def test_controller_steps_physics_through_stand_walk_kneel_transitions(walk_rese
     np.testing.assert_allclose(np.diff(np.asarray(time)), emb.ctrl_dt, rtol=1e-4)
     assert np.asarray(finite).all()
     assert set(np.asarray(active).tolist()) == {STAND, WALK, KNEEL}
+
+
+def _random_actions(env, n: int, seed: int) -> jax.Array:
+    return jax.random.uniform(jax.random.PRNGKey(seed), (n, env.action_size), minval=-1, maxval=1)
+
+
+def test_head_targets_follow_the_schedule_not_the_policy(emb):
+    env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(command=CommandConfig(head_fraction=1.0)))
+    assert env.drives_head and len(env.head_names) == 2
+    carry = env._initial_carry(jax.random.PRNGKey(3))
+    np.testing.assert_allclose(np.asarray(carry.head), np.asarray(env._stand_head))
+
+    def run(carry, key):
+        carry = env.advance(carry, key)
+        return carry, carry.head
+
+    keys = jax.random.split(jax.random.PRNGKey(4), 600)  # 12 s: several upper-body targets
+    carry, heads = jax.jit(lambda c: jax.lax.scan(run, c, keys))(carry)
+    heads = np.asarray(heads)
+    lo, hi = np.asarray(env._head_lo), np.asarray(env._head_hi)
+    assert np.all(heads >= lo - 1e-6) and np.all(heads <= hi + 1e-6)
+    assert np.ptp(heads, axis=0).min() > 0.2  # both joints move over the episode
+    assert np.abs(np.diff(heads, axis=0)).max() < 0.1  # blended, not jumping
+    # Whatever the policy outputs, the head's PD targets are the carry's.
+    head = np.asarray(env._head_act)
+    for action in _random_actions(env, 2, seed=5):
+        ctrl = env._ctrl(env.compose_action(action, carry))
+        np.testing.assert_allclose(np.asarray(ctrl)[head], np.asarray(carry.head), atol=1e-5)
+
+
+def test_without_head_targets_the_policy_moves_the_head(kneel_env):
+    assert not kneel_env.drives_head
+    carry = kneel_env._initial_carry(jax.random.PRNGKey(3))
+    head = np.asarray(kneel_env._head_act)
+    a, b = (
+        kneel_env._ctrl(kneel_env.compose_action(x, carry))
+        for x in _random_actions(kneel_env, 2, seed=5)
+    )
+    assert np.abs(np.asarray(a)[head] - np.asarray(b)[head]).min() > 1e-3
+
+
+def test_the_controller_hands_the_head_targets_to_a_skill_that_trained_with_them(emb, walk_resets):
+    env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(command=CommandConfig(head_fraction=1.0)))
+    controller = WholeBodyController({"kneel": env}, {"kneel": _constant(0.3, env.action_size)})
+    data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
+    state = controller.init(make_command(emb, "kneel"), jax.random.PRNGKey(0))
+    look_down = jnp.asarray([0.2, 0.6])  # head yaw, pitch
+    ctrl, state = jax.jit(controller.act)(state, data, make_command(emb, "kneel"), look_down)
+    np.testing.assert_allclose(np.asarray(ctrl)[np.asarray(env._head_act)], look_down, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(state.info.skill.head), look_down)

@@ -52,6 +52,8 @@ class ControllerLegs:
         set_(self, "upper_act", self.emb.actuator_ids(upper_joint_names(self.emb)))
         direct = [j for part in DIRECT_PARTS for j in self.emb.parts[part]]
         set_(self, "direct_act", self.emb.actuator_ids(direct) if direct else np.zeros(0, int))
+        head = self.controller.physics.head_names
+        set_(self, "head_act", self.emb.actuator_ids(head) if head else np.zeros(0, int))
 
     def command(self, cmd: LegCommand, targets: Float[Array, " nu"]) -> Command:
         return Command(
@@ -65,7 +67,8 @@ class ControllerLegs:
         self, state: ControllerState, d: mjx.Data, cmd: LegCommand, targets: Float[Array, " nu"]
     ) -> tuple[Float[Array, " nu"], ControllerState]:
         """Targets for every actuator: the controller's, with hands and head from ``targets``."""
-        ctrl, state = self.controller.act(state, d, self.command(cmd, targets))
+        command = self.command(cmd, targets)
+        ctrl, state = self.controller.act(state, d, command, head=targets[self.head_act])
         return ctrl.at[self.direct_act].set(targets[self.direct_act]), state
 
 

@@ -138,6 +138,12 @@ class CommandConfig:
     # whole interval (the slowest moves)
     upper_move_s: tuple[float, float] | None = None
     upper_hold_prob: float = 0.25  # chance that a new upper-body target is the stand pose
+    # Head joints: targets drawn as the arms' are (stand + f * (U(limits) - stand)) on the
+    # upper-body schedule, which the head's PD targets then follow whatever the policy outputs:
+    # under the controller the high level drives the head (to look where a task needs), so a
+    # policy trained with this learns to keep its balance with the head anywhere. 0: the head's
+    # targets are the policy's own actions (the released skills).
+    head_fraction: float = 0.0
     upper_residual_scale: float = 0.25  # rad of upper-body target offset per unit action
     height_offset: tuple[float, float] = (0.0, 0.0)  # commanded torso height - reference (m)
 
@@ -146,7 +152,7 @@ class CommandConfig:
             value = getattr(self, name)
             if value is not None and not 0 < value[0] <= value[1]:
                 raise ConfigError(f"CommandConfig.{name} must satisfy 0 < low <= high")
-        for name in ("upper_fraction", "waist_fraction"):
+        for name in ("upper_fraction", "waist_fraction", "head_fraction"):
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 1.0:
                 raise ConfigError(f"CommandConfig.{name} must be in [0, 1], got {value}")
@@ -171,6 +177,9 @@ class SkillCarry:
     upper_start: jax.Array  # () int, step the blend started
     upper_arrive: jax.Array  # () int, step the blend reaches upper_to (then holds it)
     upper_next: jax.Array  # () int, step a new target is drawn (>= upper_arrive)
+    head: jax.Array  # (H,) head target (``CommandConfig.head_fraction``; the controller sets it)
+    head_from: jax.Array  # (H,) head target the blend starts from (on the upper-body schedule)
+    head_to: jax.Array  # (H,) head target the blend ends at
     prev_action: jax.Array  # (A,) the action applied one step before the last one
 
 
@@ -244,6 +253,13 @@ class SkillEnv(HumanoidEnv):
         arm_f, waist_f = command.upper_fraction, command.waist_fraction
         waist_f = arm_f if waist_f is None else waist_f
         self._upper_fraction = jnp.asarray(np.where(waist, waist_f, arm_f), jnp.float32)
+        self.head_names = tuple(embodiment.parts.get("head", ()))
+        self.drives_head = command.head_fraction > 0 and bool(self.head_names)
+        head_act = embodiment.actuator_ids(self.head_names) if self.head_names else []
+        self._head_act = jnp.asarray(np.asarray(head_act, np.int32).reshape(-1))
+        head_qadr = np.asarray(embodiment.qpos_adr(self.head_names), np.int32).reshape(-1)
+        self._stand_head = self._default_qpos[jnp.asarray(head_qadr)]
+        self._head_lo, self._head_hi = self._ctrl_lo[self._head_act], self._ctrl_hi[self._head_act]
         # Every joint's position and control range, for the joint-limit regulariser.
         self._imu = embodiment.site_id("imu")
         joints = embodiment.joint_names
@@ -277,6 +293,16 @@ class SkillEnv(HumanoidEnv):
         target = self._stand_upper + self._upper_fraction * (anywhere - self._stand_upper)
         hold = jax.random.uniform(key_hold) < self.command_config.upper_hold_prob
         return jnp.where(hold, self._stand_upper, target)
+
+    def _sample_head(self, key: jax.Array) -> Float[Array, " H"]:
+        key_u, key_hold = jax.random.split(key)
+        uniform = jax.random.uniform(key_u, self._stand_head.shape)
+        anywhere = self._head_lo + uniform * (self._head_hi - self._head_lo)
+        target = self._stand_head + self.command_config.head_fraction * (
+            anywhere - self._stand_head
+        )
+        hold = jax.random.uniform(key_hold) < self.command_config.upper_hold_prob
+        return jnp.where(hold, self._stand_head, target)
 
     def _upper_schedule(self, key: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(arrive, next): the steps a blend starting at ``t`` reaches its target and ends. The
@@ -319,6 +345,10 @@ class SkillEnv(HumanoidEnv):
             upper_start=zero_i,
             upper_arrive=upper_arrive,
             upper_next=upper_next,
+            head=self._stand_head,
+            head_from=self._stand_head,
+            # its own stream: the other draws stay those the released skills were trained with
+            head_to=self._sample_head(jax.random.fold_in(key_upper, 1)),
             prev_action=jnp.zeros(self.action_size),
         )
         command = self._sample_command(key_cmd, blank)
@@ -359,6 +389,10 @@ class SkillEnv(HumanoidEnv):
         upper_next = jnp.where(renew, next_, carry.upper_next)
         s = smoothstep((t - upper_start) / jnp.maximum(upper_arrive - upper_start, 1))
         upper = upper_from + s * (upper_to - upper_from)  # (U,)
+        head_from = jnp.where(renew, carry.head_to, carry.head_from)
+        head_to = jnp.where(
+            renew, self._sample_head(jax.random.fold_in(key_upper, 1)), carry.head_to
+        )
         return carry.replace(
             command=command.replace(upper=upper),
             command_next=command_next,
@@ -367,6 +401,9 @@ class SkillEnv(HumanoidEnv):
             upper_start=upper_start,
             upper_arrive=upper_arrive,
             upper_next=upper_next,
+            head=head_from + s * (head_to - head_from),
+            head_from=head_from,
+            head_to=head_to,
         )
 
     def _advance_phase(self, carry: SkillCarry) -> jax.Array:
@@ -403,26 +440,32 @@ class SkillEnv(HumanoidEnv):
 
     def compose_action(self, action: Float[Array, " A"], carry: SkillCarry) -> Float[Array, " A"]:
         """Policy action -> env action: upper-body entries become normalised absolute targets, and
-        so do the fed joints' (the feed-forward plus ``action_scale`` times the action)."""
+        so do the fed joints' (the feed-forward plus ``action_scale`` times the action) and, when
+        the env drives the head (``CommandConfig.head_fraction``), the head's (the carry's)."""
         action = jnp.clip(action, -1.0, 1.0)
         target = (
             carry.command.upper + self.command_config.upper_residual_scale * action[self._upper_act]
         )
         action = action.at[self._upper_act].set(to_unit(target, self._upper_lo, self._upper_hi))
-        if self.feedforward_joints is None:
-            return action
-        target = self.feedforward(carry) + self.config.action_scale * action[self._fed_act]
-        return action.at[self._fed_act].set(to_unit(target, self._fed_lo, self._fed_hi))
+        if self.feedforward_joints is not None:
+            target = self.feedforward(carry) + self.config.action_scale * action[self._fed_act]
+            action = action.at[self._fed_act].set(to_unit(target, self._fed_lo, self._fed_hi))
+        if self.drives_head:
+            head = to_unit(carry.head, self._head_lo, self._head_hi)
+            action = action.at[self._head_act].set(head)
+        return action
 
     def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
         ctrl = super()._ctrl(action)
         upper = from_unit(action[self._upper_act], self._upper_lo, self._upper_hi)
         ctrl = ctrl.at[self._upper_act].set(upper)
-        if self.feedforward_joints is None:
-            return ctrl
-        return ctrl.at[self._fed_act].set(
-            from_unit(action[self._fed_act], self._fed_lo, self._fed_hi)
-        )
+        if self.feedforward_joints is not None:
+            fed = from_unit(action[self._fed_act], self._fed_lo, self._fed_hi)
+            ctrl = ctrl.at[self._fed_act].set(fed)
+        if self.drives_head:
+            head = from_unit(action[self._head_act], self._head_lo, self._head_hi)
+            ctrl = ctrl.at[self._head_act].set(head)
+        return ctrl
 
     # --- brax Env interface --------------------------------------------------------------------
     def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
