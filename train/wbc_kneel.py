@@ -22,7 +22,8 @@ per-step reward was negative at every kneel command and the policy learnt to fal
 The release trained with the head's targets left to the policy; under the task envs the high
 level drives the head, and with the head pitched down (``kneel_pick``: 0.7 rad, and already at
 0.3 rad) the released kneel falls 1.5-2.2 s into the descent, in every episode, where with the
-head at its stand pose it kneels and holds (CPU, 2 episodes). The recipe now draws head targets
+head at its stand pose it kneels and holds (CPU, 2 episodes); with head targets over the whole
+range in the kneel env it falls in 92 % of 64 MJX episodes. The recipe now draws head targets
 over the whole range (``CommandConfig.head_fraction``); its next call resumes the release with
 them (BUILD.md).
 
