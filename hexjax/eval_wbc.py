@@ -246,15 +246,18 @@ def _fall_rate_after_push(trace: dict, fell: np.ndarray, dt: float) -> float:
     return float(np.mean(after))
 
 
-def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float]:
+def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float | list[float]]:
     """Metrics from per-step traces of shape (N episodes, T steps, ...)."""
     fell = np.cumsum(trace["done"].astype(int), axis=1) > 0  # (N, T) latched
     alive = ~fell
+    time_up = alive.sum(axis=1) * dt  # (N,)
     out = {
         "episodes": float(fell.shape[0]),
         "fall_rate": float(np.mean(fell[:, -1])),
         # time up before the fall (the whole episode without one): progress while all episodes fall
-        "mean_time_up_s": float(np.mean(alive.sum(axis=1)) * dt),
+        "mean_time_up_s": float(np.mean(time_up)),
+        # when the episodes that fell did (s, sorted): which part of an episode brings it down
+        "fall_times_s": sorted(round(float(t), 3) for t in time_up[fell[:, -1]]),
     }
     if "next_push" in trace:
         out["fall_rate_after_push"] = _fall_rate_after_push(trace, fell, dt)
@@ -295,7 +298,7 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float]:
     return out
 
 
-def evaluate(args: EvalArgs) -> dict[str, float]:
+def evaluate(args: EvalArgs) -> dict[str, float | list[float]]:
     """Run the evaluation; returns (and writes to JSON) the metrics."""
     import jax
 
@@ -343,6 +346,8 @@ def print_metrics(metrics: dict, title: str) -> None:
     table.add_column("metric")
     table.add_column("value", justify="right")
     for k, v in metrics.items():
+        if isinstance(v, list):
+            v = ", ".join(f"{x:.1f}" for x in v) or "-"
         table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
     Console().print(table)
 

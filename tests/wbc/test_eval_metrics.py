@@ -24,6 +24,7 @@ def test_fall_rate_and_time_up_count_steps_before_the_fall():
     out = summarize(_tracking_trace(), kneel=False, dt=0.1)
     assert out["fall_rate"] == 0.5
     assert out["mean_time_up_s"] == pytest.approx((0.3 + 1.0) / 2)
+    assert out["fall_times_s"] == [pytest.approx(0.3)]  # only the episode that fell
     assert out["foot_position_error"] == pytest.approx(0.1)
 
 
@@ -32,6 +33,7 @@ def test_time_up_is_the_whole_episode_without_falls():
     trace["done"][:] = False
     out = summarize(trace, kneel=False, dt=0.1)
     assert out["fall_rate"] == 0.0 and out["mean_time_up_s"] == pytest.approx(1.0)
+    assert out["fall_times_s"] == []
 
 
 def test_fall_rate_after_push_counts_falls_within_the_window_after_a_push():
@@ -49,5 +51,6 @@ def test_fall_rate_after_push_counts_falls_within_the_window_after_a_push():
     out = summarize(trace, kneel=False, dt=dt)
     assert out["fall_rate"] == 0.75
     assert out["fall_rate_after_push"] == 0.25
+    assert out["fall_times_s"] == pytest.approx([2.0, 3.0, 4.5])  # sorted
     trace["next_push"][1, 20:] = 300  # a second push 2.5 s before episode 1's fall
     assert summarize(trace, kneel=False, dt=dt)["fall_rate_after_push"] == 0.5
