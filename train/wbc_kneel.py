@@ -24,8 +24,11 @@ level drives the head, and with the head pitched down (``kneel_pick``: 0.7 rad, 
 0.3 rad) the released kneel falls 1.5-2.2 s into the descent, in every episode, where with the
 head at its stand pose it kneels and holds (CPU, 2 episodes); with head targets over the whole
 range in the kneel env it falls in 92 % of 64 MJX episodes. The recipe now draws head targets
-over the whole range (``CommandConfig.head_fraction``); its next call resumes the release with
-them (BUILD.md).
+over the whole range (``CommandConfig.head_fraction``), and the kneel's reward now holds the base
+in place (``position``, 0.2: the clip's base path from the episode's start; the release, trained
+without it, ends its kneel 0.16 m from where the clip puts the base, and under kneel_pick with
+the head pinned its hands stopped 0.3 m short of the blocks). Its next call resumes the release
+with both (BUILD.md).
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On

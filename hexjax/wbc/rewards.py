@@ -89,6 +89,14 @@ def upper_body_reward(
     return jnp.exp(-jnp.sum(jnp.square(q_upper - q_upper_target), axis=-1) / sigma)
 
 
+def position_reward(
+    xy: Float[Array, "... 2"], target_xy: Float[Array, "... 2"], sigma: float
+) -> Float[Array, "..."]:
+    """``exp(-|p - p_target|^2 / sigma)`` on the base's horizontal position: a skill done in place
+    (the half-kneel) stays where it started, as a task that kneels at a table needs."""
+    return jnp.exp(-jnp.sum(jnp.square(xy - target_xy), axis=-1) / sigma)
+
+
 def height_reward(
     height: Float[Array, "..."], target_height: Float[Array, "..."] | float, sigma: float
 ) -> Float[Array, "..."]:
@@ -176,6 +184,7 @@ class RewardConfig:
     command_velocity: float = 0.0
     upper_body: float = 0.0
     height: float = 0.0
+    position: float = 0.0
     # Regularisers (negative when on), off by default.
     action_rate: float = 0.0
     torque: float = 0.0
@@ -193,6 +202,7 @@ class RewardConfig:
     command_velocity_sigma: float = 0.25
     upper_body_sigma: float = 0.25
     height_sigma: float = 0.02  # m^2: 1/e at 0.14 m from the commanded height
+    position_sigma: float = 0.05  # m^2: 1/e at 0.22 m from the reference's base position
     # Soft joint range as a fraction of the hard range, for joint_limit_cost.
     joint_limit_soft_fraction: float = 0.9
 
@@ -200,7 +210,12 @@ class RewardConfig:
         for name in ("pose_scale", "velocity_scale", "end_effector_scale", "com_scale"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"RewardConfig.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("command_velocity_sigma", "upper_body_sigma", "height_sigma"):
+        for name in (
+            "command_velocity_sigma",
+            "upper_body_sigma",
+            "height_sigma",
+            "position_sigma",
+        ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"RewardConfig.{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 < self.joint_limit_soft_fraction <= 1.0:
@@ -218,6 +233,7 @@ TERM_NAMES: tuple[str, ...] = (
     "command_velocity",
     "upper_body",
     "height",
+    "position",
     "action_rate",
     "torque",
     "joint_limit",

@@ -73,6 +73,10 @@ def test_command_terms_by_hand():
     np.testing.assert_allclose(
         R.height_reward(jnp.array([0.72, 1.02]), 1.02, 0.02), [math.exp(-4.5), 1.0], rtol=1e-5
     )
+    # (0.3^2 + 0.4^2) / 0.05 = 5, and in place: 1
+    xy = jnp.array([[0.3, -0.4], [0.1, 0.2]])
+    target = jnp.array([[0.0, 0.0], [0.1, 0.2]])
+    np.testing.assert_allclose(R.position_reward(xy, target, 0.05), [math.exp(-5), 1.0], rtol=1e-5)
 
 
 def test_regularisers_by_hand():

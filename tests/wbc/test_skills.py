@@ -436,8 +436,15 @@ def test_kneel_task_rewards_the_commanded_posture(emb, kneel_env):
     for data in (kneeling, standing):
         for kneel in (True, False):
             terms = pose(data, kneel)
-            for name in ("pose", "height", "upper_body"):
+            for name in ("pose", "height", "upper_body", "position"):
                 assert 0 < terms[name] <= getattr(weights, name) + 1e-6
+    # In place (the clip's base path from the origin) earns the position weight; 0.3 m off, less.
+    assert pose(kneeling, True)["position"] == pytest.approx(weights.position, rel=1e-3)
+    root = kneel_env.root_qadr
+    moved = _mj_data(emb, np.asarray(clip.qpos[-1]) + np.eye(emb.mj_model.nq)[root] * 0.3)
+    assert pose(moved, True)["position"] == pytest.approx(
+        weights.position * np.exp(-0.09 / 0.05), rel=1e-3
+    )
 
 
 # --- registry ----------------------------------------------------------------------------------

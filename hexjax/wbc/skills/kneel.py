@@ -63,16 +63,19 @@ KNEEL_TERMS: tuple[str, ...] = (
     "pose",
     "height",
     "upper_body",
+    "position",
     "action_rate",
     "torque",
     "joint_limit",
     "orientation",
 )
-# The posture terms are rewards in (0, 1] summing to 1, the regularisers small: the per-step
-# reward stays positive, so falling never pays. (A squared height cost, -10 (h - h*)^2, made it
-# -0.45 per step at the start of every kneel; 16 M steps of AMP from the stand then learned to
-# fall forward within a second of the kneel command, in every episode.) The pose kernel is wider
-# than the tracking skills' (0.5 against 2 per rad^2): kneeling from the stand starts 6-7 rad^2 off.
+# The posture terms are rewards in (0, 1] summing to 1, and the base holding its place (the
+# clip's base path from the episode's start: a task kneels at a table) 0.2 more; the regularisers
+# are small: the per-step reward stays positive, so falling never pays. (A squared height cost,
+# -10 (h - h*)^2, made it -0.45 per step at the start of every kneel; 16 M steps of AMP from the
+# stand then learned to fall forward within a second of the kneel command, in every episode.)
+# The pose kernel is wider than the tracking skills' (0.5 against 2 per rad^2): kneeling from the
+# stand starts 6-7 rad^2 off.
 KNEEL_REWARD = rewards.RewardConfig(
     pose=0.5,
     velocity=0.0,
@@ -80,6 +83,7 @@ KNEEL_REWARD = rewards.RewardConfig(
     com=0.0,
     upper_body=0.2,
     height=0.3,
+    position=0.2,
     action_rate=-0.01,
     torque=-1e-5,
     joint_limit=-1.0,
@@ -201,6 +205,12 @@ class KneelEnv(SkillEnv):
         mode = jnp.where(kneel, KNEEL, STAND).astype(jnp.int32)
         height = self._posture(mode, jnp.asarray(clip))[1]
         return command.replace(mode=mode, height=height, velocity=jnp.zeros(3))
+
+    def reference_base_xy(self, carry: SkillCarry) -> Float[Array, " 2"]:
+        """Where the base should be: the episode starts at the origin (every reset puts it there),
+        and the clip's base moves from its first frame to the posture phase's frame."""
+        xy = self._clip_qpos[carry.clip, :, self.root_qadr : self.root_qadr + 2]  # (T, 2)
+        return xy[self._frame(carry, carry.phase)] - xy[0]
 
     def _frame(self, carry: SkillCarry, phase: jax.Array) -> jax.Array:
         """The clip frame of a posture phase (0: the first frame, 1: the lowest)."""
@@ -325,6 +335,11 @@ class KneelEnv(SkillEnv):
             "height": rewards.height_reward(self.torso_height(data), height, cfg.height_sigma),
             "upper_body": rewards.upper_body_reward(
                 data.qpos[self._upper_qadr], carry.command.upper, cfg.upper_body_sigma
+            ),
+            "position": rewards.position_reward(
+                data.qpos[self.root_qadr : self.root_qadr + 2],
+                self.reference_base_xy(carry),
+                cfg.position_sigma,
             ),
             "action_rate": rewards.action_rate_cost(action, carry.prev_action),
             "torque": rewards.torque_cost(data.actuator_force),

@@ -70,7 +70,8 @@ from hexjax.wbc.skills.command import (
 )
 
 TRACKED_SITES: tuple[str, ...] = ("left_foot", "right_foot")
-TRACKING_TERMS: tuple[str, ...] = rewards.TERM_NAMES  # every term, in the rewards module order
+# every term, in the rewards module order, but the in-place position hold of the half-kneel
+TRACKING_TERMS: tuple[str, ...] = tuple(n for n in rewards.TERM_NAMES if n != "position")
 
 # The paper's DeepMimic weights and scales (RewardConfig's defaults), plus command tracking and
 # the regularisers a deployable policy needs.

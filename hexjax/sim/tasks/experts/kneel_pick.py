@@ -24,6 +24,12 @@ def program(env) -> tuple[Step, ...]:
     legs = env.locomotion.legs
     depth = 0.95 * 0.6 * (legs["l1"] + legs["l2"])  # the deepest squat locomotion bends into
     low = env._stand_height - depth
+    # A trained kneel goes down its own clip (3 s on compact) to its own height: the pick starts
+    # once the torso is there, not while it is still on the way down.
+    down_to = low
+    if env.lower is not None and "kneel" in env.lower.controller.modes:
+        kneel_env = env.lower.controller.envs[env.lower.controller.modes.index("kneel")]
+        down_to = max(low, kneel_env.kneel_height)
 
     def down(v: View, **kw):
         return v.goal(height=low, lean=LEAN, mode=KNEEL, **kw)
@@ -37,7 +43,7 @@ def program(env) -> tuple[Step, ...]:
 
     def kneel(v: View):
         torso = v.d.site_xpos[env._torso, 2]
-        return down(v, grip=jnp.zeros(2), done=(torso < low + 0.02) & (v.carry.t_phase > 0.5))
+        return down(v, grip=jnp.zeros(2), done=(torso < down_to + 0.02) & (v.carry.t_phase > 0.5))
 
     def pick(i: int) -> tuple[Step, ...]:
         hand = 1 - i  # block 0 lies on the right
@@ -90,7 +96,7 @@ def program(env) -> tuple[Step, ...]:
     def stand(v: View):
         return v.goal(grip=jnp.zeros(2))
 
-    steps = [Step("kneel", kneel, 2.0)]
+    steps = [Step("kneel", kneel, 4.0)]
     for i in range(len(task.grasp_objects)):
         steps += pick(i)
     return (*steps, Step("stand", stand, 1e6))
