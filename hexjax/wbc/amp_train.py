@@ -325,6 +325,12 @@ def train_amp(
 
         (env_state, _), data = jax.lax.scan(unroll, (env_state, key_unroll), length=num_unrolls)
         data = jax.tree.map(_batch_major, data)  # (B, T, ...), B = batch_size * num_minibatches
+        # The episode sums feed the curves only: taken out here, not shuffled through PPO's epochs.
+        state_extras = dict(data.extras["state_extras"])
+        episodes = episode_means(
+            {k: state_extras.pop(k) for k in ("episode_metrics", "episode_done")}
+        )
+        data = data._replace(extras={**data.extras, "state_extras": state_extras})
 
         # Style reward from the discriminator as it was before this iteration's update.
         pairs = data.extras["state_extras"]["amp_pair"]  # (B, T, P)
@@ -398,7 +404,7 @@ def train_amp(
             replay=replay,
         )
         metrics = {
-            **episode_means(data.extras["state_extras"]),
+            **episodes,
             **{f"ppo/{k}": jnp.mean(v) for k, v in ppo_metrics.items()},
             **{f"disc/{k}": jnp.mean(v) for k, v in disc_metrics.items()},
             "amp/policy_score": jnp.mean(d_policy),

@@ -122,11 +122,15 @@ class WholeBodyController:
         )
         return ControllerState(info=info, active=self._runs[command.mode])
 
+    def skill_env(self, mode: str) -> SkillEnv | None:
+        """The env of the skill serving ``mode`` (stand, walk, kneel), None if none is held."""
+        return self.envs[self.modes.index(mode)] if mode in self.modes else None
+
     def _next_active(self, active: jax.Array, requested: jax.Array, data) -> jax.Array:
         requested = self._runs[requested]
-        if "kneel" not in self.modes:
+        kneel_env = self.skill_env("kneel")
+        if kneel_env is None:
             return requested.astype(jnp.int32)
-        kneel_env = self.envs[self.modes.index("kneel")]
         standing = jnp.abs(kneel_env.torso_height(data) - kneel_env.stand_height) < (
             self.stand_tolerance
         )

@@ -286,23 +286,22 @@ class SkillEnv(HumanoidEnv):
             upper=self._stand_upper,
         )
 
-    def _sample_upper(self, key: jax.Array) -> Float[Array, " U"]:
+    def _draw_target(self, key: jax.Array, stand, lo, hi, fraction) -> jax.Array:
+        """stand + fraction * (U(lo, hi) - stand), or (``upper_hold_prob``) the stand pose."""
         key_u, key_hold = jax.random.split(key)
-        uniform = jax.random.uniform(key_u, (self.upper_size,))
-        anywhere = self._upper_lo + uniform * (self._upper_hi - self._upper_lo)
-        target = self._stand_upper + self._upper_fraction * (anywhere - self._stand_upper)
+        anywhere = lo + jax.random.uniform(key_u, stand.shape) * (hi - lo)
+        target = stand + fraction * (anywhere - stand)
         hold = jax.random.uniform(key_hold) < self.command_config.upper_hold_prob
-        return jnp.where(hold, self._stand_upper, target)
+        return jnp.where(hold, stand, target)
+
+    def _sample_upper(self, key: jax.Array) -> Float[Array, " U"]:
+        return self._draw_target(
+            key, self._stand_upper, self._upper_lo, self._upper_hi, self._upper_fraction
+        )
 
     def _sample_head(self, key: jax.Array) -> Float[Array, " H"]:
-        key_u, key_hold = jax.random.split(key)
-        uniform = jax.random.uniform(key_u, self._stand_head.shape)
-        anywhere = self._head_lo + uniform * (self._head_hi - self._head_lo)
-        target = self._stand_head + self.command_config.head_fraction * (
-            anywhere - self._stand_head
-        )
-        hold = jax.random.uniform(key_hold) < self.command_config.upper_hold_prob
-        return jnp.where(hold, self._stand_head, target)
+        fraction = self.command_config.head_fraction
+        return self._draw_target(key, self._stand_head, self._head_lo, self._head_hi, fraction)
 
     def _upper_schedule(self, key: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(arrive, next): the steps a blend starting at ``t`` reaches its target and ends. The
@@ -456,15 +455,16 @@ class SkillEnv(HumanoidEnv):
         return action
 
     def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
+        """The entries :meth:`compose_action` made absolute map back over their control ranges,
+        in the same order (a later group overrides an earlier one where they share actuators)."""
         ctrl = super()._ctrl(action)
-        upper = from_unit(action[self._upper_act], self._upper_lo, self._upper_hi)
-        ctrl = ctrl.at[self._upper_act].set(upper)
+        groups = [(self._upper_act, self._upper_lo, self._upper_hi)]
         if self.feedforward_joints is not None:
-            fed = from_unit(action[self._fed_act], self._fed_lo, self._fed_hi)
-            ctrl = ctrl.at[self._fed_act].set(fed)
+            groups.append((self._fed_act, self._fed_lo, self._fed_hi))
         if self.drives_head:
-            head = from_unit(action[self._head_act], self._head_lo, self._head_hi)
-            ctrl = ctrl.at[self._head_act].set(head)
+            groups.append((self._head_act, self._head_lo, self._head_hi))
+        for act, lo, hi in groups:
+            ctrl = ctrl.at[act].set(from_unit(action[act], lo, hi))
         return ctrl
 
     # --- brax Env interface --------------------------------------------------------------------

@@ -26,10 +26,8 @@ def program(env) -> tuple[Step, ...]:
     low = env._stand_height - depth
     # A trained kneel goes down its own clip (3 s on compact) to its own height: the pick starts
     # once the torso is there, not while it is still on the way down.
-    down_to = low
-    if env.lower is not None and "kneel" in env.lower.controller.modes:
-        kneel_env = env.lower.controller.envs[env.lower.controller.modes.index("kneel")]
-        down_to = max(low, kneel_env.kneel_height)
+    kneel_env = env.lower.controller.skill_env("kneel") if env.lower is not None else None
+    down_to = low if kneel_env is None else max(low, kneel_env.kneel_height)
 
     def down(v: View, **kw):
         return v.goal(height=low, lean=LEAN, mode=KNEEL, **kw)
