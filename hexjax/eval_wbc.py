@@ -98,7 +98,11 @@ def _measure(env, kneel: bool, data, info) -> dict:
     command = info.skill.command
     if kneel:
         err = env.posture_error(data, info.skill)
-        out |= {"height_error": err["height"], "mode": command.mode}
+        out |= {
+            "height_error": err["height"],
+            "position_error": err["position"],
+            "mode": command.mode,
+        }
     else:
         err = env.tracking_errors(data, info.skill)
         out |= {
@@ -272,6 +276,10 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float | list[flo
             "kneel_returned": float(np.mean(returned)),
             "kneel_success": float(np.mean(reached & returned)),
         }
+        if "position_error" in trace:  # how far the base has moved off the clip's when it rises
+            up = alive[:, half - 1]
+            drift = trace["position_error"][:, half - 1][up]
+            out["kneel_drift_m"] = float(np.mean(drift)) if drift.size else float("nan")
         return out
     settle = int(round(SETTLE_S / dt))
     errors = []  # (|mean vx - cmd vx|, |mean vxy - cmd vxy|, |mean yaw - cmd yaw|) per segment

@@ -55,7 +55,7 @@ def test_released_skill_keeps_the_robot_up_in_c_mujoco(release):
     if manifest["skill"] == "walk":
         assert metrics["forward_velocity_error"] < 0.2  # released: 0.084 over 32 x 20 s
     if manifest["skill"] == "kneel":  # down to the kneel height and back up to the stand's
-        assert metrics["kneel_success"] == 1.0  # released: 0.875 of 32 x 20 s
+        assert metrics["kneel_success"] == 1.0  # released: 0.94 of 32 x 20 s
     # No --out: the release's own evaluations are left as released.
     assert eval_wbc.is_release(release)
     assert {p: p.read_bytes() for p in release.iterdir() if p.is_file()} == before

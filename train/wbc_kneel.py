@@ -7,7 +7,7 @@ discriminator (1024, 512) as in the AMP paper. Go on with ``--resume --ppo.num-t
 Leg actions are residuals around the kneel clip frame a posture phase has reached
 (``KneelConfig.posture_feedforward``), as the stand's are around its reference.
 
-``ckpts/compact/kneel`` (H100 80GB HBM3, 2026-12-14, commit 4c274aa): this recipe from the
+The first release (H100 80GB HBM3, 2026-12-14, commit 4c274aa): this recipe from the
 released 41.9 M stand, 20.1 M steps in 357 s of wall time (about 110 s of it set-up and
 compile, then 90k env steps/s), then ``--resume --ppo.num-timesteps 40000000`` to 40.1 M
 (695 s in all). MJX evaluation, 64 episodes of 20 s, kneel commanded for the first 10: at 20 M
@@ -19,16 +19,20 @@ per-step reward was negative at every kneel command and the policy learnt to fal
 (16 M steps, all 64 evaluation episodes fell within 1 s); with leg actions about the stand pose
 (no feed-forward) it stood through every command, as no action could reach the half-kneel.
 
-The release trained with the head's targets left to the policy; under the task envs the high
-level drives the head, and with the head pitched down (``kneel_pick``: 0.7 rad, and already at
-0.3 rad) the released kneel falls 1.5-2.2 s into the descent, in every episode, where with the
-head at its stand pose it kneels and holds (CPU, 2 episodes); with head targets over the whole
-range in the kneel env it falls in 92 % of 64 MJX episodes. The recipe now draws head targets
-over the whole range (``CommandConfig.head_fraction``), and the kneel's reward now holds the base
-in place (``position``, 0.2: the clip's base path from the episode's start; the release, trained
-without it, ends its kneel 0.16 m from where the clip puts the base, and under kneel_pick with
-the head pinned its hands stopped 0.3 m short of the blocks). Its next call resumes the release
-with both (BUILD.md).
+The 40 M release trained with the head's targets left to the policy; under the task envs the
+high level drives the head, and with the head pitched down (``kneel_pick``: 0.7 rad, and already
+at 0.3 rad) it fell 1.5-2.2 s into the descent, in every episode. The recipe draws head targets
+over the whole range (``CommandConfig.head_fraction``) and the kneel's reward holds the base in
+place (``position``: the clip's base path from the episode's start). Resumed with both to 70.0 M
+steps (H100 80GB HBM3, 2026-12-14, commit 90ed22c; 30 M steps in 472 s of training at 92k env
+steps/s, about 140 s of set-up): MJX (64 episodes, head targets random) kneel success 0.91 and
+0.86 on two draws, C MuJoCo (32) 0.97; that is ``ckpts/compact/kneel``. Under kneel_pick it
+still fell in 4 of 4 episodes: the task opens the fingers from its first step, and with the
+fingers' observations pinned at the stand pose the same policy kneels and holds through the
+episode (CPU, 4 of 4) but ends 0.28 m behind its start, out of the blocks' reach (0.29 m off the
+clip's base path on average in the MJX evaluation). So the recipe now also drives the fingers
+(``hand_fraction``) and weighs the position term 0.5 instead of 0.2; the next call resumes the
+70 M release with both (BUILD.md).
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
@@ -50,6 +54,8 @@ from hexjax.wbc.skills.registry import TrainConfig, default_config
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from wbc_walk import PPO, SIM_DT  # noqa: E402
 
+POSITION = 0.5  # weight of the kneel reward's position term
+
 
 def recipe() -> TrainConfig:
     # A checkpoint every 2 M steps, no evaluation there (the walk recipe's run_evals off: each
@@ -62,10 +68,14 @@ def recipe() -> TrainConfig:
         default_config("kneel"), ppo=ppo, amp=amp, init_from="ckpts/{robot}/stand"
     )
     env = dataclasses.replace(cfg.kneel.env, sim_dt=SIM_DT)
-    # The head anywhere in its range (the task's high level tilts it to look down: kneel_pick
-    # at 0.7 rad); the released kneel trained without this and falls with the head pitched.
-    command = dataclasses.replace(cfg.kneel.command, head_fraction=1.0)
-    kneel = dataclasses.replace(cfg.kneel, env=env, command=command)
+    # Head and fingers anywhere in their ranges, as a task's high level drives them (kneel_pick
+    # looks down 0.7 rad and opens the hands from its first step): the 40 M release fell with
+    # the head pitched, the 70 M one with the fingers open.
+    command = dataclasses.replace(cfg.kneel.command, head_fraction=1.0, hand_fraction=1.0)
+    # The base kept in place harder than by default (0.2): at 70 M steps the kneel still ended
+    # 0.2-0.3 m off the clip's base path, where a task's blocks are out of reach.
+    reward = dataclasses.replace(cfg.kneel.reward, position=POSITION)
+    kneel = dataclasses.replace(cfg.kneel, env=env, command=command, reward=reward)
     return dataclasses.replace(cfg, kneel=kneel)
 
 

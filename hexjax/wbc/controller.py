@@ -139,13 +139,14 @@ class WholeBodyController:
 
     # --- control -------------------------------------------------------------------------------
     def act(
-        self, state: ControllerState, data, command: Command, head: jax.Array | None = None
+        self, state: ControllerState, data, command: Command, direct: jax.Array | None = None
     ) -> tuple[Float[Array, " nu"], ControllerState]:
         """Actuator targets for ``data`` under ``command``, and the next controller state.
 
-        ``head``: the head joints' targets, which the high level drives; a skill trained with
-        randomised head targets (``CommandConfig.head_fraction``) sees them as it saw those, the
-        others ignore them (the caller puts the head's own targets in place of the returned)."""
+        ``direct``: targets of the hands' and head's joints (``physics.direct_names``), which the
+        high level drives; a skill trained with randomised targets for them
+        (``CommandConfig.hand_fraction``, ``head_fraction``) sees these as it saw those, the others
+        ignore them (the caller puts its own targets for these joints in place of the returned)."""
         active = self._next_active(state.active, command.mode, data)
         entering = active != state.active
         info = state.info
@@ -163,8 +164,8 @@ class WholeBodyController:
                 # The skill's own clip for this command; a skill switched to starts it afresh
                 # (the carry holds the previous skill's clip, an index into another library).
                 skill = info.skill.replace(command=skill_command)
-                if head is not None:
-                    skill = skill.replace(head=jnp.asarray(head, skill.head.dtype))
+                if direct is not None:
+                    skill = skill.replace(direct=jnp.asarray(direct, skill.direct.dtype))
                 info = info.replace(skill=env.follow_command(skill, fresh=entering))
                 action = policy(env._observation(data, info))
                 applied = env.compose_action(action, info.skill)
@@ -184,10 +185,10 @@ class WholeBodyController:
         return ctrl, ControllerState(info=info, active=active)
 
     def step(
-        self, state: ControllerState, data: mjx.Data, command: Command, head=None
+        self, state: ControllerState, data: mjx.Data, command: Command, direct=None
     ) -> tuple[mjx.Data, ControllerState]:
         """``act``, then one control period of MJX physics."""
-        ctrl, state = self.act(state, data, command, head)
+        ctrl, state = self.act(state, data, command, direct)
         return self.physics._physics(data, ctrl), state
 
 

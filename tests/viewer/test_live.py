@@ -55,9 +55,9 @@ def test_with_command_freezes_the_training_schedule(compact):
         upper_start=zero,
         upper_arrive=zero + 9,
         upper_next=zero + 9,
-        head=jnp.zeros(2),
-        head_from=jnp.zeros(2),
-        head_to=jnp.zeros(2),
+        direct=jnp.zeros(6),
+        direct_from=jnp.zeros(6),
+        direct_to=jnp.zeros(6),
         prev_action=jnp.zeros(3),
     )
     base = EnvInfo(

@@ -54,3 +54,22 @@ def test_fall_rate_after_push_counts_falls_within_the_window_after_a_push():
     assert out["fall_times_s"] == pytest.approx([2.0, 3.0, 4.5])  # sorted
     trace["next_push"][1, 20:] = 300  # a second push 2.5 s before episode 1's fall
     assert summarize(trace, kneel=False, dt=dt)["fall_rate_after_push"] == 0.5
+
+
+def test_kneel_metrics_reach_return_and_drift_at_the_end_of_the_hold():
+    steps, episodes = 10, 3  # kneel commanded for the first 5 steps
+    mode = np.zeros((episodes, steps), int)
+    mode[:, :5] = 2
+    height = np.full((episodes, steps), 0.2)
+    height[:, 3:5] = 0.01  # all reach the kneel height ...
+    height[:2, -1] = 0.01  # ... episodes 0 and 1 stand back up
+    position = np.zeros((episodes, steps))
+    position[0, 4], position[1, 4], position[2, 4] = 0.1, 0.3, 5.0  # at the hold's last step
+    done = np.zeros((episodes, steps), bool)
+    done[2, 3:] = True  # episode 2 fell before then: no drift of its own
+    trace = {"done": done, "height_error": height, "position_error": position, "mode": mode}
+    out = summarize(trace, kneel=True, dt=0.1)
+    assert out["kneel_reached"] == pytest.approx(2 / 3)  # episode 2 fell as it got there
+    assert out["kneel_returned"] == pytest.approx(2 / 3)
+    assert out["kneel_success"] == pytest.approx(2 / 3)
+    assert out["kneel_drift_m"] == pytest.approx(0.2)

@@ -647,47 +647,74 @@ def _random_actions(env, n: int, seed: int) -> jax.Array:
     return jax.random.uniform(jax.random.PRNGKey(seed), (n, env.action_size), minval=-1, maxval=1)
 
 
-def test_head_targets_follow_the_schedule_not_the_policy(emb):
-    env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(command=CommandConfig(head_fraction=1.0)))
-    assert env.drives_head and len(env.head_names) == 2
+def _direct(env, parts) -> np.ndarray:
+    """Indices into the carry's direct targets of ``parts``' joints."""
+    names = [j for p in parts for j in env.embodiment.parts[p]]
+    return np.asarray([env.direct_names.index(n) for n in names])
+
+
+@pytest.mark.parametrize(
+    "fractions, driven",
+    [
+        (dict(head_fraction=1.0), ("head",)),
+        (dict(hand_fraction=1.0), ("left_hand", "right_hand")),
+        (dict(head_fraction=1.0, hand_fraction=0.5), ("left_hand", "right_hand", "head")),
+    ],
+)
+def test_direct_targets_follow_the_schedule_not_the_policy(emb, fractions, driven):
+    env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(command=CommandConfig(**fractions)))
+    names = [j for p in driven for j in emb.parts[p]]
+    assert set(env.driven_names) == set(names)
+    idx = _direct(env, driven)
     carry = env._initial_carry(jax.random.PRNGKey(3))
-    np.testing.assert_allclose(np.asarray(carry.head), np.asarray(env._stand_head))
+    np.testing.assert_allclose(np.asarray(carry.direct), np.asarray(env._stand_direct))
 
     def run(carry, key):
         carry = env.advance(carry, key)
-        return carry, carry.head
+        return carry, carry.direct
 
     keys = jax.random.split(jax.random.PRNGKey(4), 600)  # 12 s: several upper-body targets
-    carry, heads = jax.jit(lambda c: jax.lax.scan(run, c, keys))(carry)
-    heads = np.asarray(heads)
-    lo, hi = np.asarray(env._head_lo), np.asarray(env._head_hi)
-    assert np.all(heads >= lo - 1e-6) and np.all(heads <= hi + 1e-6)
-    assert np.ptp(heads, axis=0).min() > 0.2  # both joints move over the episode
-    assert np.abs(np.diff(heads, axis=0)).max() < 0.1  # blended, not jumping
-    # Whatever the policy outputs, the head's PD targets are the carry's.
-    head = np.asarray(env._head_act)
+    carry, direct = jax.jit(lambda c: jax.lax.scan(run, c, keys))(carry)
+    direct = np.asarray(direct)
+    lo, hi = np.asarray(env._direct_lo), np.asarray(env._direct_hi)
+    assert np.all(direct >= lo - 1e-6) and np.all(direct <= hi + 1e-6)
+    assert np.ptp(direct[:, idx], axis=0).min() > 0.1  # every driven joint moves over the episode
+    others = np.setdiff1d(np.arange(len(env.direct_names)), idx)
+    stand = np.broadcast_to(np.asarray(env._stand_direct)[others], direct[:, others].shape)
+    np.testing.assert_allclose(direct[:, others], stand)  # the rest stay at the stand pose
+    assert np.abs(np.diff(direct, axis=0)).max() < 0.1  # blended, not jumping
+    # Whatever the policy outputs, the driven joints' PD targets are the carry's.
+    act = np.asarray(emb.actuator_ids(names))
     for action in _random_actions(env, 2, seed=5):
         ctrl = env._ctrl(env.compose_action(action, carry))
-        np.testing.assert_allclose(np.asarray(ctrl)[head], np.asarray(carry.head), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(ctrl)[act], np.asarray(carry.direct)[idx], atol=1e-5)
 
 
-def test_without_head_targets_the_policy_moves_the_head(kneel_env):
-    assert not kneel_env.drives_head
+def test_without_direct_targets_the_policy_moves_hands_and_head(kneel_env):
+    assert kneel_env.driven_names == ()
     carry = kneel_env._initial_carry(jax.random.PRNGKey(3))
-    head = np.asarray(kneel_env._head_act)
-    a, b = (
-        kneel_env._ctrl(kneel_env.compose_action(x, carry))
-        for x in _random_actions(kneel_env, 2, seed=5)
+    act = np.asarray(kneel_env.embodiment.actuator_ids(kneel_env.direct_names))
+    ctrl = np.stack(
+        [
+            np.asarray(kneel_env._ctrl(kneel_env.compose_action(x, carry)))[act]
+            for x in _random_actions(kneel_env, 8, seed=5)
+        ]
     )
-    assert np.abs(np.asarray(a)[head] - np.asarray(b)[head]).min() > 1e-3
+    assert np.ptp(ctrl, axis=0).min() > 0.05  # each hand and head joint follows the actions
 
 
-def test_the_controller_hands_the_head_targets_to_a_skill_that_trained_with_them(emb, walk_resets):
-    env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(command=CommandConfig(head_fraction=1.0)))
+def test_the_controller_hands_the_direct_targets_to_a_skill_that_trained_with_them(
+    emb, walk_resets
+):
+    command = CommandConfig(head_fraction=1.0, hand_fraction=1.0)
+    env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(command=command))
     controller = WholeBodyController({"kneel": env}, {"kneel": _constant(0.3, env.action_size)})
     data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
     state = controller.init(make_command(emb, "kneel"), jax.random.PRNGKey(0))
-    look_down = jnp.asarray([0.2, 0.6])  # head yaw, pitch
-    ctrl, state = jax.jit(controller.act)(state, data, make_command(emb, "kneel"), look_down)
-    np.testing.assert_allclose(np.asarray(ctrl)[np.asarray(env._head_act)], look_down, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(state.info.skill.head), look_down)
+    # hands open (fingers at their lower limits), head looking down
+    given = np.asarray(env._direct_lo).copy()
+    given[_direct(env, ("head",))] = [0.2, 0.6]  # yaw, pitch
+    ctrl, state = jax.jit(controller.act)(state, data, make_command(emb, "kneel"), given)
+    act = np.asarray(emb.actuator_ids(env.direct_names))
+    np.testing.assert_allclose(np.asarray(ctrl)[act], given, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(state.info.skill.direct), given)

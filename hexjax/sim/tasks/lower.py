@@ -25,8 +25,6 @@ from hexjax.sim.tasks.locomotion import LegCommand
 from hexjax.wbc.controller import ControllerState, WholeBodyController
 from hexjax.wbc.skills.command import Command, upper_joint_names
 
-DIRECT_PARTS = ("left_hand", "right_hand", "head")  # driven by the high level, not the controller
-
 
 @dataclass(frozen=True, eq=False)
 class ControllerLegs:
@@ -50,10 +48,8 @@ class ControllerLegs:
         _check_robot_first(robot.mj_model, self.emb.mj_model)
         set_ = object.__setattr__
         set_(self, "upper_act", self.emb.actuator_ids(upper_joint_names(self.emb)))
-        direct = [j for part in DIRECT_PARTS for j in self.emb.parts[part]]
+        direct = self.controller.physics.direct_names  # hands and head, the high level's
         set_(self, "direct_act", self.emb.actuator_ids(direct) if direct else np.zeros(0, int))
-        head = self.controller.physics.head_names
-        set_(self, "head_act", self.emb.actuator_ids(head) if head else np.zeros(0, int))
 
     def command(self, cmd: LegCommand, targets: Float[Array, " nu"]) -> Command:
         return Command(
@@ -68,8 +64,9 @@ class ControllerLegs:
     ) -> tuple[Float[Array, " nu"], ControllerState]:
         """Targets for every actuator: the controller's, with hands and head from ``targets``."""
         command = self.command(cmd, targets)
-        ctrl, state = self.controller.act(state, d, command, head=targets[self.head_act])
-        return ctrl.at[self.direct_act].set(targets[self.direct_act]), state
+        direct = targets[self.direct_act]
+        ctrl, state = self.controller.act(state, d, command, direct=direct)
+        return ctrl.at[self.direct_act].set(direct), state
 
 
 def _check_robot_first(robot: mujoco.MjModel, scene: mujoco.MjModel) -> None:
@@ -102,4 +99,4 @@ def _check_robot_first(robot: mujoco.MjModel, scene: mujoco.MjModel) -> None:
                 )
 
 
-__all__ = ["ControllerLegs", "DIRECT_PARTS"]
+__all__ = ["ControllerLegs"]

@@ -46,6 +46,8 @@ from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv
 MODES: tuple[str, ...] = ("stand", "walk", "kneel")
 STAND, WALK, KNEEL = range(len(MODES))
 UPPER_PARTS: tuple[str, ...] = ("left_arm", "right_arm", "waist")
+# Driven by the high level directly (its action's joint targets), not by the controller's skills
+DIRECT_PARTS: tuple[str, ...] = ("left_hand", "right_hand", "head")
 
 
 def mode_index(name: str) -> int:
@@ -142,8 +144,13 @@ class CommandConfig:
     # upper-body schedule, which the head's PD targets then follow whatever the policy outputs:
     # under the controller the high level drives the head (to look where a task needs), so a
     # policy trained with this learns to keep its balance with the head anywhere. 0: the head's
-    # targets are the policy's own actions (the released skills).
+    # targets are the policy's own actions (the released walk and stand).
     head_fraction: float = 0.0
+    # Hand joints (fingers), the same way: the high level opens and closes the hands to grasp,
+    # and a policy observes its finger joints with the rest of its body, so one trained with the
+    # fingers where its own actions put them meets finger positions under a task that it never
+    # saw (kneel_pick opens the hands from its first step).
+    hand_fraction: float = 0.0
     upper_residual_scale: float = 0.25  # rad of upper-body target offset per unit action
     height_offset: tuple[float, float] = (0.0, 0.0)  # commanded torso height - reference (m)
 
@@ -152,7 +159,7 @@ class CommandConfig:
             value = getattr(self, name)
             if value is not None and not 0 < value[0] <= value[1]:
                 raise ConfigError(f"CommandConfig.{name} must satisfy 0 < low <= high")
-        for name in ("upper_fraction", "waist_fraction", "head_fraction"):
+        for name in ("upper_fraction", "waist_fraction", "head_fraction", "hand_fraction"):
             value = getattr(self, name)
             if value is not None and not 0.0 <= value <= 1.0:
                 raise ConfigError(f"CommandConfig.{name} must be in [0, 1], got {value}")
@@ -177,9 +184,11 @@ class SkillCarry:
     upper_start: jax.Array  # () int, step the blend started
     upper_arrive: jax.Array  # () int, step the blend reaches upper_to (then holds it)
     upper_next: jax.Array  # () int, step a new target is drawn (>= upper_arrive)
-    head: jax.Array  # (H,) head target (``CommandConfig.head_fraction``; the controller sets it)
-    head_from: jax.Array  # (H,) head target the blend starts from (on the upper-body schedule)
-    head_to: jax.Array  # (H,) head target the blend ends at
+    # (D,) targets of the directly driven joints (``DIRECT_PARTS``: hands, head) where the config
+    # draws them (``CommandConfig.hand_fraction``, ``head_fraction``; the controller sets them)
+    direct: jax.Array
+    direct_from: jax.Array  # (D,) the blend's start (on the upper-body schedule)
+    direct_to: jax.Array  # (D,) the blend's end
     prev_action: jax.Array  # (A,) the action applied one step before the last one
 
 
@@ -253,13 +262,27 @@ class SkillEnv(HumanoidEnv):
         arm_f, waist_f = command.upper_fraction, command.waist_fraction
         waist_f = arm_f if waist_f is None else waist_f
         self._upper_fraction = jnp.asarray(np.where(waist, waist_f, arm_f), jnp.float32)
-        self.head_names = tuple(embodiment.parts.get("head", ()))
-        self.drives_head = command.head_fraction > 0 and bool(self.head_names)
-        head_act = embodiment.actuator_ids(self.head_names) if self.head_names else []
-        self._head_act = jnp.asarray(np.asarray(head_act, np.int32).reshape(-1))
-        head_qadr = np.asarray(embodiment.qpos_adr(self.head_names), np.int32).reshape(-1)
-        self._stand_head = self._default_qpos[jnp.asarray(head_qadr)]
-        self._head_lo, self._head_hi = self._ctrl_lo[self._head_act], self._ctrl_hi[self._head_act]
+        # The hands' and head's joints, which the high level drives: the carry holds targets
+        # for all of them (one shape for every skill of a controller); the env's PD targets
+        # follow those of the parts its config draws (fraction > 0), the policy's the others.
+        fractions = {
+            "left_hand": command.hand_fraction,
+            "right_hand": command.hand_fraction,
+            "head": command.head_fraction,
+        }
+        parts = [(p, j) for p in DIRECT_PARTS for j in embodiment.parts.get(p, ())]
+        self.direct_names = tuple(j for _, j in parts)
+        fraction = np.array([fractions[p] for p, _ in parts], np.float32)
+        direct_act = np.asarray(embodiment.actuator_ids(self.direct_names), np.int32).reshape(-1)
+        direct_qadr = np.asarray(embodiment.qpos_adr(self.direct_names), np.int32).reshape(-1)
+        self._stand_direct = self._default_qpos[jnp.asarray(direct_qadr)]
+        self._direct_lo, self._direct_hi = self._ctrl_lo[direct_act], self._ctrl_hi[direct_act]
+        self._direct_fraction = jnp.asarray(fraction)
+        self._driven = np.flatnonzero(fraction > 0)  # indices into the direct joints
+        self.driven_names = tuple(self.direct_names[i] for i in self._driven)
+        self._driven_act = jnp.asarray(direct_act[self._driven])
+        self._driven_lo = self._direct_lo[self._driven]
+        self._driven_hi = self._direct_hi[self._driven]
         # Every joint's position and control range, for the joint-limit regulariser.
         self._imu = embodiment.site_id("imu")
         joints = embodiment.joint_names
@@ -299,9 +322,10 @@ class SkillEnv(HumanoidEnv):
             key, self._stand_upper, self._upper_lo, self._upper_hi, self._upper_fraction
         )
 
-    def _sample_head(self, key: jax.Array) -> Float[Array, " H"]:
-        fraction = self.command_config.head_fraction
-        return self._draw_target(key, self._stand_head, self._head_lo, self._head_hi, fraction)
+    def _sample_direct(self, key: jax.Array) -> Float[Array, " D"]:
+        return self._draw_target(
+            key, self._stand_direct, self._direct_lo, self._direct_hi, self._direct_fraction
+        )
 
     def _upper_schedule(self, key: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(arrive, next): the steps a blend starting at ``t`` reaches its target and ends. The
@@ -344,10 +368,10 @@ class SkillEnv(HumanoidEnv):
             upper_start=zero_i,
             upper_arrive=upper_arrive,
             upper_next=upper_next,
-            head=self._stand_head,
-            head_from=self._stand_head,
+            direct=self._stand_direct,
+            direct_from=self._stand_direct,
             # its own stream: the other draws stay those the released skills were trained with
-            head_to=self._sample_head(jax.random.fold_in(key_upper, 1)),
+            direct_to=self._sample_direct(jax.random.fold_in(key_upper, 1)),
             prev_action=jnp.zeros(self.action_size),
         )
         command = self._sample_command(key_cmd, blank)
@@ -388,9 +412,9 @@ class SkillEnv(HumanoidEnv):
         upper_next = jnp.where(renew, next_, carry.upper_next)
         s = smoothstep((t - upper_start) / jnp.maximum(upper_arrive - upper_start, 1))
         upper = upper_from + s * (upper_to - upper_from)  # (U,)
-        head_from = jnp.where(renew, carry.head_to, carry.head_from)
-        head_to = jnp.where(
-            renew, self._sample_head(jax.random.fold_in(key_upper, 1)), carry.head_to
+        direct_from = jnp.where(renew, carry.direct_to, carry.direct_from)
+        direct_to = jnp.where(
+            renew, self._sample_direct(jax.random.fold_in(key_upper, 1)), carry.direct_to
         )
         return carry.replace(
             command=command.replace(upper=upper),
@@ -400,9 +424,9 @@ class SkillEnv(HumanoidEnv):
             upper_start=upper_start,
             upper_arrive=upper_arrive,
             upper_next=upper_next,
-            head=head_from + s * (head_to - head_from),
-            head_from=head_from,
-            head_to=head_to,
+            direct=direct_from + s * (direct_to - direct_from),
+            direct_from=direct_from,
+            direct_to=direct_to,
         )
 
     def _advance_phase(self, carry: SkillCarry) -> jax.Array:
@@ -439,8 +463,9 @@ class SkillEnv(HumanoidEnv):
 
     def compose_action(self, action: Float[Array, " A"], carry: SkillCarry) -> Float[Array, " A"]:
         """Policy action -> env action: upper-body entries become normalised absolute targets, and
-        so do the fed joints' (the feed-forward plus ``action_scale`` times the action) and, when
-        the env drives the head (``CommandConfig.head_fraction``), the head's (the carry's)."""
+        so do the fed joints' (the feed-forward plus ``action_scale`` times the action) and those
+        of the hands and head the env drives (``CommandConfig.hand_fraction``, ``head_fraction``:
+        the carry's targets)."""
         action = jnp.clip(action, -1.0, 1.0)
         target = (
             carry.command.upper + self.command_config.upper_residual_scale * action[self._upper_act]
@@ -449,9 +474,9 @@ class SkillEnv(HumanoidEnv):
         if self.feedforward_joints is not None:
             target = self.feedforward(carry) + self.config.action_scale * action[self._fed_act]
             action = action.at[self._fed_act].set(to_unit(target, self._fed_lo, self._fed_hi))
-        if self.drives_head:
-            head = to_unit(carry.head, self._head_lo, self._head_hi)
-            action = action.at[self._head_act].set(head)
+        if self.driven_names:
+            driven = to_unit(carry.direct[self._driven], self._driven_lo, self._driven_hi)
+            action = action.at[self._driven_act].set(driven)
         return action
 
     def _ctrl(self, action: Float[Array, " A"]) -> Float[Array, " nu"]:
@@ -461,8 +486,8 @@ class SkillEnv(HumanoidEnv):
         groups = [(self._upper_act, self._upper_lo, self._upper_hi)]
         if self.feedforward_joints is not None:
             groups.append((self._fed_act, self._fed_lo, self._fed_hi))
-        if self.drives_head:
-            groups.append((self._head_act, self._head_lo, self._head_hi))
+        if self.driven_names:
+            groups.append((self._driven_act, self._driven_lo, self._driven_hi))
         for act, lo, hi in groups:
             ctrl = ctrl.at[act].set(from_unit(action[act], lo, hi))
         return ctrl
@@ -515,6 +540,7 @@ class SkillEnv(HumanoidEnv):
 
 
 __all__ = [
+    "DIRECT_PARTS",
     "KNEEL",
     "MODES",
     "STAND",

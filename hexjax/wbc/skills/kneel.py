@@ -261,11 +261,14 @@ class KneelEnv(SkillEnv):
         return jnp.where(from_clip, qpos, stand_qpos), jnp.where(from_clip, qvel, stand_qvel)
 
     def posture_error(self, data, carry: SkillCarry) -> dict[str, jax.Array]:
-        """Leg pose error (sum of squares, rad^2) and torso height error (m) to the command."""
+        """Leg pose error (sum of squares, rad^2) and torso height error (m) to the command, and
+        the base's distance (m) from where the clip puts it (:meth:`reference_base_xy`)."""
         legs, height = self._posture(carry.command.mode, carry.clip)
+        xy = data.qpos[self.root_qadr : self.root_qadr + 2]
         return {
             "pose": jnp.sum(jnp.square(data.qpos[self._leg_qadr] - legs)),
             "height": jnp.abs(self.torso_height(data) - height),
+            "position": jnp.linalg.norm(xy - self.reference_base_xy(carry)),
         }
 
     # --- AMP features --------------------------------------------------------------------------
