@@ -276,10 +276,9 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float | list[flo
             "kneel_returned": float(np.mean(returned)),
             "kneel_success": float(np.mean(reached & returned)),
         }
-        if "position_error" in trace:  # how far the base has moved off the clip's when it rises
-            up = alive[:, half - 1]
-            drift = trace["position_error"][:, half - 1][up]
-            out["kneel_drift_m"] = float(np.mean(drift)) if drift.size else float("nan")
+        # how far the base has moved off the clip's by the end of the hold, where it rises
+        drift = trace["position_error"][:, half - 1][alive[:, half - 1]]
+        out["kneel_drift_m"] = float(np.mean(drift)) if drift.size else float("nan")
         return out
     settle = int(round(SETTLE_S / dt))
     errors = []  # (|mean vx - cmd vx|, |mean vxy - cmd vxy|, |mean yaw - cmd yaw|) per segment
