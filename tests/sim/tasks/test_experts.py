@@ -168,3 +168,20 @@ def test_settle_waits_for_its_time_and_for_the_base_to_stop():
     timed = settle(0.4, speed=None, mode=MODES.index("walk"))  # steps in place: time only
     assert bool(timed(view(0.6, [0.3, 0.0])).done) and not bool(timed(view(0.2, [0.0, 0.0])).done)
     assert int(timed(view(0.6, [0.0, 0.0])).mode) == MODES.index("walk")
+
+
+def test_kneel_pick_goes_down_with_the_fingers_at_the_stand_pose_and_opens_them_to_reach():
+    env = registry.make_env("kneel_pick", "compact")
+    expert = experts.make(env)
+    names = [s.name for s in expert.steps]
+    spec = env.grasp_spec
+    stand = np.asarray(env._default_ctrl)[spec.finger_act]
+    assert np.all(stand > spec.finger_lo)  # the stand pose is not the open hand
+
+    def fingers(step: str):
+        view = _view(env)
+        goal = expert.steps[names.index(step)].fn(view)
+        return np.asarray(expert._targets(view, goal, jnp.zeros(env.sys.nu)))[spec.finger_act]
+
+    np.testing.assert_allclose(fingers("kneel"), stand, atol=1e-6)
+    np.testing.assert_allclose(fingers("pregrasp_0")[1], spec.finger_lo[1])  # right hand open

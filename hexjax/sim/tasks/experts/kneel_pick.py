@@ -1,6 +1,11 @@
 """Kneel-pick expert: kneel and lean, then per block (right hand first, then left): from behind
 the block, in to it, close, lift, over the box, open, back; finally stand up.
 
+The fingers stay at the stand pose on the way down and open only for the first pregrasp: a
+trained kneel observes its fingers with the rest of the body, and on the released compact kneel
+(70 M steps) fingers held open from the first step made it step back 1.7 m and fall in 4 of 4
+episodes, where fingers at the stand pose fell in none.
+
 Goals read the blocks' live poses, so a block that jumps (dynamic variant) is followed: the hand
 keeps chasing it with the fingers closed until the assisted grasp takes it.
 """
@@ -8,6 +13,7 @@ keeps chasing it with the fingers closed until the assisted grasp takes it.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from hexjax.sim.tasks import locomotion
 from hexjax.sim.tasks.experts.program import Step, View
@@ -19,6 +25,16 @@ ABOVE_BOX = 0.1  # m from the box floor to the hand when letting go
 KNEEL = locomotion.MODES.index("kneel")
 
 
+def rest_grip(env) -> jnp.ndarray:
+    """Each hand's grip (0 open .. 1 closed) that puts its fingers at the stand pose (the mean over
+    a hand's fingers; zeros without grippers)."""
+    spec = env.grasp_spec
+    if not spec.finger_act.size:
+        return jnp.zeros(2)
+    stand = np.asarray(env._default_ctrl)[spec.finger_act]
+    return jnp.asarray(((stand - spec.finger_lo) / (spec.finger_hi - spec.finger_lo)).mean(-1))
+
+
 def program(env) -> tuple[Step, ...]:
     task = env.task
     legs = env.locomotion.legs
@@ -28,6 +44,7 @@ def program(env) -> tuple[Step, ...]:
     # once the torso is there, not while it is still on the way down.
     kneel_env = env.lower.controller.skill_env("kneel") if env.lower is not None else None
     down_to = low if kneel_env is None else max(low, kneel_env.kneel_height)
+    rest = rest_grip(env)
 
     def down(v: View, **kw):
         return v.goal(height=low, lean=LEAN, mode=KNEEL, **kw)
@@ -41,7 +58,7 @@ def program(env) -> tuple[Step, ...]:
 
     def kneel(v: View):
         torso = v.d.site_xpos[env._torso, 2]
-        return down(v, grip=jnp.zeros(2), done=(torso < down_to + 0.02) & (v.carry.t_phase > 0.5))
+        return down(v, grip=rest, done=(torso < down_to + 0.02) & (v.carry.t_phase > 0.5))
 
     def pick(i: int) -> tuple[Step, ...]:
         hand = 1 - i  # block 0 lies on the right
