@@ -306,6 +306,12 @@ def train_amp(
     if restore is not None:
         state, start = restored(state, restore), int(restore.step)
     state, expert_pairs = devices.replicate((state, expert_pairs), mesh)
+    if mesh is None:
+        # One device: commit every input to it, as the iteration's outputs are; an uncommitted
+        # first input makes the second iteration compile the whole program again (45 s of a
+        # kneel run's set-up on a 2-core CPU).
+        device = (local_devices or jax.local_devices())[0]
+        state, env_state, expert_pairs = jax.device_put((state, env_state, expert_pairs), device)
     num_unrolls = pc.batch_size * pc.num_minibatches // pc.num_envs
 
     def iteration(

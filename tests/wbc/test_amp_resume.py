@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import shutil
 from pathlib import Path
 
@@ -309,6 +310,17 @@ def test_resume_help_says_what_comes_back(capsys):
     assert "Adam state restarts" in text and "replay buffer starts empty" in text
 
 
+class _CompileCounter(logging.Handler):
+    """Counts jax's "Compiling <name>" log records (with ``jax.log_compiles``)."""
+
+    def __init__(self, name: str):
+        super().__init__()
+        self.name, self.count = name, 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.count += f"Compiling {self.name} " in record.getMessage()
+
+
 @pytest.mark.slow
 def test_kneel_trains_then_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     motions = tmp_path / "kneel.npz"
@@ -337,6 +349,19 @@ def test_kneel_trains_then_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     assert steps == [32.0, 64.0, 96.0, 128.0]
     learner = checkpoint.restore_learner(out, 128)
     assert _adam_count(learner["disc_optimizer"]) == 4  # 4 iterations x 1 step, across the resume
+
+    # Started from another run (as the kneel recipe starts from the stand), the jitted iteration
+    # compiles once: its second call must not meet inputs placed differently from the first's.
+    compiles = _CompileCounter("jit(iteration)")
+    logger = logging.getLogger("jax._src.interpreters.pxla")
+    logger.addHandler(compiles)
+    try:
+        with jax.log_compiles(True):
+            warm = _kneel_args(tmp_path / "warm", motions, 64) + ["--init-from", str(out)]
+            assert train_wbc.main(warm) == 0
+    finally:
+        logger.removeHandler(compiles)
+    assert compiles.count == 1
 
 
 def test_train_amp_refuses_the_brax_only_ppo_options():
