@@ -2,7 +2,8 @@
 domain randomisation of the envs the AMP trainer steps.
 
 The toy envs need no MJX; the kneel env is only built and wrapped (its model randomised), never
-stepped. The CLI round trip (two kneel runs, each compiling the MJX env) is slow.
+stepped. The CLI round trip (three kneel runs: train, resume, start from it; each compiling
+the MJX env) is slow.
 """
 
 from __future__ import annotations
