@@ -88,12 +88,20 @@ def initial(spec: GraspSpec) -> GraspState:
     )
 
 
+def grip_fraction(spec: GraspSpec, ctrl: Float[Array, " nu"]) -> Float[Array, " 2"]:
+    """Per hand: how closed ``ctrl`` commands its fingers, 0 open .. 1 closed (the mean over the
+    hand's fingers); zeros for robots without grippers."""
+    if spec.finger_act.shape[1] == 0:
+        return jnp.zeros((2,))
+    frac = (ctrl[spec.finger_act] - spec.finger_lo) / (spec.finger_hi - spec.finger_lo)  # (2, F)
+    return frac.mean(-1)
+
+
 def gripping(spec: GraspSpec, ctrl: Float[Array, " nu"]) -> Bool[Array, " 2"]:
     """Per hand: are its fingers commanded closed? Always False for robots without grippers."""
     if spec.finger_act.shape[1] == 0:
         return jnp.zeros((2,), bool)
-    frac = (ctrl[spec.finger_act] - spec.finger_lo) / (spec.finger_hi - spec.finger_lo)  # (2, F)
-    return frac.mean(-1) > spec.config.close_threshold
+    return grip_fraction(spec, ctrl) > spec.config.close_threshold
 
 
 def _holder_frames(spec: GraspSpec, d: mjx.Data) -> tuple[jax.Array, jax.Array]:

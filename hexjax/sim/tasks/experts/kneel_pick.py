@@ -13,9 +13,8 @@ keeps chasing it with the fingers closed until the assisted grasp takes it.
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
-from hexjax.sim.tasks import locomotion
+from hexjax.sim.tasks import grasp, locomotion
 from hexjax.sim.tasks.experts.program import Step, View
 
 LEAN = 0.4  # rad of waist pitch while kneeling (brings the shoulders over the stool)
@@ -23,16 +22,6 @@ BEHIND = jnp.array([-0.07, 0.0, 0.03])  # pregrasp, relative to the block
 LIFT = 0.12  # m above the block's start
 ABOVE_BOX = 0.1  # m from the box floor to the hand when letting go
 KNEEL = locomotion.MODES.index("kneel")
-
-
-def rest_grip(env) -> jnp.ndarray:
-    """Each hand's grip (0 open .. 1 closed) that puts its fingers at the stand pose (the mean over
-    a hand's fingers; zeros without grippers)."""
-    spec = env.grasp_spec
-    if not spec.finger_act.size:
-        return jnp.zeros(2)
-    stand = np.asarray(env._default_ctrl)[spec.finger_act]
-    return jnp.asarray(((stand - spec.finger_lo) / (spec.finger_hi - spec.finger_lo)).mean(-1))
 
 
 def program(env) -> tuple[Step, ...]:
@@ -44,7 +33,7 @@ def program(env) -> tuple[Step, ...]:
     # once the torso is there, not while it is still on the way down.
     kneel_env = env.lower.controller.skill_env("kneel") if env.lower is not None else None
     down_to = low if kneel_env is None else max(low, kneel_env.kneel_height)
-    rest = rest_grip(env)
+    rest = grasp.grip_fraction(env.grasp_spec, env._default_ctrl)  # fingers at the stand pose
 
     def down(v: View, **kw):
         return v.goal(height=low, lean=LEAN, mode=KNEEL, **kw)
