@@ -6,7 +6,8 @@ batch is sharded along the env axis over a one-axis mesh and everything else (pa
 optimiser and normaliser states, replay buffer, expert pairs) is replicated. XLA's partitioner
 (GSPMD) then splits the unrolls across devices and reduces the means of the losses, gradients
 and statistics across them: the same program on one device and on many, no code of ours per
-device. One device: nothing is moved.
+device. One device: these functions leave a tree as it is (``train_amp`` commits it to that
+device before its first iteration).
 """
 
 from __future__ import annotations
