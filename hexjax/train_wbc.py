@@ -189,17 +189,26 @@ def _train_amp(env, cfg: TrainConfig, run: Path, restore, progress, history, clo
     return result.params
 
 
-def _amp_restore(run: Path, start: int, params, started_from: bool = False):
-    """What a kneel run continues from: ``None`` for a fresh run; with ``started_from``, a new
-    run's policy, value and normaliser from another run (``--init-from``), its discriminator and
-    optimisers new."""
+def _amp_restore(run: Path, start: int, params, started_from: dict | None = None):
+    """What a kneel run continues from: ``None`` for a fresh run; with ``started_from`` (the
+    sidecar's ``init_from`` record), a new run's policy, value and normaliser from another run
+    (``--init-from``). Started from a stand, its discriminator and optimisers are new; started
+    from another kneel run, it takes over that run's discriminator (the AMP features are the
+    same), and only the PPO optimiser is new."""
     from hexjax.wbc import checkpoint
+    from hexjax.wbc.amp_state import DISCRIMINATOR_ITEMS
     from hexjax.wbc.amp_train import AMPRestore
 
     if params is None:
         return None
-    if started_from:
-        return AMPRestore(step=0, params=params, learner=None)
+    if started_from is not None:
+        learner = None
+        if get(started_from["skill"]).trainer == "amp":
+            saved = checkpoint.restore_learner(Path(started_from["run"]), started_from["step"])
+            if saved is not None:
+                learner = {k: saved[k] for k in DISCRIMINATOR_ITEMS}
+                print(f"{run}: the discriminator goes on from {started_from['run']}")
+        return AMPRestore(step=0, params=params, learner=learner)
     learner = checkpoint.restore_learner(run, start)
     if learner is None:
         print(
@@ -434,7 +443,7 @@ def train(cfg: TrainConfig) -> dict:
     elif spec.trainer == "ppo":  # both trainers checkpoint into `run` as they go
         _train_ppo(env, cfg, run, start, restore, progress, history, clock)
     else:
-        amp_restore = _amp_restore(run, start, restore, started_from=not cfg.resume)
+        amp_restore = _amp_restore(run, start, restore, None if cfg.resume else init)
         _train_amp(env, cfg, run, amp_restore, progress, history, clock)
     steps_per_s = progress.close()
     step = checkpoint.latest_step(run) or start

@@ -26,6 +26,9 @@ from hexjax.errors import ConfigError
 from hexjax.wbc import amp
 
 LEARNER_ITEMS = ("disc_params", "disc_optimizer", "ppo_optimizer", "feature_stats")
+# what judges style: a new kneel run started from another kneel run takes these over (it sees the
+# same AMP features), not the PPO optimiser state (its policy may read other inputs)
+DISCRIMINATOR_ITEMS = ("disc_params", "disc_optimizer", "feature_stats")
 
 
 @struct.dataclass
@@ -47,7 +50,8 @@ class AMPRestore:
 
     ``learner`` is :func:`learner_state` of the saved run (state dicts, as a checkpoint returns
     them); ``None`` (a run saved before the learner was kept) restarts the discriminator, its
-    statistics and both optimisers from their initial values.
+    statistics and both optimisers from their initial values; without ``ppo_optimizer`` (a new
+    run started from another kneel run) only the PPO optimiser starts afresh.
     """
 
     step: int
@@ -104,23 +108,31 @@ def restored(ts: AMPTrainingState, restore: AMPRestore) -> AMPTrainingState:
     )
     if restore.learner is None:
         return ts
-    missing = sorted(set(LEARNER_ITEMS) - set(restore.learner))
+    missing = sorted(set(DISCRIMINATOR_ITEMS) - set(restore.learner))
     if missing:
-        raise ConfigError(f"AMPRestore.learner lacks {missing}; it needs {list(LEARNER_ITEMS)}")
+        raise ConfigError(
+            f"AMPRestore.learner lacks {missing}; it needs {list(DISCRIMINATOR_ITEMS)} and may "
+            "hold 'ppo_optimizer'"
+        )
     saved = restore.learner
-    return ts.replace(
+    ts = ts.replace(
         disc_params=_onto(ts.disc_params, saved["disc_params"], "discriminator"),
         disc_optimizer_state=_onto(
             ts.disc_optimizer_state, saved["disc_optimizer"], "discriminator optimiser state"
         ),
+        feature_stats=_onto(ts.feature_stats, saved["feature_stats"], "AMP feature statistics"),
+    )
+    if "ppo_optimizer" not in saved:  # a new run started from another: its networks are new
+        return ts
+    return ts.replace(
         ppo_optimizer_state=_onto(
             ts.ppo_optimizer_state, saved["ppo_optimizer"], "PPO optimiser state"
-        ),
-        feature_stats=_onto(ts.feature_stats, saved["feature_stats"], "AMP feature statistics"),
+        )
     )
 
 
 __all__ = [
+    "DISCRIMINATOR_ITEMS",
     "LEARNER_ITEMS",
     "AMPRestore",
     "AMPTrainingState",

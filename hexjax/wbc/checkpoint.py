@@ -41,8 +41,9 @@ SIDECAR = "run.json"
 CHECKPOINTS = runs.CHECKPOINTS
 # 2: tracking actions are residuals around the reference (feed-forward); 3: tracking policies
 # observe the reference (TrackingConfig.observe_reference); 4: kneel actions are residuals around
-# the kneel clip (KneelConfig.posture_feedforward)
-FORMAT_VERSION = 4
+# the kneel clip (KneelConfig.posture_feedforward); 5: kneel policies observe their base's offset
+# from the clip's base path (KneelConfig.observe_position)
+FORMAT_VERSION = 5
 
 
 # --- run folders (the policy lives in hexjax.runs) ---
@@ -122,16 +123,19 @@ def _upgrade(sidecar: dict) -> dict:
     Format 1 predates ``TrackingConfig.reference_feedforward``: its tracking policies output
     offsets from the stand pose. Formats 1 and 2 predate ``observe_reference``: their policies'
     observations end before the reference. Formats 1-3 predate ``KneelConfig.posture_feedforward``:
-    their kneel policies output offsets from the stand pose. Each switch is set off rather than
-    taking the new default.
+    their kneel policies output offsets from the stand pose. Formats 1-4 predate
+    ``KneelConfig.observe_position``: their kneel observations end before the base offset. Each
+    switch is set off rather than taking the new default.
     """
     version = sidecar.get("format_version", 1)
     if "tracking" in sidecar["config"]:
         older = {"reference_feedforward": False} if version < 2 else {}
         older |= {"observe_reference": False} if version < 3 else {}
         sidecar["config"]["tracking"] = older | sidecar["config"]["tracking"]
-    if "kneel" in sidecar["config"] and version < 4:
-        sidecar["config"]["kneel"] = {"posture_feedforward": False} | sidecar["config"]["kneel"]
+    if "kneel" in sidecar["config"]:
+        older = {"posture_feedforward": False} if version < 4 else {}
+        older |= {"observe_position": False} if version < 5 else {}
+        sidecar["config"]["kneel"] = older | sidecar["config"]["kneel"]
     return sidecar
 
 

@@ -166,7 +166,13 @@ class WholeBodyController:
                 skill = info.skill.replace(command=skill_command)
                 if direct is not None:
                     skill = skill.replace(direct=jnp.asarray(direct, skill.direct.dtype))
-                info = info.replace(skill=env.follow_command(skill, fresh=entering))
+                skill = env.follow_command(skill, fresh=entering)
+                # where the skill took over: its base path (the kneel's) is laid from there
+                taking_over = entering | (info.step == 0)
+                skill = skill.replace(
+                    origin=jnp.where(taking_over, env.base_pose(data), skill.origin)
+                )
+                info = info.replace(skill=skill)
                 action = policy(env._observation(data, info))
                 applied = env.compose_action(action, info.skill)
                 skill = env.advance(info.skill, key, sample=False)

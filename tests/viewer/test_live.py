@@ -59,6 +59,7 @@ def test_with_command_freezes_the_training_schedule(compact):
         direct_from=jnp.zeros(6),
         direct_to=jnp.zeros(6),
         prev_action=jnp.zeros(3),
+        origin=jnp.zeros(3),
     )
     base = EnvInfo(
         rng=jnp.zeros(2, jnp.uint32),

@@ -134,6 +134,19 @@ def test_resume_restores_params_and_learner_and_continues_the_step(saved, expert
         checkpoint_fn=lambda *args: restart.append(args),
     )
     assert _adam_count(restart[0][2]["ppo_optimizer"]) == 2 * 4
+    # A new run started from this one (another kneel run): the discriminator goes on, the PPO
+    # optimiser (of networks that may read other inputs) starts afresh.
+    taken = {k: v for k, v in learner.items() if k != "ppo_optimizer"}
+    started = []
+    train_amp(
+        VelocityImitation(),
+        expert,
+        _with_steps(AMP, 4 * STEPS),
+        restore=AMPRestore(step=step, params=params, learner=taken),
+        checkpoint_fn=lambda *args: started.append(args),
+    )
+    assert _adam_count(started[0][2]["ppo_optimizer"]) == 2 * 4
+    assert _adam_count(started[0][2]["disc_optimizer"]) == 4 * 3
 
 
 def test_resume_refuses_a_learner_of_other_sizes(saved, expert):
@@ -363,6 +376,12 @@ def test_kneel_trains_then_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     finally:
         logger.removeHandler(compiles)
     assert compiles.count == 1
+    # Started from a kneel run, it took over that run's discriminator, not its PPO optimiser.
+    restore, _ = calls[2]
+    assert restore.step == 0 and "ppo_optimizer" not in restore.learner
+    assert _same(
+        restore.learner["disc_params"], checkpoint.restore_learner(out, 128)["disc_params"]
+    )
 
 
 def test_train_amp_refuses_the_brax_only_ppo_options():

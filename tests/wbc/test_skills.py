@@ -132,6 +132,16 @@ def kneel_env(emb):
     return KneelEnv(emb, [kneel_clip(emb)])
 
 
+def _extra_block(env, extra, name: str) -> np.ndarray:
+    """The entries of block ``name`` in an env's ``_extra_obs`` vector."""
+    at = 0
+    for block, size in env._extra_obs_blocks():
+        if block == name:
+            return np.asarray(extra)[at : at + size]
+        at += size
+    raise KeyError(name)
+
+
 def _mj_data(emb, qpos, qvel=None) -> mujoco.MjData:
     d = mujoco.MjData(emb.mj_model)
     d.qpos[:] = qpos
@@ -350,6 +360,18 @@ def test_runs_of_older_formats_load_with_the_policy_io_they_were_trained_with(tm
         cfg = checkpoint.from_jsonable(registry.TrainConfig, sidecar["config"])
         assert cfg.tracking.reference_feedforward is feedforward
         assert cfg.tracking.observe_reference is observe
+    kneel = checkpoint.to_jsonable(registry.default_config("kneel"))
+    del kneel["kneel"]["posture_feedforward"], kneel["kneel"]["observe_position"]
+    for version, feedforward, observe in ((3, False, False), (4, True, False), (5, True, True)):
+        (tmp_path / "run.json").write_text(
+            json.dumps(
+                {"robot": ROBOT, "skill": "kneel", "config": kneel, "format_version": version}
+            )
+        )
+        sidecar = checkpoint.read_sidecar(tmp_path)
+        cfg = checkpoint.from_jsonable(registry.TrainConfig, sidecar["config"])
+        assert cfg.kneel.posture_feedforward is feedforward
+        assert cfg.kneel.observe_position is observe
 
 
 # --- kneel (AMP) ---------------------------------------------------------------------------------
@@ -400,17 +422,47 @@ def test_kneel_actions_are_residuals_around_the_clip_frame_the_command_has_reach
     # The observation's reference gap is that next frame minus the joints now.
     data = _mj_data(emb, clip.qpos[0])
     info = SimpleNamespace(skill=kneel)
-    gap = np.asarray(kneel_env._extra_obs(data, info))[-len(fed) :]
+    gap = _extra_block(kneel_env, kneel_env._extra_obs(data, info), "reference_gap")
     np.testing.assert_allclose(gap, clip.qpos[1][fed_qpos] - clip.qpos[0][fed_qpos], atol=1e-5)
     # Without the feed-forward the legs act around the stand pose, and the observation has no gap.
     off = KneelEnv(emb, [clip], KneelConfig(posture_feedforward=False))
     assert off.feedforward_joints is None
-    assert [name for name, _ in off.observation_blocks()][-1] == "command"
+    assert "reference_gap" not in [name for name, _ in off.observation_blocks()]
     np.testing.assert_allclose(
         np.asarray(off._ctrl(off.compose_action(jnp.zeros(off.action_size), down)))[fed],
         emb.default_ctrl[fed],
         atol=1e-6,
     )
+
+
+def _yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def test_kneel_observes_its_base_offset_from_the_clip_path_laid_from_where_it_took_over(emb):
+    root = _root_qadr(emb)
+    qpos = np.array(kneel_clip(emb).qpos)
+    qpos[:, root] += np.linspace(0.0, 0.2, len(qpos))  # the clip's base moves 0.2 m forward
+    env = KneelEnv(emb, [make_clip(emb, "kneel", qpos, "kneel", cyclic=False)])
+    assert [name for name, _ in env.observation_blocks()][-1] == "base_offset"
+    carry = env._initial_carry(jax.random.PRNGKey(0))
+    command = env.posture_command(carry.command, jnp.asarray(True))
+    # Taken over at (1, 2) facing +y, at the clip's lowest frame: 0.2 m along +y from there.
+    carry = carry.replace(command=command, phase=jnp.ones(()), origin=jnp.array([1, 2, np.pi / 2]))
+    np.testing.assert_allclose(np.asarray(env.reference_base_xy(carry)), [1.0, 2.2], atol=1e-6)
+    # The base at (1.1, 2.0), facing +y: the reference is 0.2 m ahead and 0.1 m to its left.
+    here = np.array(emb.default_qpos)
+    here[root : root + 2] = 1.1, 2.0
+    here[root + 3 : root + 7] = _yaw_quat(np.pi / 2)
+    data = _mj_data(emb, here)
+    info = SimpleNamespace(skill=carry)
+    offset = _extra_block(env, env._extra_obs(data, info), "base_offset")
+    np.testing.assert_allclose(offset, [0.2, 0.1], atol=1e-6)
+    error = float(env.posture_error(data, carry)["position"])
+    assert error == pytest.approx(np.hypot(0.1, 0.2), rel=1e-5)
+    off = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(observe_position=False))
+    assert "base_offset" not in [name for name, _ in off.observation_blocks()]
+    assert off.observation_size == env.observation_size - 2
 
 
 def test_kneel_task_rewards_the_commanded_posture(emb, kneel_env):
@@ -563,6 +615,41 @@ def test_the_kneel_switched_to_starts_down_its_clip_from_the_first_frame(walk_re
     assert float(phase[3]) > 0  # the stand's own reference phase
     lowest = int(kneel_env._lowest[0])
     np.testing.assert_allclose(np.asarray(phase[4:]), np.arange(1, 4) / lowest, atol=1e-6)
+
+
+def test_the_kneel_switched_to_lays_its_base_path_from_where_the_robot_is(walk_resets):
+    controller, emb = _controller()
+    size = controller.envs[WALK].action_size
+    # A kneel policy whose leg action is the observed distance to its base path.
+    controller = WholeBodyController(
+        dict(zip(("stand", "walk", "kneel"), controller.envs, strict=True)),
+        {
+            "stand": _constant(0.1, size),
+            "walk": _constant(-0.1, size),
+            "kneel": lambda obs: jnp.full(size, jnp.linalg.norm(obs[-2:])),
+        },
+    )
+    root = _root_qadr(emb)
+    data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
+
+    def at(x, y, yaw):
+        qpos = data.qpos.at[root : root + 2].set(jnp.array([x, y]))
+        return data.replace(qpos=qpos.at[root + 3 : root + 7].set(_yaw_quat(yaw)))
+
+    stand, kneel = make_command(emb, "stand"), make_command(emb, "kneel")
+    state = controller.init(stand, jax.random.PRNGKey(0))
+    act = jax.jit(controller.act)
+    _, state = act(state, at(0.5, 0.0, 0.0), stand)
+    np.testing.assert_allclose(np.asarray(state.info.skill.origin), [0.5, 0.0, 0.0], atol=1e-6)
+    _, state = act(state, at(0.7, 0.0, 0.0), stand)  # walking on: the origin stays
+    np.testing.assert_allclose(np.asarray(state.info.skill.origin), [0.5, 0.0, 0.0], atol=1e-6)
+    _, state = act(state, at(1.0, -0.3, 0.4), kneel)  # kneels here: its path starts here
+    assert int(state.active) == KNEEL
+    np.testing.assert_allclose(np.asarray(state.info.skill.origin), [1.0, -0.3, 0.4], atol=1e-6)
+    legs = emb.actuator_ids(emb.parts["left_leg"])
+    assert float(state.info.last_action[legs[0]]) == pytest.approx(0.0, abs=1e-5)
+    _, state = act(state, at(1.1, -0.3, 0.4), kneel)  # 0.1 m off the path it laid
+    assert float(state.info.last_action[legs[0]]) == pytest.approx(0.1, abs=1e-5)
 
 
 def test_a_skill_switched_to_reads_the_clip_its_command_selects(walk_resets):

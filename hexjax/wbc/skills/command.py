@@ -190,6 +190,10 @@ class SkillCarry:
     direct_from: jax.Array  # (D,) the blend's start (on the upper-body schedule)
     direct_to: jax.Array  # (D,) the blend's end
     prev_action: jax.Array  # (A,) the action applied one step before the last one
+    # (3,) base (x, y, yaw) where the skill took over: the origin after a reset, where the robot
+    # stood when the controller switched to it; the half-kneel keeps its base on its clip's path
+    # from there (``KneelEnv.reference_base_xy``)
+    origin: jax.Array
 
 
 @struct.dataclass
@@ -211,10 +215,15 @@ def quat_to_mat(quat: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
     return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
 
 
+def heading_yaw(quat: Float[Array, "... 4"]) -> Float[Array, "..."]:
+    """The yaw (rad) of a body frame's x axis projected on the floor."""
+    rot = quat_to_mat(quat)
+    return jnp.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+
+
 def heading_mat(quat: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
     """The yaw-only rotation of a body frame: the heading frame that tracking errors use."""
-    rot = quat_to_mat(quat)
-    yaw = jnp.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+    yaw = heading_yaw(quat)
     c, s, zero, one = jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw), jnp.ones_like(yaw)
     return jnp.stack(
         [
@@ -373,6 +382,7 @@ class SkillEnv(HumanoidEnv):
             # its own stream: the other draws stay those the released skills were trained with
             direct_to=self._sample_direct(jax.random.fold_in(key_upper, 1)),
             prev_action=jnp.zeros(self.action_size),
+            origin=jnp.zeros(3),  # every reset puts the base at the origin, facing +x
         )
         command = self._sample_command(key_cmd, blank)
         return self.follow_command(blank.replace(command=command), fresh=True)
@@ -383,6 +393,11 @@ class SkillEnv(HumanoidEnv):
         clip = self._clip_for(carry.command, carry.clip)
         from_clip = jnp.where(fresh, clip, carry.from_clip)
         return carry.replace(clip=clip, from_clip=from_clip)
+
+    def base_pose(self, data) -> Float[Array, " 3"]:
+        """The base's (x, y, yaw) in ``data``: what ``SkillCarry.origin`` holds."""
+        root = data.qpos[self.root_qadr : self.root_qadr + 7]
+        return jnp.concatenate([root[:2], heading_yaw(root[3:])[None]])
 
     def advance(self, carry: SkillCarry, key: jax.Array, sample: bool = True) -> SkillCarry:
         """One control step of the carry: time, phase, and (if ``sample``) the command schedule.

@@ -109,6 +109,12 @@ class KneelConfig:
     # which at action_scale 0.5 rad cannot reach the half-kneel (knee +1.6, hip -1.4 rad).
     posture_feedforward: bool = True
     success_height_tol: float = 0.05  # torso height (m) within this of the target: posture reached
+    # The policy observes where the clip's base path wants its base, from where the base is, in
+    # its heading frame (``base_offset``, 2 values). Without it the ``position`` reward is all the
+    # policy has of its place: it cannot see a drift, so it can only learn to drift less on
+    # average, not to step back where it belongs. In a task this is odometry since the kneel
+    # began (``SkillCarry.origin``). Runs of sidecar format 4 and older predate it (off).
+    observe_position: bool = True
 
     def __post_init__(self):
         if not 0.0 <= self.clip_start_prob <= 1.0:
@@ -207,10 +213,20 @@ class KneelEnv(SkillEnv):
         return command.replace(mode=mode, height=height, velocity=jnp.zeros(3))
 
     def reference_base_xy(self, carry: SkillCarry) -> Float[Array, " 2"]:
-        """Where the base should be: the episode starts at the origin (every reset puts it there),
-        and the clip's base moves from its first frame to the posture phase's frame."""
+        """Where the base should be (world frame): the clip's base path from its first frame to
+        the posture phase's, laid from where the skill took over (``carry.origin``: the origin
+        facing +x after a reset, as in training)."""
         xy = self._clip_qpos[carry.clip, :, self.root_qadr : self.root_qadr + 2]  # (T, 2)
-        return xy[self._frame(carry, carry.phase)] - xy[0]
+        dx, dy = xy[self._frame(carry, carry.phase)] - xy[0]
+        c, s = jnp.cos(carry.origin[2]), jnp.sin(carry.origin[2])
+        return carry.origin[:2] + jnp.stack([c * dx - s * dy, s * dx + c * dy])
+
+    def base_offset(self, data, carry: SkillCarry) -> Float[Array, " 2"]:
+        """:meth:`reference_base_xy` from the base, in the base's heading frame (m)."""
+        x, y, yaw = self.base_pose(data)
+        gx, gy = self.reference_base_xy(carry) - jnp.stack([x, y])
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        return jnp.stack([c * gx + s * gy, -s * gx + c * gy])
 
     def _frame(self, carry: SkillCarry, phase: jax.Array) -> jax.Array:
         """The clip frame of a posture phase (0: the first frame, 1: the lowest)."""
@@ -358,12 +374,16 @@ class KneelEnv(SkillEnv):
         blocks = (("command", self.command_obs_size),)
         if self.feedforward_joints is not None:  # named as the tracking skills' (warm starts)
             blocks += (("reference_gap", len(self.feedforward_joints)),)
+        if self.kneel.observe_position:
+            blocks += (("base_offset", 2),)
         return blocks
 
     def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
         parts = [self.command_obs(info.skill.command)]
         if self.feedforward_joints is not None:
             parts.append(self.feedforward(info.skill) - data.qpos[self._fed_qadr])
+        if self.kneel.observe_position:
+            parts.append(self.base_offset(data, info.skill))
         return jnp.concatenate(parts)
 
 
