@@ -31,8 +31,11 @@ still fell in 4 of 4 episodes: the task opens the fingers from its first step, a
 fingers' observations pinned at the stand pose the same policy kneels and holds through the
 episode (CPU, 4 of 4) but ends 0.28 m behind its start, out of the blocks' reach (0.29 m off the
 clip's base path on average in the MJX evaluation). So the recipe now also drives the fingers
-(``hand_fraction``) and weighs the position term 0.5 instead of 0.2; the next call resumes the
-70 M release with both (BUILD.md).
+(``hand_fraction``) and weighs the position term 0.5 instead of 0.2, and the policy observes
+its base's offset from the clip's base path (``KneelConfig.observe_position``): before, the
+position term rewarded a place the policy could not see. The next call starts a new run from the
+70 M release with all three (``--init-from ckpts/compact/kneel``: the new inputs' weights start at
+zero, the discriminator goes on from the release; BUILD.md).
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
