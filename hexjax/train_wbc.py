@@ -265,7 +265,7 @@ def plot_curves(history: list[dict], path: Path, title: str) -> None:
 # for others).
 POLICY_SWITCHES = {
     "tracking": ("reference_feedforward", "observe_reference"),
-    "kneel": ("posture_feedforward",),
+    "kneel": ("posture_feedforward", "observe_position"),
 }
 
 
@@ -364,6 +364,16 @@ def init_params(
             raise CheckpointError(
                 f"--init-from {source}: its networks have {name}={trained}, this run's "
                 f"{wanted}; pass {flag} to match, or --init-from None"
+            )
+    if get(previous["skill"]).trainer == "amp" and get(cfg.skill).trainer == "amp":
+        # the new run takes over the source's discriminator (``_amp_restore``)
+        trained = tuple(previous["config"]["amp"]["disc_hidden_layer_sizes"])
+        wanted = tuple(cfg.amp.disc_hidden_layer_sizes)
+        if trained != wanted:
+            raise CheckpointError(
+                f"--init-from {source}: its discriminator has disc_hidden_layer_sizes={trained}, "
+                f"this run's {wanted}; pass --amp.disc-hidden-layer-sizes to match, or start "
+                "from a stand run"
             )
     step, params = checkpoint.restore(source, previous)
     record = {

@@ -175,6 +175,12 @@ def test_resume_refuses_missing_runs_and_other_skills(tmp_path):
     (kneel / "run.json").write_text(json.dumps(sidecar))
     with pytest.raises(CheckpointError, match="--kneel.no-posture-feedforward"):
         train_wbc.train(dataclasses.replace(default_config("kneel"), out=kneel, resume=True))
+    # A format-4 kneel run (the 70 M release's): its policy did not observe its base offset.
+    sidecar["format_version"] = 4
+    del sidecar["config"]["kneel"]["observe_position"]
+    (kneel / "run.json").write_text(json.dumps(sidecar))
+    with pytest.raises(CheckpointError, match="--kneel.no-observe-position"):
+        train_wbc.train(dataclasses.replace(default_config("kneel"), out=kneel, resume=True))
 
 
 def test_init_from_refuses_runs_whose_policy_does_not_fit(tmp_path):
@@ -216,6 +222,14 @@ def test_init_from_refuses_runs_whose_policy_does_not_fit(tmp_path):
     kneel_run = _fake_run(tmp_path / "kneel", skill="kneel")
     from_kneel = dataclasses.replace(cfg, init_from=str(kneel_run))
     assert train_wbc.init_params(from_kneel, FAKE_BLOCKS, 2)[1]["skill"] == "kneel"
+    # A kneel from a kneel takes over its discriminator: it must be of the same sizes.
+    kneel_from_kneel = dataclasses.replace(kneel, init_from=str(kneel_run))
+    assert train_wbc.init_params(kneel_from_kneel, FAKE_BLOCKS[:1], 2)[1]["skill"] == "kneel"
+    other_disc = dataclasses.replace(kneel.amp, disc_hidden_layer_sizes=(8,))
+    with pytest.raises(CheckpointError, match="--amp.disc-hidden-layer-sizes"):
+        train_wbc.init_params(
+            dataclasses.replace(kneel_from_kneel, amp=other_disc), FAKE_BLOCKS[:1], 2
+        )
     # A policy switch the source was trained without (format 2: no reference in its input).
     sidecar = json.loads((source / "run.json").read_text())
     sidecar["format_version"] = 2

@@ -81,8 +81,8 @@ class TrainConfig:
     overwrite: bool = False  # delete an existing run folder first
     resume: bool = False  # continue `out` from its latest checkpoint (PPO: Adam restarts)
     # A new run starts from the policy, value and normaliser of this trained run (or release) of
-    # the same robot, at step 0 (a kneel: from a stand); "{robot}" stands for --robot. None: from
-    # scratch.
+    # the same robot, at step 0 (a kneel: from a stand, or from a kneel, whose discriminator it
+    # takes over too); "{robot}" stands for --robot. None: from scratch.
     init_from: str | None = None
     ppo: PPOConfig = PPOConfig()
     amp: AMPConfig = AMPConfig()
