@@ -348,28 +348,24 @@ def test_leg_actions_are_residuals_around_the_next_reference_frame(emb, walk_env
 def test_runs_of_older_formats_load_with_the_policy_io_they_were_trained_with(tmp_path):
     from hexjax.wbc import checkpoint
 
-    config = checkpoint.to_jsonable(registry.default_config("walk"))
-    del config["tracking"]["reference_feedforward"], config["tracking"]["observe_reference"]
-    for version, feedforward, observe in ((1, False, False), (2, True, False), (3, True, True)):
-        (tmp_path / "run.json").write_text(
-            json.dumps(
-                {"robot": ROBOT, "skill": "walk", "config": config, "format_version": version}
-            )
+    def read(skill: str, config: dict, version: int) -> registry.TrainConfig:
+        """The config a run of sidecar ``version`` holding ``config`` is read back with."""
+        sidecar = {"robot": ROBOT, "skill": skill, "config": config, "format_version": version}
+        (tmp_path / "run.json").write_text(json.dumps(sidecar))
+        return checkpoint.from_jsonable(
+            registry.TrainConfig, checkpoint.read_sidecar(tmp_path)["config"]
         )
-        sidecar = checkpoint.read_sidecar(tmp_path)
-        cfg = checkpoint.from_jsonable(registry.TrainConfig, sidecar["config"])
+
+    walk = checkpoint.to_jsonable(registry.default_config("walk"))
+    del walk["tracking"]["reference_feedforward"], walk["tracking"]["observe_reference"]
+    for version, feedforward, observe in ((1, False, False), (2, True, False), (3, True, True)):
+        cfg = read("walk", walk, version)
         assert cfg.tracking.reference_feedforward is feedforward
         assert cfg.tracking.observe_reference is observe
     kneel = checkpoint.to_jsonable(registry.default_config("kneel"))
     del kneel["kneel"]["posture_feedforward"], kneel["kneel"]["observe_position"]
     for version, feedforward, observe in ((3, False, False), (4, True, False), (5, True, True)):
-        (tmp_path / "run.json").write_text(
-            json.dumps(
-                {"robot": ROBOT, "skill": "kneel", "config": kneel, "format_version": version}
-            )
-        )
-        sidecar = checkpoint.read_sidecar(tmp_path)
-        cfg = checkpoint.from_jsonable(registry.TrainConfig, sidecar["config"])
+        cfg = read("kneel", kneel, version)
         assert cfg.kneel.posture_feedforward is feedforward
         assert cfg.kneel.observe_position is observe
 
@@ -568,13 +564,23 @@ def _controller(kneel_feedforward: bool = False):
         "walk": TrackingEnv(emb, walk_library(emb), offsets, mode=WALK),
         "kneel": KneelEnv(emb, [kneel_clip(emb)], kneel),
     }
-    size = envs["walk"].action_size
-    policies = {
+    return WholeBodyController(envs, _policies(envs["walk"].action_size)), emb
+
+
+def _policies(size: int) -> dict:
+    """Constant policies whose leg action names the skill (stand 0.1, walk -0.1, kneel 0.2)."""
+    return {
         "stand": _constant(0.1, size),
         "walk": _constant(-0.1, size),
         "kneel": _constant(0.2, size),
     }
-    return WholeBodyController(envs, policies), emb
+
+
+def _with_policy(mode: str, policy) -> WholeBodyController:
+    """The test controller with ``mode``'s policy replaced by ``policy``."""
+    controller, _ = _controller()
+    envs = dict(zip(("stand", "walk", "kneel"), controller.envs, strict=True))
+    return WholeBodyController(envs, _policies(envs["walk"].action_size) | {mode: policy})
 
 
 def test_controller_switches_the_active_policy_at_each_mode_change(walk_resets):
@@ -618,17 +624,10 @@ def test_the_kneel_switched_to_starts_down_its_clip_from_the_first_frame(walk_re
 
 
 def test_the_kneel_switched_to_lays_its_base_path_from_where_the_robot_is(walk_resets):
-    controller, emb = _controller()
-    size = controller.envs[WALK].action_size
+    emb = embodiment.load(ROBOT)
+    size = emb.mj_model.nu
     # A kneel policy whose leg action is the observed distance to its base path.
-    controller = WholeBodyController(
-        dict(zip(("stand", "walk", "kneel"), controller.envs, strict=True)),
-        {
-            "stand": _constant(0.1, size),
-            "walk": _constant(-0.1, size),
-            "kneel": lambda obs: jnp.full(size, jnp.linalg.norm(obs[-2:])),
-        },
-    )
+    controller = _with_policy("kneel", lambda obs: jnp.full(size, jnp.linalg.norm(obs[-2:])))
     root = _root_qadr(emb)
     data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
 
@@ -653,17 +652,10 @@ def test_the_kneel_switched_to_lays_its_base_path_from_where_the_robot_is(walk_r
 
 
 def test_a_skill_switched_to_reads_the_clip_its_command_selects(walk_resets):
-    controller, emb = _controller()
-    size = controller.envs[WALK].action_size
+    emb = embodiment.load(ROBOT)
+    size = emb.mj_model.nu
     # A walk policy whose leg action is the observed reference clip's forward velocity.
-    controller = WholeBodyController(
-        dict(zip(("stand", "walk", "kneel"), controller.envs, strict=True)),
-        {
-            "stand": _constant(0.1, size),
-            "walk": lambda obs: jnp.full(size, obs[-3]),
-            "kneel": _constant(0.2, size),
-        },
-    )
+    controller = _with_policy("walk", lambda obs: jnp.full(size, obs[-3]))
     data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
     state = controller.init(make_command(emb, "stand"), jax.random.PRNGKey(0))  # stand clip 0
     walk = make_command(emb, "walk", (0.4, 0.0, 0.0))  # selects walk clip 1 (vx 0.5)
