@@ -20,7 +20,9 @@ kneeling is commanded and back up them otherwise, the PD targets are that frame 
 ``action_scale`` times the action, and the policy observes the frame's gap to its joints
 (``reference_gap``, as the stand does, so a kneel started from the stand keeps what its stand
 learnt of that input). The style and task rewards still decide how the robot moves; the
-feed-forward only makes the posture reachable.
+feed-forward only makes the posture reachable. With ``observe_position`` (the default) it also
+observes where the clip's base path wants its base (``base_offset``), so that the reward's
+``position`` term scores a place the policy can see.
 
 AMP features of one state (``F = 10 + 2 L + 3 C`` values, ``L`` leg joints, ``C = 2`` feet):
 root height (1), gravity in the root frame (3), root linear and angular velocity in the root frame
