@@ -19,6 +19,7 @@ import pytest
 
 from hexjax import embodiment
 from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.sim.tasks import geometry as geo
 from hexjax.wbc.controller import WholeBodyController
 from hexjax.wbc.motions.clip import SITE_ROLES, MotionClip, MotionLibrary
 from hexjax.wbc.skills import registry
@@ -431,10 +432,6 @@ def test_kneel_actions_are_residuals_around_the_clip_frame_the_command_has_reach
     )
 
 
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-
-
 def test_kneel_observes_its_base_offset_from_the_clip_path_laid_from_where_it_took_over(emb):
     root = _root_qadr(emb)
     qpos = np.array(kneel_clip(emb).qpos)
@@ -449,7 +446,7 @@ def test_kneel_observes_its_base_offset_from_the_clip_path_laid_from_where_it_to
     # The base at (1.1, 2.0), facing +y: the reference is 0.2 m ahead and 0.1 m to its left.
     here = np.array(emb.default_qpos)
     here[root : root + 2] = 1.1, 2.0
-    here[root + 3 : root + 7] = _yaw_quat(np.pi / 2)
+    here[root + 3 : root + 7] = geo.yaw_quat(np.pi / 2)
     data = _mj_data(emb, here)
     info = SimpleNamespace(skill=carry)
     offset = _extra_block(env, env._extra_obs(data, info), "base_offset")
@@ -633,7 +630,7 @@ def test_the_kneel_switched_to_lays_its_base_path_from_where_the_robot_is(walk_r
 
     def at(x, y, yaw):
         qpos = data.qpos.at[root : root + 2].set(jnp.array([x, y]))
-        return data.replace(qpos=qpos.at[root + 3 : root + 7].set(_yaw_quat(yaw)))
+        return data.replace(qpos=qpos.at[root + 3 : root + 7].set(geo.yaw_quat(jnp.asarray(yaw))))
 
     stand, kneel = make_command(emb, "stand"), make_command(emb, "kneel")
     state = controller.init(stand, jax.random.PRNGKey(0))

@@ -42,6 +42,7 @@ from mujoco import mjx
 from hexjax.embodiment.robot import Embodiment
 from hexjax.errors import ConfigError, UnknownNameError
 from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv
+from hexjax.sim.tasks import geometry as geo
 
 MODES: tuple[str, ...] = ("stand", "walk", "kneel")
 STAND, WALK, KNEEL = range(len(MODES))
@@ -215,15 +216,10 @@ def quat_to_mat(quat: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
     return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
 
 
-def heading_yaw(quat: Float[Array, "... 4"]) -> Float[Array, "..."]:
-    """The yaw (rad) of a body frame's x axis projected on the floor."""
-    rot = quat_to_mat(quat)
-    return jnp.arctan2(rot[..., 1, 0], rot[..., 0, 0])
-
-
 def heading_mat(quat: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
     """The yaw-only rotation of a body frame: the heading frame that tracking errors use."""
-    yaw = heading_yaw(quat)
+    rot = quat_to_mat(quat)
+    yaw = jnp.arctan2(rot[..., 1, 0], rot[..., 0, 0])
     c, s, zero, one = jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw), jnp.ones_like(yaw)
     return jnp.stack(
         [
@@ -397,7 +393,7 @@ class SkillEnv(HumanoidEnv):
     def base_pose(self, data) -> Float[Array, " 3"]:
         """The base's (x, y, yaw) in ``data``: what ``SkillCarry.origin`` holds."""
         root = data.qpos[self.root_qadr : self.root_qadr + 7]
-        return jnp.concatenate([root[:2], heading_yaw(root[3:])[None]])
+        return jnp.concatenate([root[:2], geo.quat_yaw(root[3:])[None]])
 
     def advance(self, carry: SkillCarry, key: jax.Array, sample: bool = True) -> SkillCarry:
         """One control step of the carry: time, phase, and (if ``sample``) the command schedule.

@@ -47,6 +47,7 @@ from mujoco import mjx
 from hexjax.embodiment.robot import Embodiment
 from hexjax.errors import ConfigError
 from hexjax.sim.env import EnvConfig, PushConfig
+from hexjax.sim.tasks import geometry as geo
 from hexjax.wbc import rewards
 from hexjax.wbc.skills.command import (
     KNEEL,
@@ -219,16 +220,13 @@ class KneelEnv(SkillEnv):
         the posture phase's, laid from where the skill took over (``carry.origin``: the origin
         facing +x after a reset, as in training)."""
         xy = self._clip_qpos[carry.clip, :, self.root_qadr : self.root_qadr + 2]  # (T, 2)
-        dx, dy = xy[self._frame(carry, carry.phase)] - xy[0]
-        c, s = jnp.cos(carry.origin[2]), jnp.sin(carry.origin[2])
-        return carry.origin[:2] + jnp.stack([c * dx - s * dy, s * dx + c * dy])
+        path = xy[self._frame(carry, carry.phase)] - xy[0]
+        return carry.origin[:2] + geo.from_heading(carry.origin[2], path)
 
     def base_offset(self, data, carry: SkillCarry) -> Float[Array, " 2"]:
         """:meth:`reference_base_xy` from the base, in the base's heading frame (m)."""
-        x, y, yaw = self.base_pose(data)
-        gx, gy = self.reference_base_xy(carry) - jnp.stack([x, y])
-        c, s = jnp.cos(yaw), jnp.sin(yaw)
-        return jnp.stack([c * gx + s * gy, -s * gx + c * gy])
+        base = self.base_pose(data)
+        return geo.to_heading(base[2], self.reference_base_xy(carry) - base[:2])
 
     def _frame(self, carry: SkillCarry, phase: jax.Array) -> jax.Array:
         """The clip frame of a posture phase (0: the first frame, 1: the lowest)."""
