@@ -260,22 +260,15 @@ def plot_curves(history: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-# Switches that change what the policy's inputs or outputs mean, per config section: a run
-# resumes only with the values it was trained with (the network would go on from parameters made
-# for others).
-POLICY_SWITCHES = {
-    "tracking": ("reference_feedforward", "observe_reference"),
-    "kneel": ("posture_feedforward", "observe_position"),
-}
-
-
 def _check_same_policy_io(previous: dict, cfg: TrainConfig, run: Path, verb="resume it") -> None:
-    """Refuse to resume with other policy inputs or outputs than the run was trained with."""
+    """Refuse to resume with other policy inputs or outputs than the run was trained with (the
+    network would go on from parameters made for others; ``checkpoint.POLICY_SWITCHES``)."""
     from hexjax.errors import CheckpointError
+    from hexjax.wbc import checkpoint
 
     section = "kneel" if cfg.skill == "kneel" else "tracking"
     trained_cfg = previous["config"].get(section, {})
-    for name in POLICY_SWITCHES[section]:
+    for name in checkpoint.POLICY_SWITCHES[section]:
         trained, wanted = trained_cfg.get(name), getattr(getattr(cfg, section), name)
         if trained is not None and trained != wanted:
             flag = f"--{section}.{'' if trained else 'no-'}{name.replace('_', '-')}"

@@ -44,6 +44,13 @@ CHECKPOINTS = runs.CHECKPOINTS
 # the kneel clip (KneelConfig.posture_feedforward); 5: kneel policies observe their base's offset
 # from the clip's base path (KneelConfig.observe_position)
 FORMAT_VERSION = 5
+# Switches that change what a policy's inputs or outputs mean, per config section, each with the
+# sidecar format that introduced it: older runs were trained with it off (``_upgrade``), and a run
+# resumes only with the values it was trained with (``hexjax.train_wbc``).
+POLICY_SWITCHES = {
+    "tracking": {"reference_feedforward": 2, "observe_reference": 3},
+    "kneel": {"posture_feedforward": 4, "observe_position": 5},
+}
 
 
 # --- run folders (the policy lives in hexjax.runs) ---
@@ -128,14 +135,10 @@ def _upgrade(sidecar: dict) -> dict:
     switch is set off rather than taking the new default.
     """
     version = sidecar.get("format_version", 1)
-    if "tracking" in sidecar["config"]:
-        older = {"reference_feedforward": False} if version < 2 else {}
-        older |= {"observe_reference": False} if version < 3 else {}
-        sidecar["config"]["tracking"] = older | sidecar["config"]["tracking"]
-    if "kneel" in sidecar["config"]:
-        older = {"posture_feedforward": False} if version < 4 else {}
-        older |= {"observe_position": False} if version < 5 else {}
-        sidecar["config"]["kneel"] = older | sidecar["config"]["kneel"]
+    for section, switches in POLICY_SWITCHES.items():
+        if section in sidecar["config"]:
+            older = {name: False for name, since in switches.items() if version < since}
+            sidecar["config"][section] = older | sidecar["config"][section]
     return sidecar
 
 
