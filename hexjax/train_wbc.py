@@ -349,25 +349,20 @@ def init_params(
         raise CheckpointError(f"--init-from {source}: {err}") from None
     if get(previous["skill"]).trainer == "ppo" and get(cfg.skill).trainer == "ppo":
         _check_same_policy_io(previous, cfg, source, verb="start from it")
-    trained_ppo = checkpoint.from_jsonable(type(cfg.ppo), previous["config"]["ppo"])
-    for name in NETWORK_FIELDS:
-        trained, wanted = getattr(trained_ppo, name), getattr(cfg.ppo, name)
-        if trained != wanted:
-            flag = f"--ppo.{name.replace('_', '-')}"
-            raise CheckpointError(
-                f"--init-from {source}: its networks have {name}={trained}, this run's "
-                f"{wanted}; pass {flag} to match, or --init-from None"
-            )
+    networks = {"ppo": NETWORK_FIELDS}
     if get(previous["skill"]).trainer == "amp" and get(cfg.skill).trainer == "amp":
-        # the new run takes over the source's discriminator (``_amp_restore``)
-        trained = tuple(previous["config"]["amp"]["disc_hidden_layer_sizes"])
-        wanted = tuple(cfg.amp.disc_hidden_layer_sizes)
-        if trained != wanted:
-            raise CheckpointError(
-                f"--init-from {source}: its discriminator has disc_hidden_layer_sizes={trained}, "
-                f"this run's {wanted}; pass --amp.disc-hidden-layer-sizes to match, or start "
-                "from a stand run"
-            )
+        networks["amp"] = ("disc_hidden_layer_sizes",)  # its discriminator goes on (_amp_restore)
+    for section, names in networks.items():
+        ours = getattr(cfg, section)
+        theirs = checkpoint.from_jsonable(type(ours), previous["config"][section])
+        for name in names:
+            trained, wanted = getattr(theirs, name), getattr(ours, name)
+            if trained != wanted:
+                flag = f"--{section}.{name.replace('_', '-')}"
+                raise CheckpointError(
+                    f"--init-from {source}: its networks have {name}={trained}, this run's "
+                    f"{wanted}; pass {flag} to match, or --init-from None"
+                )
     step, params = checkpoint.restore(source, previous)
     record = {
         "run": str(source),
