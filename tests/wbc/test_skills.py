@@ -357,18 +357,21 @@ def test_runs_of_older_formats_load_with_the_policy_io_they_were_trained_with(tm
             registry.TrainConfig, checkpoint.read_sidecar(tmp_path)["config"]
         )
 
-    walk = checkpoint.to_jsonable(registry.default_config("walk"))
-    del walk["tracking"]["reference_feedforward"], walk["tracking"]["observe_reference"]
-    for version, feedforward, observe in ((1, False, False), (2, True, False), (3, True, True)):
-        cfg = read("walk", walk, version)
-        assert cfg.tracking.reference_feedforward is feedforward
-        assert cfg.tracking.observe_reference is observe
-    kneel = checkpoint.to_jsonable(registry.default_config("kneel"))
-    del kneel["kneel"]["posture_feedforward"], kneel["kneel"]["observe_position"]
-    for version, feedforward, observe in ((3, False, False), (4, True, False), (5, True, True)):
-        cfg = read("kneel", kneel, version)
-        assert cfg.kneel.posture_feedforward is feedforward
-        assert cfg.kneel.observe_position is observe
+    # (skill, config section, its two switches, (format, first on?, second on?) per format)
+    cases = (
+        ("walk", "tracking", ("reference_feedforward", "observe_reference"),
+         ((1, False, False), (2, True, False), (3, True, True))),
+        ("kneel", "kneel", ("posture_feedforward", "observe_position"),
+         ((3, False, False), (4, True, False), (5, True, True))),
+    )  # fmt: skip
+    for skill, section, switches, formats in cases:
+        config = checkpoint.to_jsonable(registry.default_config(skill))
+        for name in switches:
+            del config[section][name]
+        for version, *expected in formats:
+            cfg = getattr(read(skill, config, version), section)
+            for name, on in zip(switches, expected, strict=True):
+                assert getattr(cfg, name) is on, (skill, version, name)
 
 
 # --- kneel (AMP) ---------------------------------------------------------------------------------
