@@ -8,7 +8,9 @@ For each config:
     ``--flow-steps`` (4 and 10) and each ``--dtypes`` (float32; bfloat16 with parameters stored
     in bfloat16) and each ``--unroll`` (the Euler loop and the layer stacks as scans, or all
     written out: ``action.unroll_flow`` and the ``unroll_layers`` switches) and each
-    ``--attention`` (XLA's attention or cuDNN's fused kernel, bfloat16 only), the history
+    ``--attention`` (XLA's attention or cuDNN's fused kernel, bfloat16 only) and each
+    ``--joint`` (the DiT's two cross-attentions as two attentions or one masked attention over
+    both memories: ``action.joint_cross_attention``), the history
     cache carried from call to call as in a rollout;
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
@@ -118,16 +120,28 @@ def _rollout(compiled, params, obs, cache):
 
 
 def bench_inference(
-    cfg, params, dtype, flow_steps, iters, trace=None, unroll=(False,), attention=("xla",)
+    cfg,
+    params,
+    dtype,
+    flow_steps,
+    iters,
+    trace=None,
+    unroll=(False,),
+    attention=("xla",),
+    joint=(False,),
 ):
-    """One row per (attention, unroll, flow steps), yielded as each is measured."""
+    """One row per (attention, unroll, joint, flow steps), yielded as each is measured."""
     p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
     obs = cfg.fake_obs(1)
-    for impl, unrolled in itertools.product(attention, unroll):
+    for impl, unrolled, joined in itertools.product(attention, unroll, joint):
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
         action = dataclasses.replace(
-            cfg.action, unroll_flow=unrolled, unroll_layers=unrolled, attention=impl
+            cfg.action,
+            unroll_flow=unrolled,
+            unroll_layers=unrolled,
+            attention=impl,
+            joint_cross_attention=joined,
         )
         vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled, attention=impl)
         upp = dataclasses.replace(cfg.upp, attention=impl)
@@ -148,7 +162,7 @@ def bench_inference(
             t = timed(call, iters)
             if trace:  # three calls under the profiler: bench/trace_summary.py reads them
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
-                folder += "_cudnn" if impl == "cudnn" else ""
+                folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(call, 3)
             yield (
@@ -158,6 +172,7 @@ def bench_inference(
                     "unroll_flow": unrolled,
                     "unroll_layers": unrolled,
                     "attention": impl,
+                    "joint_cross_attention": joined,
                     # matrix products (any backend)
                     "dots_per_call": executed_dots(traced.jaxpr.jaxpr),
                     "compile_s": compile_s,
@@ -222,7 +237,7 @@ def run(name, args, save=lambda partial: None):
         for dtype in args.dtypes:
             rows = bench_inference(
                 cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll,
-                args.attention,
+                args.attention, args.joint,
             )  # fmt: skip
             for row in rows:  # saved one by one: a stage that runs out of time keeps them
                 result["inference"].append(row)
@@ -258,7 +273,8 @@ def print_table(results):
             print(
                 f"  sample_actions {row['dtype']:9s} {row['flow_steps']:2d} steps"
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"
-                f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}: "
+                f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}"
+                f"{' joint' if row.get('joint_cross_attention') else '      '}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90), "
                 f"{row['dots_per_call']} matmuls, program {_gib(row['program_bytes'])} GiB, "
                 f"compile {row['compile_s']:.0f} s"
@@ -293,6 +309,8 @@ class Args:
     unroll: tuple[bool, ...] = (False,)
     # attention kernels per variant: XLA's, and/or cuDNN's fused one (GPU, bfloat16 rows only)
     attention: tuple[Literal["xla", "cudnn"], ...] = ("xla",)
+    # the DiT's cross-attentions as two attentions (False) and/or one joint one (True)
+    joint: tuple[bool, ...] = (False,)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

@@ -13,6 +13,9 @@
 #            written out, XLA's or cuDNN's attention, with and without while loops inside XLA's
 #            CUDA graphs (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL); 8 programs;
 #            then `paper` (scans, 4 and 10 flow steps) with either attention
+#   joint    `small`'s latency (bf16, 4 flow steps, scans and written out) and `paper`'s (scans)
+#            with the DiT's two cross-attentions as two attentions and as one masked attention
+#            over both memories (`action.joint_cross_attention`), in one process per config
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call and GPU busy time vs latency
@@ -20,12 +23,12 @@
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
 #            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
-# each: STAGES=experts, STAGES=trace, and STAGES=ab with BASELINE holding the tree of ae27740^
-# (before the time conditioning was hoisted out of the Euler loop); the rest was measured on
-# 2026-12-12 to 2026-12-14 (BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S,
-# SMALL_S, PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S,
-# TRACE_S, CAMERA_S, EXPERTS_S) and writes JSON as rows finish, so a stage that runs out of time
-# still returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a
+# each: STAGES=experts, STAGES="joint trace", and STAGES=ab with BASELINE holding the tree of
+# ae27740^ (before the time conditioning was hoisted out of the Euler loop); the rest was measured
+# on 2026-12-12 to 2026-12-14 (BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S,
+# SKILL_S, SMALL_S, PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set,
+# KERNELS_PAPER_S, JOINT_S, JOINT_PAPER_S, TRACE_S, CAMERA_S, EXPERTS_S) and writes JSON as rows
+# finish, so a stage that runs out of time still returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a
 # stage with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed
 # table) and one JSON per stage or run (at most 10 files).
 #
@@ -113,6 +116,14 @@ if wanted kernels; then
   stage "${KERNELS_PAPER_S:-150}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
     --skip-training --iters 20 --flow-steps 4 10 --attention xla cudnn \
     --json "$OUT/bench_kernels_paper.json"
+fi
+if wanted joint; then
+  stage "${JOINT_S:-200}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
+    --skip-training --iters 30 --flow-steps 4 --unroll False True --joint False True \
+    --json "$OUT/bench_joint_small.json"
+  stage "${JOINT_PAPER_S:-150}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
+    --skip-training --iters 20 --flow-steps 4 --joint False True \
+    --json "$OUT/bench_joint_paper.json"
 fi
 if wanted trace; then
   # TRACE_STEPS: the flow steps to trace (default 4; "4 10" needs TRACE_S=300 or so, the

@@ -23,6 +23,11 @@ itself. Likewise everything that depends on the flow time alone (``ActionExpert.
 the time embedding, the time features of the encoder, every block's AdaLN modulation and the
 output's) can be computed for all the Euler steps at once, before the loop, and passed to each
 step as ``time``. Both ways run the same ops on the same numbers.
+
+With ``config.action.joint_cross_attention`` the two memories' keys and values are also joined
+(``JointMemory``), and a block's two cross-attentions run as one masked attention: half the
+attention products per block and flow step, for logits twice as wide (each branch's queries meet
+both memories' keys, the other branch's masked out). Same numbers again.
 """
 
 from __future__ import annotations
@@ -62,6 +67,38 @@ class BlockMemory:
 
     vl: MemoryKV
     state: MemoryKV | None
+
+
+@struct.dataclass
+class JointMemory:
+    """A block's two memories as the context of one attention (``joint_cross_attention``): the
+    VL memory's keys and values (M positions) and the UPP tokens' (N) concatenated, and ``mask``
+    (B, 2 H, 1, M + N): query head 2 h (the VL branch) sees the VL memory's valid positions, query
+    head 2 h + 1 (the state branch) the UPP tokens, and key head h serves both (grouped-query
+    attention's layout, groups of 2). The same numbers as the two attentions, provided a row of
+    the VL mask keeps at least one position (an attention with every key masked averages all of
+    its context's values, and the joint context is larger)."""
+
+    kv: MemoryKV
+    mask: Bool[Array, "B N 1 S"]
+
+
+def join_memories(memory: BlockMemory, vl_mask: Bool[Array, "B M"] | None) -> JointMemory:
+    """``memory`` (with both branches) as a ``JointMemory``."""
+    vl, state = memory.vl, memory.state
+    b, m, heads, _ = vl.k.shape
+    n = state.k.shape[1]
+    kv = MemoryKV(k=jnp.concatenate([vl.k, state.k], 1), v=jnp.concatenate([vl.v, state.v], 1))
+    sees_vl = jnp.ones((b, m), bool) if vl_mask is None else vl_mask.astype(bool)
+    branches = jnp.stack(
+        [
+            jnp.concatenate([sees_vl, jnp.zeros((b, n), bool)], 1),
+            jnp.concatenate([jnp.zeros((b, m), bool), jnp.ones((b, n), bool)], 1),
+        ],
+        axis=1,
+    )  # (B, 2, S)
+    mask = jnp.broadcast_to(branches[:, None, :, None], (b, heads, 2, 1, m + n))
+    return JointMemory(kv=kv, mask=mask.reshape(b, 2 * heads, 1, m + n))
 
 
 @struct.dataclass
@@ -111,11 +148,21 @@ class DiTBlock(nnx.Module):
         self.ff = GeluMLP(w, a.mlp_dim, dtype=dtype, rngs=rngs)
 
     def cross_attend(
-        self, xn: Float[Array, "B T w"], kv: BlockMemory, vl_mask: Bool[Array, "B M"]
+        self,
+        xn: Float[Array, "B T w"],
+        kv: BlockMemory | JointMemory,
+        vl_mask: Bool[Array, "B M"],
     ) -> list[jax.Array]:
         """[h_vl] or [h_vl, h_p]: both cross-attentions of x^, (B, T, w) each."""
         b, t, _ = xn.shape
         q = self.q_cross(xn).reshape(b, t, -1, self.heads, self.head_dim)  # (B, T, n, H, Dh)
+        if isinstance(kv, JointMemory):  # query head 2 h + branch, key head h
+            q = q.transpose(0, 1, 3, 2, 4).reshape(b, t, 2 * self.heads, self.head_dim)
+            out = attend(q, kv.kv, kv.mask, self.implementation)
+            out = out.reshape(b, t, self.heads, 2, self.head_dim)
+            w = self.o_cross[...].astype(xn.dtype).reshape(2, self.heads, self.head_dim, -1)
+            h = jnp.einsum("bthnd,nhdw->nbtw", out, w)
+            return list(h + self.o_cross_bias[...].astype(xn.dtype)[:, None, None])
         outs = [attend(q[:, :, 0], kv.vl, key_mask_4d(vl_mask), self.implementation)]
         if kv.state is not None:
             outs.append(attend(q[:, :, 1], kv.state, None, self.implementation))
@@ -134,12 +181,19 @@ class DiTBlock(nnx.Module):
         return h_vl + g * h_p, g
 
     def memory_kv(
-        self, vl: Float[Array, "B M D"], state: Float[Array, "B N d"] | None
-    ) -> BlockMemory:
-        """The keys and values this block's cross-attentions take from the memories."""
-        return BlockMemory(
+        self,
+        vl: Float[Array, "B M D"],
+        state: Float[Array, "B N d"] | None,
+        vl_mask: Bool[Array, "B M"] | None = None,
+        *,
+        joint: bool = False,
+    ) -> BlockMemory | JointMemory:
+        """The keys and values this block's cross-attentions take from the memories; ``joint``
+        joins them (with ``vl_mask``) for one attention, where the block has both branches."""
+        memory = BlockMemory(
             vl=self.kv_vl(vl), state=None if self.kv_state is None else self.kv_state(state)
         )
+        return join_memories(memory, vl_mask) if joint and memory.state is not None else memory
 
     def modulation(self, temb: Float[Array, "B w"]) -> tuple[jax.Array, jax.Array]:
         """AdaLN's (scale, shift) of the flow time, (B, w) each."""
@@ -155,7 +209,7 @@ class DiTBlock(nnx.Module):
         state,
         key,
         *,
-        kv: BlockMemory | None = None,
+        kv: BlockMemory | JointMemory | None = None,
         mod: tuple[jax.Array, jax.Array] | None = None,
     ):
         """One block on the action tokens x (B, T, w); ``kv`` (from ``memory_kv``) stands for
@@ -200,13 +254,21 @@ class ActionExpert(nnx.Module):
         return jnp.floor(lam * self.cfg.action.time_buckets)
 
     def memory_kv(
-        self, vl: Float[Array, "B M D"], state: Float[Array, "B N d"] | None
-    ) -> BlockMemory:
+        self,
+        vl: Float[Array, "B M D"],
+        state: Float[Array, "B N d"] | None,
+        vl_mask: Bool[Array, "B M"] | None = None,
+    ) -> BlockMemory | JointMemory:
         """Every block's keys and values of the memories (leaves (L, B, S, heads, head_dim)):
-        computed once per observation, they serve all the flow steps of ``sample_actions``."""
+        computed once per observation, they serve all the flow steps of ``sample_actions``.
+        Joined (``JointMemory``, which needs ``vl_mask``) under the config's
+        ``joint_cross_attention``."""
         vl = vl.astype(self.dtype)
         state = None if state is None else state.astype(self.dtype)
-        return map_blocks(self.blocks, lambda block: block.memory_kv(vl, state))
+        joint = self.cfg.action.joint_cross_attention
+        return map_blocks(
+            self.blocks, lambda block: block.memory_kv(vl, state, vl_mask, joint=joint)
+        )
 
     def time_conditioning(self, lam: Float[Array, " B"]) -> TimeConditioning:
         """Everything a flow step computes from lambda alone. Every block's AdaLN modulation is
@@ -231,12 +293,12 @@ class ActionExpert(nnx.Module):
         state: Float[Array, "B N d"] | None,
         key: jax.Array | None = None,
         *,
-        kv: BlockMemory | None = None,
+        kv: BlockMemory | JointMemory | None = None,
         time: TimeConditioning | None = None,
     ) -> Float[Array, "B T A"]:
         """Velocity prediction v(x_t, lambda) for the flattened, padded action chunk.
 
-        ``kv = memory_kv(vl, state)`` replaces the raw memories (then pass None for them);
+        ``kv = memory_kv(vl, state, vl_mask)`` replaces the raw memories (then pass None for them);
         without it each block projects ``vl`` and ``state`` inline (the training path).
         ``time = time_conditioning(lam)`` precomputed replaces lambda's own computation.
         """

@@ -137,7 +137,7 @@ def attend(
                 f"{jax.default_backend()}, {q.dtype}); set the config's attention to 'xla'"
             )
         if mask is not None:  # cuDNN takes the mask as a bias of the full (T, S)
-            mask = jnp.broadcast_to(mask, (mask.shape[0], 1, t, s))
+            mask = jnp.broadcast_to(mask, (mask.shape[0], mask.shape[1], t, s))
     out = jax.nn.dot_product_attention(
         q, kv.k.astype(q.dtype), kv.v.astype(q.dtype), mask=mask, implementation=implementation
     )  # (B, T, N, Dh)

@@ -218,7 +218,8 @@ class HexPolicy:
         memory, memory_mask = model.memory(vl, cache)
         upp = self._upp(model, obs, memory, memory_mask, None)
         dim_mask = obs.action_dim_mask.reshape(b, 1, flat)
-        kv = model.action.memory_kv(memory, upp.tokens)  # per block, fixed over the flow steps
+        # per block, fixed over the flow steps
+        kv = model.action.memory_kv(memory, upp.tokens, memory_mask)
         steps = num_steps or cfg.action.flow_steps
         # what each flow step takes from its lambda alone, for all the steps in one batch
         times = jax.vmap(model.action.time_conditioning)(step_times(steps, b))

@@ -12,7 +12,7 @@ from conftest import jit
 from flax import nnx
 
 from hexjax.vla import HexPolicy, get_config
-from hexjax.vla.action_expert import DiTBlock
+from hexjax.vla.action_expert import DiTBlock, JointMemory
 from hexjax.vla.flow import euler_sample
 from hexjax.vla.layers import sinusoidal
 from hexjax.vla.program import executed_dots
@@ -67,6 +67,40 @@ def test_block_with_precomputed_kv_equals_block_with_raw_memory(gate, use_upp):
     # the kv really carries the memory: one projected from another memory changes the output
     other = block.memory_kv(vl + 1.0, None if state is None else state + 1.0)
     assert not np.allclose(block(x, temb, None, mask, None, None, kv=other), raw, atol=1e-3)
+
+
+@pytest.mark.parametrize("gate", ["paper", "official"])
+def test_joint_cross_attention_equals_the_two_attentions(gate):
+    """One masked attention over both memories gives both branches' outputs; the VL mask, with
+    positions off, still hides them (a mask ignored would change the output far beyond the
+    tolerance, as would swapping the branches' masks)."""
+    cfg = _variant(gate)
+    block = DiTBlock(cfg, dtype=jnp.float32, rngs=nnx.Rngs(1))
+    keys = jax.random.split(jax.random.key(1), 4)
+    x = jax.random.normal(keys[0], (2, 5, cfg.action.width))
+    temb = jax.random.normal(keys[1], (2, cfg.action.width))
+    vl = 3.0 * jax.random.normal(keys[2], (2, 6, cfg.vlm.width))
+    mask = jnp.array(
+        [[True, True, True, False, False, False], [False, True, False, True, False, True]]
+    )
+    state = jax.random.normal(keys[3], (2, 7, cfg.upp.width))
+    separate = block(x, temb, None, mask, None, None, kv=block.memory_kv(vl, state))
+    joint_kv = block.memory_kv(vl, state, mask, joint=True)
+    assert isinstance(joint_kv, JointMemory) and joint_kv.kv.k.shape[1] == 6 + 7
+    joint = block(x, temb, None, mask, None, None, kv=joint_kv)
+    np.testing.assert_allclose(joint, separate, rtol=1e-5, atol=1e-5)
+    unmasked = block(
+        x, temb, None, mask, None, None, kv=block.memory_kv(vl, state, None, joint=True)
+    )
+    assert not np.allclose(unmasked, separate, atol=1e-3)
+    swapped = JointMemory(
+        kv=joint_kv.kv,
+        mask=joint_kv.mask.reshape(2, -1, 2, 1, 13)[:, :, ::-1].reshape(joint_kv.mask.shape),
+    )
+    assert not np.allclose(block(x, temb, None, mask, None, None, kv=swapped), separate, atol=1e-3)
+    # the no-UPP ablation has one memory: nothing to join
+    ablation = DiTBlock(_variant(use_upp=False), dtype=jnp.float32, rngs=nnx.Rngs(1))
+    assert not isinstance(ablation.memory_kv(vl, None, mask, joint=True), JointMemory)
 
 
 def test_expert_with_batched_modulation_equals_blocks_one_by_one(tiny_params):
@@ -145,6 +179,34 @@ def test_unrolled_sampler_equals_the_looped_one(sample, tiny_policy, tiny_params
     assert loops(sample) == 2  # the Euler loop and the DiT blocks in it (the tiny VLM has one
     #                           layer per stack, and XLA drops one-trip loops)
     assert loops(unrolled) == 0
+
+
+def test_joint_cross_attention_sampler_equals_the_default(sample, tiny_policy, tiny_params):
+    """``action.joint_cross_attention`` keeps the parameters and the numbers, masking included
+    (the history cache is empty at an episode's start, so the VL memory's past frames are off),
+    and takes two attention products (logits, weighted values) off every block and flow step."""
+    joint_cfg = dataclasses.replace(
+        TINY, action=dataclasses.replace(TINY.action, joint_cross_attention=True)
+    )
+    joint_policy = HexPolicy(joint_cfg)
+    obs, cache = TINY.fake_obs(2), tiny_policy.init_cache(2)
+    model = tiny_policy.model(tiny_params)
+    vl = model.vlm(obs.image, obs.tokens, obs.token_mask)
+    _, memory_mask = model.memory(vl, cache.push(vl.queries))
+    assert not bool(memory_mask.all()) and bool(memory_mask.any(axis=1).all())
+    joint = jit(joint_policy.sample_actions, static_argnames="num_steps")
+    got = joint(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
+    want = sample(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+    def dots(policy, steps):
+        fn = functools.partial(policy.sample_actions, num_steps=steps)
+        jaxpr = jax.make_jaxpr(fn)(tiny_params, obs, cache, jax.random.key(0))
+        return executed_dots(jaxpr.jaxpr)
+
+    saved = 2 * TINY.action.num_blocks
+    assert dots(tiny_policy, 3) - dots(joint_policy, 3) == 3 * saved
+    assert dots(tiny_policy, 1) - dots(joint_policy, 1) == saved
 
 
 # ----- how often the memories are projected ---------------------------------------------------
