@@ -16,6 +16,10 @@
 #   joint    `small`'s latency (bf16, 4 flow steps, scans and written out) and `paper`'s (scans)
 #            with the DiT's two cross-attentions as two attentions and as one masked attention
 #            over both memories (`action.joint_cross_attention`), in one process per config
+#   xla      `small`'s latency (bf16, 4 flow steps, written out, two and one joint cross-attention)
+#            under each of the XLA flag sets in XLA_SETS (';'-separated; default: every GEMM
+#            through Triton, which fuses the element-wise work around a product into it:
+#            --xla_gpu_triton_gemm_any=true), one process each
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call and GPU busy time vs latency
@@ -23,14 +27,16 @@
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
 #            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
-# each: STAGES=experts, STAGES="joint trace", and STAGES=ab with BASELINE holding the tree of
-# ae27740^ (before the time conditioning was hoisted out of the Euler loop); the rest was measured
-# on 2026-12-12 to 2026-12-14 (BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S,
-# SKILL_S, SMALL_S, PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set,
-# KERNELS_PAPER_S, JOINT_S, JOINT_PAPER_S, TRACE_S, CAMERA_S, EXPERTS_S) and writes JSON as rows
-# finish, so a stage that runs out of time still returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a
-# stage with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed
-# table) and one JSON per stage or run (at most 10 files).
+# each: STAGES=experts, STAGES="joint xla trace" (JOINT_S=150 JOINT_PAPER_S=0 XLA_S=100
+# TRACE_S=170 fit one call), and STAGES=ab with BASELINE holding the tree of ae27740^ (before the
+# time conditioning was hoisted out of the Euler loop); the rest was measured on 2026-12-12 to
+# 2026-12-14 (BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S,
+# PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S,
+# JOINT_PAPER_S, XLA_S per flag set, TRACE_S, CAMERA_S, EXPERTS_S; 0 skips a stage) and writes
+# JSON as rows finish, so a stage that runs out of time still returns what it measured. On an
+# H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs needs N x 40 s
+# or so. $OUT receives log.txt (versions, card, every printed table) and one JSON per stage or
+# run; at most 8 files come back from a call, so pick the stages of one call accordingly.
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
 #     .whl        bash ../shared/gpu/fetch_wheels.sh
@@ -51,6 +57,7 @@ LOG=$OUT/log.txt
 stage() {  # stage SECONDS CMD...: run with a time limit, log its output without mujoco_warp noise
   local limit=$1
   shift
+  if [ "$limit" = 0 ]; then echo "=== skipped (limit 0): $* ===" | tee -a "$LOG"; return; fi
   echo "=== $* (limit ${limit} s) ===" | tee -a "$LOG"
   local t0=$SECONDS
   timeout "$limit" "$@" 2>&1 | grep --line-buffered -v -i warp | tee -a "$LOG"
@@ -124,6 +131,14 @@ if wanted joint; then
   stage "${JOINT_PAPER_S:-150}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
     --skip-training --iters 20 --flow-steps 4 --joint False True \
     --json "$OUT/bench_joint_paper.json"
+fi
+if wanted xla; then
+  IFS=';' read -r -a SETS <<< "${XLA_SETS:---xla_gpu_triton_gemm_any=true}"
+  for I in "${!SETS[@]}"; do
+    XLA_FLAGS="${XLA_FLAGS:-} ${SETS[$I]}" stage "${XLA_S:-120}" python3 bench/bench_vla.py \
+      --config small --dtypes bfloat16 --skip-training --iters 30 --flow-steps 4 --unroll True \
+      --joint False True --json "$OUT/bench_xla_$I.json"
+  done
 fi
 if wanted trace; then
   # TRACE_STEPS: the flow steps to trace (default 4; "4 10" needs TRACE_S=300 or so, the
