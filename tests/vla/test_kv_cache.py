@@ -184,7 +184,8 @@ def test_unrolled_sampler_equals_the_looped_one(sample, tiny_policy, tiny_params
 def test_joint_cross_attention_sampler_equals_the_default(sample, tiny_policy, tiny_params):
     """``action.joint_cross_attention`` keeps the parameters and the numbers, masking included
     (the history cache is empty at an episode's start, so the VL memory's past frames are off),
-    and takes two attention products (logits, weighted values) off every block and flow step."""
+    with the loops as scans or written out, and takes two attention products (logits, weighted
+    values) off every block and flow step."""
     joint_cfg = dataclasses.replace(
         TINY, action=dataclasses.replace(TINY.action, joint_cross_attention=True)
     )
@@ -197,6 +198,9 @@ def test_joint_cross_attention_sampler_equals_the_default(sample, tiny_policy, t
     joint = jit(joint_policy.sample_actions, static_argnames="num_steps")
     got = joint(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
     want = sample(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    written_out = jit(HexPolicy(_unrolled(joint_cfg)).sample_actions, static_argnames="num_steps")
+    got = written_out(tiny_params, obs, cache, jax.random.key(7), num_steps=3).actions
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
     def dots(policy, steps):
