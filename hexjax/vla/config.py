@@ -174,7 +174,7 @@ class ActionConfig:
     unroll_flow: bool = False
     unroll_layers: bool = False  # the DiT blocks written out, as VLMConfig.unroll_layers
     # Inference only, same numbers: each block's two cross-attentions as one masked attention
-    # over both memories (hexjax.vla.action_expert.JointMemory): half the attention kernels of
+    # over both memories (hexjax.vla.action_expert.JointMemory): half the cross-attention kernels of
     # a flow step, for logits twice as wide; for batch-1 latency, where launches dominate.
     joint_cross_attention: bool = False
     attention: AttentionImpl = "xla"
