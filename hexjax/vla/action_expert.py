@@ -159,15 +159,15 @@ class DiTBlock(nnx.Module):
         if isinstance(kv, JointMemory):  # query head 2 h + branch, key head h
             q = q.transpose(0, 1, 3, 2, 4).reshape(b, t, 2 * self.heads, self.head_dim)
             out = attend(q, kv.kv, kv.mask, self.implementation)
-            out = out.reshape(b, t, self.heads, 2, self.head_dim)
-            w = self.o_cross[...].astype(xn.dtype).reshape(2, self.heads, self.head_dim, -1)
-            h = jnp.einsum("bthnd,nhdw->nbtw", out, w)
-            return list(h + self.o_cross_bias[...].astype(xn.dtype)[:, None, None])
-        outs = [attend(q[:, :, 0], kv.vl, key_mask_4d(vl_mask), self.implementation)]
-        if kv.state is not None:
-            outs.append(attend(q[:, :, 1], kv.state, None, self.implementation))
+            out = out.reshape(b, t, self.heads, 2, self.head_dim).transpose(3, 0, 1, 2, 4)
+            outs = out.reshape(2, b, t, self.heads * self.head_dim)  # (n, B, T, H Dh)
+        else:
+            outs = [attend(q[:, :, 0], kv.vl, key_mask_4d(vl_mask), self.implementation)]
+            if kv.state is not None:
+                outs.append(attend(q[:, :, 1], kv.state, None, self.implementation))
+            outs = jnp.stack(outs)
         w = self.o_cross[...].astype(xn.dtype)
-        h = jnp.einsum("nbtd,ndw->nbtw", jnp.stack(outs), w)
+        h = jnp.einsum("nbtd,ndw->nbtw", outs, w)
         h = h + self.o_cross_bias[...].astype(xn.dtype)[:, None, None]
         return list(h)
 
