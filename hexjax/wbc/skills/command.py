@@ -218,8 +218,7 @@ def quat_to_mat(quat: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
 
 def heading_mat(quat: Float[Array, "... 4"]) -> Float[Array, "... 3 3"]:
     """The yaw-only rotation of a body frame: the heading frame that tracking errors use."""
-    rot = quat_to_mat(quat)
-    yaw = jnp.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+    yaw = geo.quat_yaw(quat)
     c, s, zero, one = jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw), jnp.ones_like(yaw)
     return jnp.stack(
         [
