@@ -1,8 +1,9 @@
 """``python -m hexjax.eval_wbc --ckpt runs/walk [--backend mujoco]``: evaluate a trained skill.
 
 Episodes of ``eval.seconds`` (20 s) under the env's own random commands, upper-body targets and
-pushes; only falls end an episode (tracking errors are measured, not terminating). The kneel
-skill is commanded to kneel for the first half and to stand up for the second.
+pushes (``--eval.no-pushes``: none); only falls end an episode (tracking errors are measured, not
+terminating). The kneel skill is commanded to kneel for the first half and to stand up for the
+second.
 
 Backends:
 
@@ -18,7 +19,8 @@ the time lies in such a window; a share far above that means the kicks, not the 
 motion, bring it down); base velocity error (the mean velocity over each command segment, after
 a 1 s settling time, against the command); reference tracking error (RMS joint error and mean
 foot error to the reference); kneel success (reached the kneel height in the first half, back at
-stand height at the end, never fell).
+stand height at the end, never fell) and drift (the base's distance from the clip's base path as
+the hold ends).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ class EvalArgs:
     out: Path | None = None
 
 
-def _eval_env(sidecar: dict, run: Path):
+def _eval_env(sidecar: dict, run: Path, pushes: bool = True):
     from hexjax import embodiment
     from hexjax.wbc import checkpoint
     from hexjax.wbc.skills import registry
@@ -71,9 +73,19 @@ def _eval_env(sidecar: dict, run: Path):
             command=dataclasses.replace(cfg.kneel.command, interval_s=never),
         ),
     )
+    if not pushes:
+        cfg = dataclasses.replace(
+            cfg,
+            tracking=dataclasses.replace(cfg.tracking, env=_no_pushes(cfg.tracking.env)),
+            kneel=dataclasses.replace(cfg.kneel, env=_no_pushes(cfg.kneel.env)),
+        )
     emb = embodiment.load(sidecar["robot"])
     env = registry.make_env(emb, cfg, registry.load_run_motions(run, emb, sidecar["skill"]))
     return env, cfg, isinstance(env, KneelEnv)
+
+
+def _no_pushes(env_cfg):
+    return dataclasses.replace(env_cfg, push=dataclasses.replace(env_cfg.push, enabled=False))
 
 
 def _script(env, kneel: bool, t, half, info):
@@ -276,7 +288,8 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float | list[flo
             "kneel_returned": float(np.mean(returned)),
             "kneel_success": float(np.mean(reached & returned)),
         }
-        # how far the base has moved off the clip's by the end of the hold, where it rises
+        # how far the base has moved off the clip's by the end of the hold, where it rises (a
+        # push moves a kneeling robot for good: --eval.no-pushes measures the controller's own)
         drift = trace["position_error"][:, half - 1][alive[:, half - 1]]
         out["kneel_drift_m"] = float(np.mean(drift)) if drift.size else float("nan")
         return out
@@ -314,12 +327,14 @@ def evaluate(args: EvalArgs) -> dict[str, float | list[float]]:
     policy = checkpoint.load_policy(args.ckpt, robot=args.robot, step=args.step)
     eval_cfg = args.eval
     if args.backend == "mjx":
-        env, _, kneel = _eval_env(policy.sidecar, policy.run)
+        env, _, kneel = _eval_env(policy.sidecar, policy.run, eval_cfg.pushes)
         trace = _rollout_mjx(env, kneel, policy.apply, eval_cfg)
     else:  # the env's arrays must live on the CPU, next to MjData (the GPU may be the default)
         with jax.default_device(jax.devices("cpu")[0]):
-            env, _, kneel = _eval_env(policy.sidecar, policy.run)
+            env, _, kneel = _eval_env(policy.sidecar, policy.run, eval_cfg.pushes)
         trace = _rollout_mujoco(env, kneel, policy.params, policy.sidecar, eval_cfg)
+    if not eval_cfg.pushes:  # the push schedule still runs: no push to attribute a fall to
+        trace.pop("next_push")
     if not kneel:
         trace["joints"] = len(env.tracked_joints)
     metrics = {

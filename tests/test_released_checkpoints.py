@@ -59,3 +59,24 @@ def test_released_skill_keeps_the_robot_up_in_c_mujoco(release):
     # No --out: the release's own evaluations are left as released.
     assert eval_wbc.is_release(release)
     assert {p: p.read_bytes() for p in release.iterdir() if p.is_file()} == before
+
+
+def test_evaluation_without_pushes_leaves_the_robot_unkicked():
+    from types import SimpleNamespace
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mujoco import mjx
+
+    policy = checkpoint.load_policy(CKPTS / "compact" / "kneel")
+    velocity = {}
+    for pushes in (True, False):
+        env, _, kneel = eval_wbc._eval_env(policy.sidecar, policy.run, pushes=pushes)
+        assert kneel and env.config.push.enabled is pushes
+        data = mjx.make_data(env.sys)
+        due = SimpleNamespace(step=jnp.int32(10), next_push=jnp.int32(10))  # a push due now
+        pushed = env._maybe_push(data, due, jax.random.PRNGKey(1))
+        velocity[pushes] = np.asarray(pushed.qvel[:2] - data.qvel[:2])
+    assert np.linalg.norm(velocity[True]) > 0.01  # the kick the evaluation gives by default
+    assert np.all(velocity[False] == 0.0)

@@ -63,6 +63,10 @@ class EvalConfig:
     seconds: float = 20.0
     seed: int = 1
     max_cpu_episodes: int = 8  # plain-MuJoCo episodes run one after another on the CPU
+    # False: no pushes, so the fall rate and the kneel's drift are the controller's own (every
+    # 20 s episode is pushed otherwise, the kneel's within its hold: a kneeling robot cannot step
+    # back to its place)
+    pushes: bool = True
 
     def __post_init__(self):
         if self.episodes <= 0 or self.seconds <= 0:
