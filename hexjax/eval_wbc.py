@@ -71,6 +71,7 @@ def _eval_env(sidecar: dict, run: Path, pushes: bool = True):
             cfg.kneel,
             clip_start_prob=0.0,
             command=dataclasses.replace(cfg.kneel.command, interval_s=never),
+            max_position_error=None,  # measured (kneel_drift_m), not terminating
         ),
     )
     if not pushes:

@@ -461,6 +461,24 @@ def test_kneel_observes_its_base_offset_from_the_clip_path_laid_from_where_it_to
     assert off.observation_size == env.observation_size - 2
 
 
+def test_kneel_ends_a_training_episode_once_the_base_is_off_its_place(emb):
+    root = _root_qadr(emb)
+    here = np.array(emb.default_qpos)
+    here[root : root + 2] = 0.0, 0.25  # 0.25 m to the side of the clip's start, facing +x
+    data = _mj_data(emb, here)
+    done = {}
+    for limit in (None, 0.2, 0.3):
+        env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(max_position_error=limit))
+        carry = env._initial_carry(jax.random.PRNGKey(0)).replace(
+            phase=jnp.zeros(()), origin=jnp.zeros(3)
+        )
+        assert float(env.posture_error(data, carry)["position"]) == pytest.approx(0.25, abs=1e-6)
+        done[limit] = bool(env._terminated(data, SimpleNamespace(skill=carry)))
+    assert done == {None: False, 0.2: True, 0.3: False}
+    with pytest.raises(ConfigError, match="max_position_error"):
+        KneelConfig(max_position_error=0.0)
+
+
 def test_kneel_task_rewards_the_commanded_posture(emb, kneel_env):
     clip = kneel_clip(emb)
     kneeling = _mj_data(emb, clip.qpos[-1])

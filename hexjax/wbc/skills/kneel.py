@@ -118,10 +118,20 @@ class KneelConfig:
     # average, not to step back where it belongs. In a task this is odometry since the kneel
     # began (``SkillCarry.origin``). Runs of sidecar format 4 and older predate it (off).
     observe_position: bool = True
+    # Early termination on the place (as DeepMimic's on the pose): a training episode ends once
+    # the base is this far (m) from the clip's base path, so drifting off costs the rest of the
+    # episode's reward, not only the ``position`` term's share. None: never (the evaluation never
+    # ends on it either way).
+    max_position_error: float | None = None
 
     def __post_init__(self):
         if not 0.0 <= self.clip_start_prob <= 1.0:
             raise ConfigError("KneelConfig.clip_start_prob must be in [0, 1]")
+        if self.max_position_error is not None and self.max_position_error <= 0:
+            raise ConfigError(
+                f"KneelConfig.max_position_error must be > 0 m (or None: never), got "
+                f"{self.max_position_error}"
+            )
 
 
 def _resample(clip, emb: Embodiment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -369,6 +379,12 @@ class KneelEnv(SkillEnv):
         }
         _, metrics = rewards.combine_rewards(terms, cfg)
         return {name: metrics[f"reward/{name}"] for name in KNEEL_TERMS}
+
+    def _terminated(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
+        limit = self.kneel.max_position_error
+        if limit is None:
+            return jnp.zeros((), bool)
+        return self.posture_error(data, info.skill)["position"] > limit
 
     def _extra_obs_blocks(self) -> tuple[tuple[str, int], ...]:
         blocks = (("command", self.command_obs_size),)
