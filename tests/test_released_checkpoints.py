@@ -11,8 +11,13 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
+from mujoco import mjx
 
 from hexjax import eval_wbc
 from hexjax.eval_wbc import EvalArgs, evaluate
@@ -62,13 +67,6 @@ def test_released_skill_keeps_the_robot_up_in_c_mujoco(release):
 
 
 def test_evaluation_without_pushes_leaves_the_robot_unkicked():
-    from types import SimpleNamespace
-
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-    from mujoco import mjx
-
     policy = checkpoint.load_policy(CKPTS / "compact" / "kneel")
     velocity = {}
     for pushes in (True, False):
