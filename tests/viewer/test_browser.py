@@ -34,7 +34,7 @@ def screenshot(url: str, out, window=WINDOW, budget_ms: int = 8000) -> Image.Ima
         f"--screenshot={out}",
         url,
     ]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=90)
+    subprocess.run(cmd, check=True, capture_output=True, timeout=75)
     return Image.open(out).convert("RGB")
 
 
@@ -57,9 +57,15 @@ def replay_server(tmp_path, compact, episode_from_qpos, waving_qpos):
 def test_robot_is_drawn_in_headless_chromium(replay_server, tmp_path):
     url, _ = replay_server
     # A loaded machine can end Chromium's virtual-time budget before the scene has arrived over
-    # the websocket: up to three loads, each with a longer budget, until the legs are drawn.
+    # the websocket, or stall Chromium itself (it once hung past 90 s while the rest of the
+    # suite filled both cores): up to three loads, each with a longer budget, until the legs are
+    # drawn.
+    blue_legs = None
     for attempt in range(3):
-        shot = screenshot(url, tmp_path / f"shot{attempt}.png", budget_ms=8000 * (attempt + 1))
+        try:
+            shot = screenshot(url, tmp_path / f"shot{attempt}.png", budget_ms=8000 * (attempt + 1))
+        except subprocess.TimeoutExpired:
+            continue
         image = np.asarray(shot).astype(int)
         assert image.shape == (WINDOW[1], WINDOW[0], 3)
         # The 3D view left of the GUI panel, clear of the toast (top left) and axes (bottom left).
@@ -69,6 +75,7 @@ def test_robot_is_drawn_in_headless_chromium(replay_server, tmp_path):
         orange_arms = (r - b > 60) & (g > 80) & (r > 150)  # compact's arms
         if blue_legs.sum() > 300:
             break
+    assert blue_legs is not None, "headless Chromium hung on every one of three loads"
     assert blue_legs.sum() > 300, "the robot's legs are not in the screenshot"
     assert orange_arms.sum() > 100, "the robot's arms are not in the screenshot"
     assert view.std() > 10, "the canvas is uniform"
