@@ -3,7 +3,9 @@
 Episodes of ``eval.seconds`` (20 s) under the env's own random commands, upper-body targets and
 pushes (``--eval.no-pushes``: none); only falls end an episode (tracking errors are measured, not
 terminating). The kneel skill is commanded to kneel for the first half and to stand up for the
-second.
+second. Finger and head targets are drawn as the run trained unless ``--eval.hand-fraction`` /
+``--eval.head-fraction`` say otherwise: compare two runs trained with different shares under the
+same ones.
 
 Backends:
 
@@ -55,7 +57,7 @@ class EvalArgs:
     out: Path | None = None
 
 
-def _eval_env(sidecar: dict, run: Path, pushes: bool = True):
+def _eval_env(sidecar: dict, run: Path, eval_cfg: EvalConfig):
     from hexjax import embodiment
     from hexjax.wbc import checkpoint
     from hexjax.wbc.skills import registry
@@ -74,7 +76,22 @@ def _eval_env(sidecar: dict, run: Path, pushes: bool = True):
             max_position_error=None,  # measured (kneel_drift_m), not terminating
         ),
     )
-    if not pushes:
+    fractions = {
+        name: value
+        for name in ("hand_fraction", "head_fraction")
+        if (value := getattr(eval_cfg, name)) is not None
+    }
+    if fractions:
+        cfg = dataclasses.replace(
+            cfg,
+            tracking=dataclasses.replace(
+                cfg.tracking, command=dataclasses.replace(cfg.tracking.command, **fractions)
+            ),
+            kneel=dataclasses.replace(
+                cfg.kneel, command=dataclasses.replace(cfg.kneel.command, **fractions)
+            ),
+        )
+    if not eval_cfg.pushes:
         cfg = dataclasses.replace(
             cfg,
             tracking=dataclasses.replace(cfg.tracking, env=_no_pushes(cfg.tracking.env)),
@@ -328,11 +345,11 @@ def evaluate(args: EvalArgs) -> dict[str, float | list[float]]:
     policy = checkpoint.load_policy(args.ckpt, robot=args.robot, step=args.step)
     eval_cfg = args.eval
     if args.backend == "mjx":
-        env, _, kneel = _eval_env(policy.sidecar, policy.run, eval_cfg.pushes)
+        env, _, kneel = _eval_env(policy.sidecar, policy.run, eval_cfg)
         trace = _rollout_mjx(env, kneel, policy.apply, eval_cfg)
     else:  # the env's arrays must live on the CPU, next to MjData (the GPU may be the default)
         with jax.default_device(jax.devices("cpu")[0]):
-            env, _, kneel = _eval_env(policy.sidecar, policy.run, eval_cfg.pushes)
+            env, _, kneel = _eval_env(policy.sidecar, policy.run, eval_cfg)
         trace = _rollout_mujoco(env, kneel, policy.params, policy.sidecar, eval_cfg)
     if not eval_cfg.pushes:  # the push schedule still runs: no push to attribute a fall to
         trace.pop("next_push")

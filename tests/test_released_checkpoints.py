@@ -20,6 +20,7 @@ import pytest
 from mujoco import mjx
 
 from hexjax import eval_wbc
+from hexjax.errors import ConfigError
 from hexjax.eval_wbc import EvalArgs, evaluate
 from hexjax.wbc import checkpoint
 from hexjax.wbc.skills.registry import EvalConfig
@@ -70,7 +71,7 @@ def test_evaluation_without_pushes_leaves_the_robot_unkicked():
     policy = checkpoint.load_policy(CKPTS / "compact" / "kneel")
     velocity = {}
     for pushes in (True, False):
-        env, _, kneel = eval_wbc._eval_env(policy.sidecar, policy.run, pushes=pushes)
+        env, _, kneel = eval_wbc._eval_env(policy.sidecar, policy.run, EvalConfig(pushes=pushes))
         assert kneel and env.config.push.enabled is pushes
         data = mjx.make_data(env.sys)
         due = SimpleNamespace(step=jnp.int32(10), next_push=jnp.int32(10))  # a push due now
@@ -78,3 +79,26 @@ def test_evaluation_without_pushes_leaves_the_robot_unkicked():
         velocity[pushes] = np.asarray(pushed.qvel[:2] - data.qvel[:2])
     assert np.linalg.norm(velocity[True]) > 0.01  # the kick the evaluation gives by default
     assert np.all(velocity[False] == 0.0)
+
+
+def test_evaluation_can_drive_the_hands_and_head_as_a_task_does():
+    """``--eval.hand-fraction`` / ``--eval.head-fraction`` override what the run trained with, so
+    that two runs trained with different shares are compared under the same commands."""
+    from hexjax import embodiment
+
+    policy = checkpoint.load_policy(CKPTS / "compact" / "kneel")  # trained with its own fingers
+
+    def driven(**fractions):
+        env, _, _ = eval_wbc._eval_env(policy.sidecar, policy.run, EvalConfig(**fractions))
+        return set(env.driven_names)
+
+    body = embodiment.load(policy.sidecar["robot"])
+    fingers = set(body.parts["left_hand"]) | set(body.parts["right_hand"])
+    head = set(body.parts["head"])
+    assert fingers and head
+    as_trained = driven()
+    assert not as_trained & fingers and head <= as_trained
+    assert fingers <= driven(hand_fraction=1.0)
+    assert not driven(head_fraction=0.0) & head
+    with pytest.raises(ConfigError, match="hand_fraction must be in"):
+        EvalConfig(hand_fraction=1.5)

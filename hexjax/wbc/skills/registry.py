@@ -67,10 +67,23 @@ class EvalConfig:
     # 20 s episode is pushed otherwise, the kneel's within its hold: a kneeling robot cannot step
     # back to its place)
     pushes: bool = True
+    # Shares of episodes whose hand (finger) and head targets the env draws in their ranges, as
+    # a task's high level drives them (``CommandConfig.hand_fraction``, ``head_fraction``). None:
+    # as the run trained. Two runs trained with different shares are compared only under the same
+    # ones: a run's own evaluation is otherwise the harder, the more it was asked to bear.
+    hand_fraction: float | None = None
+    head_fraction: float | None = None
 
     def __post_init__(self):
         if self.episodes <= 0 or self.seconds <= 0:
             raise ConfigError("EvalConfig.episodes and seconds must be > 0")
+        for name in ("hand_fraction", "head_fraction"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= value <= 1.0:
+                raise ConfigError(
+                    f"EvalConfig.{name} must be in [0, 1] (or None: as the run trained), got "
+                    f"{value}"
+                )
 
 
 @dataclass(frozen=True)
