@@ -86,7 +86,8 @@ def test_evaluation_can_drive_the_hands_and_head_as_a_task_does():
     that two runs trained with different shares are compared under the same commands."""
     from hexjax import embodiment
 
-    policy = checkpoint.load_policy(CKPTS / "compact" / "kneel")  # trained with its own fingers
+    policy = checkpoint.load_policy(CKPTS / "compact" / "kneel")
+    trained = policy.sidecar["config"]["kneel"]["command"]
 
     def driven(**fractions):
         env, _, _ = eval_wbc._eval_env(policy.sidecar, policy.run, EvalConfig(**fractions))
@@ -97,8 +98,10 @@ def test_evaluation_can_drive_the_hands_and_head_as_a_task_does():
     head = set(body.parts["head"])
     assert fingers and head
     as_trained = driven()
-    assert not as_trained & fingers and head <= as_trained
-    assert fingers <= driven(hand_fraction=1.0)
-    assert not driven(head_fraction=0.0) & head
+    assert bool(as_trained & fingers) == bool(trained.get("hand_fraction"))
+    assert bool(as_trained & head) == bool(trained.get("head_fraction"))
+    for share in (0.0, 1.0):
+        assert bool(driven(hand_fraction=share) & fingers) == bool(share)
+        assert bool(driven(head_fraction=share) & head) == bool(share)
     with pytest.raises(ConfigError, match="hand_fraction must be in"):
         EvalConfig(hand_fraction=1.5)
