@@ -33,9 +33,14 @@ episode (CPU, 4 of 4) but ends 0.28 m behind its start, out of the blocks' reach
 clip's base path on average in the MJX evaluation). So the recipe now also drives the fingers
 (``hand_fraction``) and weighs the position term 0.5 instead of 0.2, and the policy observes
 its base's offset from the clip's base path (``KneelConfig.observe_position``): before, the
-position term rewarded a place the policy could not see. The next call starts a new run from the
-70 M release with all three (``--init-from ckpts/compact/kneel``: the new inputs' weights start at
-zero, the discriminator goes on from the release; BUILD.md).
+position term rewarded a place the policy could not see. A new run from the 70 M release with
+all three (``--init-from ckpts/compact/kneel``: the new inputs' weights start at zero, the
+discriminator goes on from the release) trained 30.6 M steps (H100, 2026-12-14). Compared under
+the same commands (``eval_wbc --eval.hand-fraction``; each run's own evaluation draws what it
+trained with), it beats the release in MJX, 64 episodes: with the fingers driven, falls 0.19
+against 0.41 and drift 0.32 against 0.58 m; with the fingers its own, 0.06 against 0.14 and 0.23
+against 0.29 m; in C MuJoCo (32) the two are within a few episodes of each other. The next call
+resumes that run with early termination on the place and a narrower position kernel (BUILD.md).
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
