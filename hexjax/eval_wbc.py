@@ -21,8 +21,8 @@ the time lies in such a window; a share far above that means the kicks, not the 
 motion, bring it down); base velocity error (the mean velocity over each command segment, after
 a 1 s settling time, against the command); reference tracking error (RMS joint error and mean
 foot error to the reference); kneel success (reached the kneel height in the first half, back at
-stand height at the end, never fell) and drift (the base's distance from the clip's base path as
-the hold ends).
+stand height at the end, never fell), drift (the base's distance from the clip's base path as
+the hold ends) and turn (how far, in rad, its heading is then from the clip's).
 """
 
 from __future__ import annotations
@@ -131,6 +131,7 @@ def _measure(env, kneel: bool, data, info) -> dict:
         out |= {
             "height_error": err["height"],
             "position_error": err["position"],
+            "heading_error": err["heading"],
             "mode": command.mode,
         }
     else:
@@ -308,8 +309,10 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float | list[flo
         }
         # how far the base has moved off the clip's by the end of the hold, where it rises (a
         # push moves a kneeling robot for good: --eval.no-pushes measures the controller's own)
-        drift = trace["position_error"][:, half - 1][alive[:, half - 1]]
-        out["kneel_drift_m"] = float(np.mean(drift)) if drift.size else float("nan")
+        up = alive[:, half - 1]
+        for name, key in (("kneel_drift_m", "position_error"), ("kneel_turn_rad", "heading_error")):
+            value = trace[key][:, half - 1][up]
+            out[name] = float(np.mean(value)) if value.size else float("nan")
         return out
     settle = int(round(SETTLE_S / dt))
     errors = []  # (|mean vx - cmd vx|, |mean vxy - cmd vxy|, |mean yaw - cmd yaw|) per segment

@@ -42,14 +42,15 @@ CHECKPOINTS = runs.CHECKPOINTS
 # 2: tracking actions are residuals around the reference (feed-forward); 3: tracking policies
 # observe the reference (TrackingConfig.observe_reference); 4: kneel actions are residuals around
 # the kneel clip (KneelConfig.posture_feedforward); 5: kneel policies observe their base's offset
-# from the clip's base path (KneelConfig.observe_position)
-FORMAT_VERSION = 5
+# from the clip's base path (KneelConfig.observe_position); 6: and their heading's from the clip's
+# (KneelConfig.observe_heading)
+FORMAT_VERSION = 6
 # Switches that change what a policy's inputs or outputs mean, per config section, each with the
 # sidecar format that introduced it: older runs were trained with it off (``_upgrade``), and a run
 # resumes only with the values it was trained with (``hexjax.train_wbc``).
 POLICY_SWITCHES = {
     "tracking": {"reference_feedforward": 2, "observe_reference": 3},
-    "kneel": {"posture_feedforward": 4, "observe_position": 5},
+    "kneel": {"posture_feedforward": 4, "observe_position": 5, "observe_heading": 6},
 }
 
 
@@ -131,8 +132,9 @@ def _upgrade(sidecar: dict) -> dict:
     offsets from the stand pose. Formats 1 and 2 predate ``observe_reference``: their policies'
     observations end before the reference. Formats 1-3 predate ``KneelConfig.posture_feedforward``:
     their kneel policies output offsets from the stand pose. Formats 1-4 predate
-    ``KneelConfig.observe_position``: their kneel observations end before the base offset. Each
-    switch is set off rather than taking the new default.
+    ``KneelConfig.observe_position``: their kneel observations end before the base offset; formats
+    1-5 predate ``observe_heading``: they end before the heading offset. Each switch is set off
+    rather than taking the new default.
     """
     version = sidecar.get("format_version", 1)
     for section, switches in POLICY_SWITCHES.items():

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.sim.tasks import geometry as geo
 
 # ---------------------------------------------------------------------------------------------
 # DeepMimic tracking terms: exp(-k * squared error), in (0, 1].
@@ -95,6 +96,14 @@ def position_reward(
     """``exp(-|p - p_target|^2 / sigma)`` on the base's horizontal position: a skill done in place
     (the half-kneel) stays where it started, as a task that kneels at a table needs."""
     return jnp.exp(-jnp.sum(jnp.square(xy - target_xy), axis=-1) / sigma)
+
+
+def heading_reward(
+    yaw: Float[Array, "..."], target_yaw: Float[Array, "..."], sigma: float
+) -> Float[Array, "..."]:
+    """``exp(-wrap(yaw - yaw_target)^2 / sigma)`` on the base's heading: a skill done in place
+    keeps facing the way it started (the table a task kneels at), whichever way it turned."""
+    return jnp.exp(-jnp.square(geo.wrap_angle(yaw - target_yaw)) / sigma)
 
 
 def height_reward(
@@ -185,6 +194,7 @@ class RewardConfig:
     upper_body: float = 0.0
     height: float = 0.0
     position: float = 0.0
+    heading: float = 0.0
     # Regularisers (negative when on), off by default.
     action_rate: float = 0.0
     torque: float = 0.0
@@ -203,6 +213,7 @@ class RewardConfig:
     upper_body_sigma: float = 0.25
     height_sigma: float = 0.02  # m^2: 1/e at 0.14 m from the commanded height
     position_sigma: float = 0.05  # m^2: 1/e at 0.22 m from the reference's base position
+    heading_sigma: float = 0.1  # rad^2: 1/e at 0.32 rad (18 deg) from the reference's heading
     # Soft joint range as a fraction of the hard range, for joint_limit_cost.
     joint_limit_soft_fraction: float = 0.9
 
@@ -215,6 +226,7 @@ class RewardConfig:
             "upper_body_sigma",
             "height_sigma",
             "position_sigma",
+            "heading_sigma",
         ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"RewardConfig.{name} must be > 0, got {getattr(self, name)}")
@@ -234,6 +246,7 @@ TERM_NAMES: tuple[str, ...] = (
     "upper_body",
     "height",
     "position",
+    "heading",
     "action_rate",
     "torque",
     "joint_limit",

@@ -67,9 +67,18 @@ def test_kneel_metrics_reach_return_and_drift_at_the_end_of_the_hold():
     position[0, 4], position[1, 4], position[2, 4] = 0.1, 0.3, 5.0  # at the hold's last step
     done = np.zeros((episodes, steps), bool)
     done[2, 3:] = True  # episode 2 fell before then: no drift of its own
-    trace = {"done": done, "height_error": height, "position_error": position, "mode": mode}
+    heading = np.zeros((episodes, steps))
+    heading[0, 4], heading[1, 4], heading[2, 4] = 0.5, 1.5, 3.0
+    trace = {
+        "done": done,
+        "height_error": height,
+        "position_error": position,
+        "heading_error": heading,
+        "mode": mode,
+    }
     out = summarize(trace, kneel=True, dt=0.1)
     assert out["kneel_reached"] == pytest.approx(2 / 3)  # episode 2 fell as it got there
     assert out["kneel_returned"] == pytest.approx(2 / 3)
     assert out["kneel_success"] == pytest.approx(2 / 3)
     assert out["kneel_drift_m"] == pytest.approx(0.2)
+    assert out["kneel_turn_rad"] == pytest.approx(1.0)

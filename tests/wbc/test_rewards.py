@@ -77,6 +77,11 @@ def test_command_terms_by_hand():
     xy = jnp.array([[0.3, -0.4], [0.1, 0.2]])
     target = jnp.array([[0.0, 0.0], [0.1, 0.2]])
     np.testing.assert_allclose(R.position_reward(xy, target, 0.05), [math.exp(-5), 1.0], rtol=1e-5)
+    # The heading kernel wraps the turn: 3.0 against -3.0 rad is 2 pi - 6 = 0.283 rad off.
+    yaw, target_yaw = jnp.array([0.3, 3.0]), jnp.array([0.0, -3.0])
+    turn = 2 * math.pi - 6.0
+    want = [math.exp(-0.09 / 0.1), math.exp(-(turn**2) / 0.1)]
+    np.testing.assert_allclose(R.heading_reward(yaw, target_yaw, 0.1), want, rtol=1e-5)
 
 
 def test_regularisers_by_hand():

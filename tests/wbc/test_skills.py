@@ -357,12 +357,13 @@ def test_runs_of_older_formats_load_with_the_policy_io_they_were_trained_with(tm
             registry.TrainConfig, checkpoint.read_sidecar(tmp_path)["config"]
         )
 
-    # (skill, config section, its two switches, (format, first on?, second on?) per format)
+    # (skill, config section, its switches, (format, each switch on?) per format)
     cases = (
         ("walk", "tracking", ("reference_feedforward", "observe_reference"),
          ((1, False, False), (2, True, False), (3, True, True))),
-        ("kneel", "kneel", ("posture_feedforward", "observe_position"),
-         ((3, False, False), (4, True, False), (5, True, True))),
+        ("kneel", "kneel", ("posture_feedforward", "observe_position", "observe_heading"),
+         ((3, False, False, False), (4, True, False, False), (5, True, True, False),
+          (6, True, True, True))),
     )  # fmt: skip
     for skill, section, switches, formats in cases:
         config = checkpoint.to_jsonable(registry.default_config(skill))
@@ -440,7 +441,7 @@ def test_kneel_observes_its_base_offset_from_the_clip_path_laid_from_where_it_to
     qpos = np.array(kneel_clip(emb).qpos)
     qpos[:, root] += np.linspace(0.0, 0.2, len(qpos))  # the clip's base moves 0.2 m forward
     env = KneelEnv(emb, [make_clip(emb, "kneel", qpos, "kneel", cyclic=False)])
-    assert [name for name, _ in env.observation_blocks()][-1] == "base_offset"
+    assert [name for name, _ in env.observation_blocks()][-2:] == ["base_offset", "heading_offset"]
     carry = env._initial_carry(jax.random.PRNGKey(0))
     command = env.posture_command(carry.command, jnp.asarray(True))
     # Taken over at (1, 2) facing +y, at the clip's lowest frame: 0.2 m along +y from there.
@@ -459,6 +460,38 @@ def test_kneel_observes_its_base_offset_from_the_clip_path_laid_from_where_it_to
     off = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(observe_position=False))
     assert "base_offset" not in [name for name, _ in off.observation_blocks()]
     assert off.observation_size == env.observation_size - 2
+
+
+def test_kneel_observes_and_scores_its_turn_from_the_clip_heading(emb):
+    root = _root_qadr(emb)
+    env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(max_heading_error=0.5))
+    carry = env._initial_carry(jax.random.PRNGKey(0))
+    # Taken over facing +y (yaw pi/2); the clip does not turn.
+    carry = carry.replace(phase=jnp.ones(()), origin=jnp.array([0.0, 0.0, np.pi / 2]))
+    info = SimpleNamespace(skill=carry)
+    cfg = env.kneel.reward
+    for yaw, offset in (
+        (np.pi / 2 + 0.3, -0.3),
+        (np.pi / 2 - 0.7, 0.7),
+        (-np.pi + 0.2, -np.pi / 2 - 0.2),
+    ):
+        here = np.array(emb.default_qpos)
+        here[root + 3 : root + 7] = geo.yaw_quat(yaw)
+        data = _mj_data(emb, here)
+        seen = _extra_block(env, env._extra_obs(data, info), "heading_offset")
+        np.testing.assert_allclose(seen, [offset], atol=1e-4)
+        assert float(env.posture_error(data, carry)["heading"]) == pytest.approx(
+            abs(offset), abs=1e-4
+        )
+        terms = env._reward_terms(data, data, jnp.zeros(env.action_size), info)
+        want = cfg.heading * np.exp(-(offset**2) / cfg.heading_sigma)
+        assert float(terms["heading"]) == pytest.approx(want, rel=1e-4)
+        assert bool(env._terminated(data, info)) is (abs(offset) > 0.5)
+    off = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(observe_heading=False))
+    assert "heading_offset" not in [name for name, _ in off.observation_blocks()]
+    assert off.observation_size == env.observation_size - 1
+    with pytest.raises(ConfigError, match="max_heading_error"):
+        KneelConfig(max_heading_error=-1.0)
 
 
 def test_kneel_ends_a_training_episode_once_the_base_is_off_its_place(emb):
@@ -644,8 +677,9 @@ def test_the_kneel_switched_to_starts_down_its_clip_from_the_first_frame(walk_re
 def test_the_kneel_switched_to_lays_its_base_path_from_where_the_robot_is(walk_resets):
     emb = embodiment.load(ROBOT)
     size = emb.mj_model.nu
-    # A kneel policy whose leg action is the observed distance to its base path.
-    controller = _with_policy("kneel", lambda obs: jnp.full(size, jnp.linalg.norm(obs[-2:])))
+    # A kneel policy whose leg action is the observed distance to its base path (the base
+    # offset, then the heading offset, end the observation).
+    controller = _with_policy("kneel", lambda obs: jnp.full(size, jnp.linalg.norm(obs[-3:-1])))
     root = _root_qadr(emb)
     data = jax.tree.map(lambda x: x[0], walk_resets.pipeline_state)
 

@@ -22,7 +22,8 @@ kneeling is commanded and back up them otherwise, the PD targets are that frame 
 learnt of that input). The style and task rewards still decide how the robot moves; the
 feed-forward only makes the posture reachable. With ``observe_position`` (the default) it also
 observes where the clip's base path wants its base (``base_offset``), so that the reward's
-``position`` term scores a place the policy can see.
+``position`` term scores a place the policy can see, and with ``observe_heading`` how far it has
+turned from the way the clip faces (``heading_offset``), which the ``heading`` term scores.
 
 AMP features of one state (``F = 10 + 2 L + 3 C`` values, ``L`` leg joints, ``C = 2`` feet):
 root height (1), gravity in the root frame (3), root linear and angular velocity in the root frame
@@ -67,13 +68,15 @@ KNEEL_TERMS: tuple[str, ...] = (
     "height",
     "upper_body",
     "position",
+    "heading",
     "action_rate",
     "torque",
     "joint_limit",
     "orientation",
 )
 # The posture terms are rewards in (0, 1] summing to 1, and the base holding its place (the
-# clip's base path from the episode's start: a task kneels at a table) 0.2 more; the regularisers
+# clip's base path from the episode's start: a task kneels at a table) and its heading 0.2 more
+# each; the regularisers
 # are small: the per-step reward stays positive, so falling never pays. (A squared height cost,
 # -10 (h - h*)^2, made it -0.45 per step at the start of every kneel; 16 M steps of AMP from the
 # stand then learned to fall forward within a second of the kneel command, in every episode.)
@@ -87,6 +90,7 @@ KNEEL_REWARD = rewards.RewardConfig(
     upper_body=0.2,
     height=0.3,
     position=0.2,
+    heading=0.2,
     action_rate=-0.01,
     torque=-1e-5,
     joint_limit=-1.0,
@@ -123,10 +127,23 @@ class KneelConfig:
     # episode's reward, not only the ``position`` term's share. None: never (the evaluation never
     # ends on it either way).
     max_position_error: float | None = None
+    # The policy observes how far (rad) its heading is from the clip's (``heading_offset``, 1
+    # value): neither the AMP features (root frame) nor the posture terms see a turn about the
+    # vertical, and under ``kneel_pick`` the 70 M release turned 95 deg while it knelt, its hands
+    # away from the table. The ``heading`` reward term holds it; runs of sidecar format 5 and
+    # older predate it (off).
+    observe_heading: bool = True
+    # Early termination on the heading, as on the place (rad); None: never.
+    max_heading_error: float | None = None
 
     def __post_init__(self):
         if not 0.0 <= self.clip_start_prob <= 1.0:
             raise ConfigError("KneelConfig.clip_start_prob must be in [0, 1]")
+        if self.max_heading_error is not None and self.max_heading_error <= 0:
+            raise ConfigError(
+                f"KneelConfig.max_heading_error must be > 0 rad (or None: never), got "
+                f"{self.max_heading_error}"
+            )
         if self.max_position_error is not None and self.max_position_error <= 0:
             raise ConfigError(
                 f"KneelConfig.max_position_error must be > 0 m (or None: never), got "
@@ -238,6 +255,17 @@ class KneelEnv(SkillEnv):
         base = self.base_pose(data)
         return geo.to_heading(base[2], self.reference_base_xy(carry) - base[:2])
 
+    def reference_heading(self, carry: SkillCarry) -> Float[Array, ""]:
+        """Which way the base should face (world yaw): the clip's turn from its first frame to
+        the posture phase's, from where the skill took over (``carry.origin``)."""
+        quat = self._clip_qpos[carry.clip, :, self.root_qadr + 3 : self.root_qadr + 7]  # (T, 4)
+        turn = geo.quat_yaw(quat[self._frame(carry, carry.phase)]) - geo.quat_yaw(quat[0])
+        return carry.origin[2] + turn
+
+    def heading_offset(self, data, carry: SkillCarry) -> Float[Array, ""]:
+        """:meth:`reference_heading` from the base's heading, wrapped to [-pi, pi) (rad)."""
+        return geo.wrap_angle(self.reference_heading(carry) - self.base_pose(data)[2])
+
     def _frame(self, carry: SkillCarry, phase: jax.Array) -> jax.Array:
         """The clip frame of a posture phase (0: the first frame, 1: the lowest)."""
         return jnp.round(phase * self._lowest[carry.clip]).astype(jnp.int32)
@@ -287,14 +315,16 @@ class KneelEnv(SkillEnv):
         return jnp.where(from_clip, qpos, stand_qpos), jnp.where(from_clip, qvel, stand_qvel)
 
     def posture_error(self, data, carry: SkillCarry) -> dict[str, jax.Array]:
-        """Leg pose error (sum of squares, rad^2) and torso height error (m) to the command, and
-        the base's distance (m) from where the clip puts it (:meth:`reference_base_xy`)."""
+        """Leg pose error (sum of squares, rad^2) and torso height error (m) to the command, the
+        base's distance (m) from where the clip puts it (:meth:`reference_base_xy`) and its turn
+        (rad) from the way the clip faces (:meth:`reference_heading`)."""
         legs, height = self._posture(carry.command.mode, carry.clip)
         xy = data.qpos[self.root_qadr : self.root_qadr + 2]
         return {
             "pose": jnp.sum(jnp.square(data.qpos[self._leg_qadr] - legs)),
             "height": jnp.abs(self.torso_height(data) - height),
             "position": jnp.linalg.norm(xy - self.reference_base_xy(carry)),
+            "heading": jnp.abs(self.heading_offset(data, carry)),
         }
 
     # --- AMP features --------------------------------------------------------------------------
@@ -370,6 +400,9 @@ class KneelEnv(SkillEnv):
                 self.reference_base_xy(carry),
                 cfg.position_sigma,
             ),
+            "heading": rewards.heading_reward(
+                self.base_pose(data)[2], self.reference_heading(carry), cfg.heading_sigma
+            ),
             "action_rate": rewards.action_rate_cost(action, carry.prev_action),
             "torque": rewards.torque_cost(data.actuator_force),
             "joint_limit": rewards.joint_limit_cost(
@@ -381,10 +414,15 @@ class KneelEnv(SkillEnv):
         return {name: metrics[f"reward/{name}"] for name in KNEEL_TERMS}
 
     def _terminated(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
-        limit = self.kneel.max_position_error
-        if limit is None:
+        limits = {
+            "position": self.kneel.max_position_error,
+            "heading": self.kneel.max_heading_error,
+        }
+        limits = {name: limit for name, limit in limits.items() if limit is not None}
+        if not limits:
             return jnp.zeros((), bool)
-        return self.posture_error(data, info.skill)["position"] > limit
+        error = self.posture_error(data, info.skill)
+        return jnp.any(jnp.stack([error[name] > limit for name, limit in limits.items()]))
 
     def _extra_obs_blocks(self) -> tuple[tuple[str, int], ...]:
         blocks = (("command", self.command_obs_size),)
@@ -392,6 +430,8 @@ class KneelEnv(SkillEnv):
             blocks += (("reference_gap", len(self.feedforward_joints)),)
         if self.kneel.observe_position:
             blocks += (("base_offset", 2),)
+        if self.kneel.observe_heading:
+            blocks += (("heading_offset", 1),)
         return blocks
 
     def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
@@ -400,6 +440,8 @@ class KneelEnv(SkillEnv):
             parts.append(self.feedforward(info.skill) - data.qpos[self._fed_qadr])
         if self.kneel.observe_position:
             parts.append(self.base_offset(data, info.skill))
+        if self.kneel.observe_heading:
+            parts.append(self.heading_offset(data, info.skill)[None])
         return jnp.concatenate(parts)
 
 

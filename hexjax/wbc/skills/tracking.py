@@ -71,7 +71,9 @@ from hexjax.wbc.skills.command import (
 
 TRACKED_SITES: tuple[str, ...] = ("left_foot", "right_foot")
 # every term, in the rewards module order, but the in-place position hold of the half-kneel
-TRACKING_TERMS: tuple[str, ...] = tuple(n for n in rewards.TERM_NAMES if n != "position")
+TRACKING_TERMS: tuple[str, ...] = tuple(
+    n for n in rewards.TERM_NAMES if n not in ("position", "heading")
+)
 
 # The paper's DeepMimic weights and scales (RewardConfig's defaults), plus command tracking and
 # the regularisers a deployable policy needs.
