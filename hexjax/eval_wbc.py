@@ -73,7 +73,8 @@ def _eval_env(sidecar: dict, run: Path, eval_cfg: EvalConfig):
             cfg.kneel,
             clip_start_prob=0.0,
             command=dataclasses.replace(cfg.kneel.command, interval_s=never),
-            max_position_error=None,  # measured (kneel_drift_m), not terminating
+            max_position_error=None,  # measured (kneel_drift_m, kneel_turn_rad), not terminating
+            max_heading_error=None,
         ),
     )
     fractions = {

@@ -105,3 +105,19 @@ def test_evaluation_can_drive_the_hands_and_head_as_a_task_does():
         assert bool(driven(head_fraction=share) & head) == bool(share)
     with pytest.raises(ConfigError, match="hand_fraction must be in"):
         EvalConfig(hand_fraction=1.5)
+
+
+def test_evaluation_never_ends_an_episode_on_the_kneels_place_or_heading():
+    """Training may end episodes on the place and the turn; the evaluation measures them."""
+    import copy
+
+    policy = checkpoint.load_policy(CKPTS / "compact" / "kneel")
+    sidecar = copy.deepcopy(policy.sidecar)
+    sidecar["config"]["kneel"] |= {"max_position_error": 0.1, "max_heading_error": 0.1}
+    env, _, _ = eval_wbc._eval_env(sidecar, policy.run, EvalConfig())
+    assert env.kneel.max_position_error is None and env.kneel.max_heading_error is None
+    data = mjx.make_data(env.sys)
+    qpos = data.qpos.at[:2].set(jnp.array([0.5, 0.5]))  # 0.7 m off the path, turned 1 rad
+    qpos = qpos.at[3:7].set(jnp.array([np.cos(0.5), 0.0, 0.0, np.sin(0.5)]))
+    carry = env._initial_carry(jax.random.PRNGKey(0))
+    assert not bool(env._terminated(data.replace(qpos=qpos), SimpleNamespace(skill=carry)))

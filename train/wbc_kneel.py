@@ -63,6 +63,7 @@ sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from wbc_walk import PPO, SIM_DT  # noqa: E402
 
 POSITION = 0.5  # weight of the kneel reward's position term
+HEADING = 0.5  # and of its heading term
 
 
 def recipe() -> TrainConfig:
@@ -80,9 +81,10 @@ def recipe() -> TrainConfig:
     # looks down 0.7 rad and opens the hands from its first step): the 40 M release fell with
     # the head pitched, the 70 M one with the fingers open.
     command = dataclasses.replace(cfg.kneel.command, head_fraction=1.0, hand_fraction=1.0)
-    # The base kept in place harder than by default (0.2): at 70 M steps the kneel still ended
-    # 0.2-0.3 m off the clip's base path, where a task's blocks are out of reach.
-    reward = dataclasses.replace(cfg.kneel.reward, position=POSITION)
+    # The base kept in place and facing the clip's way harder than by default (0.2 each): at
+    # 70 M steps the kneel still ended 0.2-0.3 m off the clip's base path, where a task's blocks
+    # are out of reach, and turned 1.0 rad (MJX evaluation; 95 deg under kneel_pick).
+    reward = dataclasses.replace(cfg.kneel.reward, position=POSITION, heading=HEADING)
     kneel = dataclasses.replace(cfg.kneel, env=env, command=command, reward=reward)
     return dataclasses.replace(cfg, kneel=kneel)
 

@@ -213,7 +213,7 @@ class RewardConfig:
     upper_body_sigma: float = 0.25
     height_sigma: float = 0.02  # m^2: 1/e at 0.14 m from the commanded height
     position_sigma: float = 0.05  # m^2: 1/e at 0.22 m from the reference's base position
-    heading_sigma: float = 0.1  # rad^2: 1/e at 0.32 rad (18 deg) from the reference's heading
+    heading_sigma: float = 0.5  # rad^2: 1/e at 0.71 rad (40 deg) from the reference's heading
     # Soft joint range as a fraction of the hard range, for joint_limit_cost.
     joint_limit_soft_fraction: float = 0.9
 
