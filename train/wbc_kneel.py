@@ -39,8 +39,11 @@ discriminator goes on from the release) trained 30.6 M steps (H100, 2026-12-14).
 the same commands (``eval_wbc --eval.hand-fraction``; each run's own evaluation draws what it
 trained with), it beats the release in MJX, 64 episodes: with the fingers driven, falls 0.19
 against 0.41 and drift 0.32 against 0.58 m; with the fingers its own, 0.06 against 0.14 and 0.23
-against 0.29 m; in C MuJoCo (32) the two are within a few episodes of each other. The next call
-resumes that run with early termination on the place and a narrower position kernel (BUILD.md).
+against 0.29 m; in C MuJoCo (32) the two are within a few episodes of each other. Both turn
+about the vertical as they kneel (MJX: 1.04 and 1.31 rad by the end of the hold; 95 deg under
+kneel_pick), which nothing scored: the recipe now weighs a ``heading`` term 0.5 and the policy
+observes its turn (``KneelConfig.observe_heading``). The next call starts from the 30.6 M run with
+early termination on the place and the turn and a narrower position kernel (BUILD.md).
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
