@@ -76,10 +76,10 @@ KNEEL_TERMS: tuple[str, ...] = (
 )
 # The posture terms are rewards in (0, 1] summing to 1, and the base holding its place (the
 # clip's base path from the episode's start: a task kneels at a table) and its heading 0.2 more
-# each; the regularisers
-# are small: the per-step reward stays positive, so falling never pays. (A squared height cost,
-# -10 (h - h*)^2, made it -0.45 per step at the start of every kneel; 16 M steps of AMP from the
-# stand then learned to fall forward within a second of the kneel command, in every episode.)
+# each; the regularisers are small: the per-step reward stays positive, so falling never pays.
+# (A squared height cost, -10 (h - h*)^2, made it -0.45 per step at the start of every kneel;
+# 16 M steps of AMP from the stand then learned to fall forward within a second of the kneel
+# command, in every episode.)
 # The pose kernel is wider than the tracking skills' (0.5 against 2 per rad^2): kneeling from the
 # stand starts 6-7 rad^2 off.
 KNEEL_REWARD = rewards.RewardConfig(

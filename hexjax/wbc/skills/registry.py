@@ -69,8 +69,8 @@ class EvalConfig:
     pushes: bool = True
     # Shares of episodes whose hand (finger) and head targets the env draws in their ranges, as
     # a task's high level drives them (``CommandConfig.hand_fraction``, ``head_fraction``). None:
-    # as the run trained. Two runs trained with different shares are compared only under the same
-    # ones: a run's own evaluation is otherwise the harder, the more it was asked to bear.
+    # as the run trained. Compare two runs trained with different shares under the same ones:
+    # otherwise each is evaluated under the commands it trained with.
     hand_fraction: float | None = None
     head_fraction: float | None = None
 

@@ -70,7 +70,7 @@ from hexjax.wbc.skills.command import (
 )
 
 TRACKED_SITES: tuple[str, ...] = ("left_foot", "right_foot")
-# every term, in the rewards module order, but the in-place position hold of the half-kneel
+# every term, in the rewards module order, but the half-kneel's in-place position and heading
 TRACKING_TERMS: tuple[str, ...] = tuple(
     n for n in rewards.TERM_NAMES if n not in ("position", "heading")
 )
