@@ -83,24 +83,20 @@ def _eval_env(sidecar: dict, run: Path, eval_cfg: EvalConfig):
         if (value := getattr(eval_cfg, name)) is not None
     }
     if fractions:
-        cfg = dataclasses.replace(
+        cfg = _per_skill(
             cfg,
-            tracking=dataclasses.replace(
-                cfg.tracking, command=dataclasses.replace(cfg.tracking.command, **fractions)
-            ),
-            kneel=dataclasses.replace(
-                cfg.kneel, command=dataclasses.replace(cfg.kneel.command, **fractions)
-            ),
+            lambda c: dataclasses.replace(c, command=dataclasses.replace(c.command, **fractions)),
         )
     if not eval_cfg.pushes:
-        cfg = dataclasses.replace(
-            cfg,
-            tracking=dataclasses.replace(cfg.tracking, env=_no_pushes(cfg.tracking.env)),
-            kneel=dataclasses.replace(cfg.kneel, env=_no_pushes(cfg.kneel.env)),
-        )
+        cfg = _per_skill(cfg, lambda c: dataclasses.replace(c, env=_no_pushes(c.env)))
     emb = embodiment.load(sidecar["robot"])
     env = registry.make_env(emb, cfg, registry.load_run_motions(run, emb, sidecar["skill"]))
     return env, cfg, isinstance(env, KneelEnv)
+
+
+def _per_skill(cfg, change):
+    """``cfg`` with ``change`` applied to its tracking (stand, walk) and kneel sections alike."""
+    return dataclasses.replace(cfg, tracking=change(cfg.tracking), kneel=change(cfg.kneel))
 
 
 def _no_pushes(env_cfg):

@@ -22,6 +22,7 @@ from mujoco import mjx
 from hexjax import eval_wbc
 from hexjax.errors import ConfigError
 from hexjax.eval_wbc import EvalArgs, evaluate
+from hexjax.sim.tasks import geometry as geo
 from hexjax.wbc import checkpoint
 from hexjax.wbc.skills.registry import EvalConfig
 
@@ -118,6 +119,6 @@ def test_evaluation_never_ends_an_episode_on_the_kneels_place_or_heading():
     assert env.kneel.max_position_error is None and env.kneel.max_heading_error is None
     data = mjx.make_data(env.sys)
     qpos = data.qpos.at[:2].set(jnp.array([0.5, 0.5]))  # 0.7 m off the path, turned 1 rad
-    qpos = qpos.at[3:7].set(jnp.array([np.cos(0.5), 0.0, 0.0, np.sin(0.5)]))
+    qpos = qpos.at[3:7].set(geo.yaw_quat(jnp.asarray(1.0)))
     carry = env._initial_carry(jax.random.PRNGKey(0))
     assert not bool(env._terminated(data.replace(qpos=qpos), SimpleNamespace(skill=carry)))

@@ -139,16 +139,12 @@ class KneelConfig:
     def __post_init__(self):
         if not 0.0 <= self.clip_start_prob <= 1.0:
             raise ConfigError("KneelConfig.clip_start_prob must be in [0, 1]")
-        if self.max_heading_error is not None and self.max_heading_error <= 0:
-            raise ConfigError(
-                f"KneelConfig.max_heading_error must be > 0 rad (or None: never), got "
-                f"{self.max_heading_error}"
-            )
-        if self.max_position_error is not None and self.max_position_error <= 0:
-            raise ConfigError(
-                f"KneelConfig.max_position_error must be > 0 m (or None: never), got "
-                f"{self.max_position_error}"
-            )
+        for name, unit in (("max_position_error", "m"), ("max_heading_error", "rad")):
+            limit = getattr(self, name)
+            if limit is not None and limit <= 0:
+                raise ConfigError(
+                    f"KneelConfig.{name} must be > 0 {unit} (or None: never), got {limit}"
+                )
 
 
 def _resample(clip, emb: Embodiment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
