@@ -149,7 +149,11 @@ if wanted trace; then
     --trace /tmp/vla_trace --json "$OUT/bench_vla_trace.json"
   for RUN in "${STEPS[@]}" "${STEPS[@]/%/_unrolled}"; do
     stage 60 python3 bench/trace_summary.py "/tmp/vla_trace/small_bfloat16_$RUN" --calls 3 \
-      --json "$OUT/trace_small_bf16_$RUN.json"
+      --top 40 --json "$OUT/trace_small_bf16_$RUN.json"
+    # the trace itself too, for reading every kernel here (a few MB; 2 of the 8 files a call
+    # brings back)
+    find "/tmp/vla_trace/small_bfloat16_$RUN" -name perfetto_trace.json.gz \
+      -exec cp {} "$OUT/perfetto_small_bf16_$RUN.json.gz" \; -quit
   done
 fi
 if wanted camera; then
