@@ -1,4 +1,4 @@
-"""Kernels per call and GPU busy time from a ``jax.profiler`` trace (``bench_vla.py --trace``).
+"""Kernels per call, GPU busy time and both by kind of kernel from a ``jax.profiler`` trace
 
 A launch-bound program shows many short kernels and a busy time well below its wall-clock
 latency; a compute-bound one shows the reverse. Reads the perfetto JSON that
@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import gzip
 import json
+import re
 from collections import defaultdict
 from pathlib import Path
 from typing import Annotated
@@ -39,6 +40,20 @@ def trace_file(path: Path) -> Path:
     return found[-1]
 
 
+# Kernel kinds by name, first match wins: cuBLAS / CUTLASS / Triton products, data movement
+# (device copies, slices, transposes, concatenations), reductions (norms, softmax), the rest
+# (element-wise fusions).
+KINDS = (
+    ("gemm", re.compile(r"gemm|xmma|cutlass|nvjet|cublas|matmul|dot", re.I)),
+    ("copy", re.compile(r"memcpy|memset|copy|slice|transpose|concatenate", re.I)),
+    ("reduce", re.compile(r"reduce|softmax|norm", re.I)),
+)
+
+
+def kind(name: str) -> str:
+    return next((k for k, pattern in KINDS if pattern.search(name)), "other")
+
+
 def summarise(events: list[dict], calls: int, top: int = 15) -> dict:
     """Kernel events are the complete ('X') events of processes whose name names a GPU."""
     names = {
@@ -54,12 +69,17 @@ def summarise(events: list[dict], calls: int, top: int = 15) -> dict:
         total[e["name"]] += float(e.get("dur", 0.0))
         count[e["name"]] += 1
     busy_us = sum(total.values())
+    kinds = {k: {"kernels_per_call": 0.0, "us_per_call": 0.0} for k, _ in (*KINDS, ("other", 0))}
+    for name, us in total.items():
+        kinds[kind(name)]["kernels_per_call"] += count[name] / calls
+        kinds[kind(name)]["us_per_call"] += us / calls
     longest = sorted(total, key=total.get, reverse=True)[:top]
     return {
         "devices": sorted(names[p] for p in device),
         "kernels_per_call": len(kernels) / calls,
         "busy_us_per_call": busy_us / calls,
         "mean_kernel_us": busy_us / len(kernels) if kernels else 0.0,
+        "kinds": kinds,
         "top": [{"name": n, "us_per_call": total[n] / calls, "count": count[n]} for n in longest],
     }
 
@@ -76,6 +96,10 @@ def main(args: Args) -> dict:
         f"{result['busy_us_per_call'] / 1e3:.3f} ms per call, mean kernel "
         f"{result['mean_kernel_us']:.1f} us"
     )
+    for name, row in result["kinds"].items():
+        print(
+            f"  {name:7s} {row['kernels_per_call']:6.0f} kernels, {row['us_per_call']:9.1f} us/call"
+        )
     for row in result["top"]:
         print(f"  {row['us_per_call']:9.1f} us/call  x{row['count']:<5d} {row['name'][:90]}")
     if args.json:

@@ -31,6 +31,21 @@ def test_only_gpu_kernels_are_counted_per_call(trace_summary):
     assert result["mean_kernel_us"] == pytest.approx(40.0 / 3)
     assert [r["name"] for r in result["top"]] == ["gemm", "fusion_1"]
     assert result["top"][0] == {"name": "gemm", "us_per_call": 30.0, "count": 2}
+    assert result["kinds"]["gemm"] == {"kernels_per_call": 1.0, "us_per_call": 30.0}
+    assert result["kinds"]["other"] == {"kernels_per_call": 2.0, "us_per_call": 10.0}
+    assert result["kinds"]["copy"]["kernels_per_call"] == 0.0
+
+
+def test_kernels_are_sorted_into_kinds_by_name(trace_summary):
+    names = {
+        "sm90_xmma_gemm_bf16bf16_bf16f32": "gemm",
+        "nvjet_tst_128x64": "gemm",
+        "MemcpyDtoD": "copy",
+        "wrapped_slice_3": "copy",
+        "input_reduce_fusion_2": "reduce",
+        "loop_multiply_fusion": "other",
+    }
+    assert {n: trace_summary.kind(n) for n in names} == names
 
 
 def test_a_trace_folder_is_searched_and_summarised(trace_summary, tmp_path, capsys):
