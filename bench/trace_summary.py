@@ -1,4 +1,5 @@
-"""Kernels per call, GPU busy time and both by kind of kernel from a ``jax.profiler`` trace
+"""Kernels per call and GPU busy time, in all and by kind, from a ``jax.profiler`` trace
+(``bench_vla.py --trace``).
 
 A launch-bound program shows many short kernels and a busy time well below its wall-clock
 latency; a compute-bound one shows the reverse. Reads the perfetto JSON that
