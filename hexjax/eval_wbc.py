@@ -22,13 +22,15 @@ motion, bring it down); base velocity error (the mean velocity over each command
 a 1 s settling time, against the command); reference tracking error (RMS joint error and mean
 foot error to the reference); kneel success (reached the kneel height in the first half, back at
 stand height at the end, never fell), drift (the base's distance from the clip's base path as
-the hold ends) and turn (how far, in rad, its heading is then from the clip's).
+the hold ends) and turn (how far, in rad, its heading is then from the clip's; signed per clip,
+the clip's heading minus the base's, in ``kneel_turn_signed_rad/<clip>``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +38,7 @@ from typing import Literal
 
 import numpy as np
 
-from hexjax.errors import HexjaxError
+from hexjax.errors import ConfigError, HexjaxError
 from hexjax.wbc.skills.registry import EvalConfig
 
 SETTLE_S = 1.0
@@ -129,6 +131,8 @@ def _measure(env, kneel: bool, data, info) -> dict:
             "height_error": err["height"],
             "position_error": err["position"],
             "heading_error": err["heading"],
+            "heading_offset": env.heading_offset(data, info.skill),  # signed: which way it turns
+            "clip": info.skill.clip,
             "mode": command.mode,
         }
     else:
@@ -278,8 +282,11 @@ def _fall_rate_after_push(trace: dict, fell: np.ndarray, dt: float) -> float:
     return float(np.mean(after))
 
 
-def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float | list[float]]:
-    """Metrics from per-step traces of shape (N episodes, T steps, ...)."""
+def summarize(
+    trace: dict, kneel: bool, dt: float, clip_names: tuple[str, ...] = ()
+) -> dict[str, float | list[float]]:
+    """Metrics from per-step traces of shape (N episodes, T steps, ...); ``clip_names`` (the
+    kneel env's, by clip index) name the per-clip metrics."""
     fell = np.cumsum(trace["done"].astype(int), axis=1) > 0  # (N, T) latched
     alive = ~fell
     time_up = alive.sum(axis=1) * dt  # (N,)
@@ -310,6 +317,14 @@ def summarize(trace: dict, kneel: bool, dt: float) -> dict[str, float | list[flo
         for name, key in (("kneel_drift_m", "position_error"), ("kneel_turn_rad", "heading_error")):
             value = trace[key][:, half - 1][up]
             out[name] = float(np.mean(value)) if value.size else float("nan")
+        if "heading_offset" in trace:  # the turn's sign per clip (clip's heading - base's)
+            clip, offset = trace["clip"][:, half - 1], trace["heading_offset"][:, half - 1]
+            for i in range(int(clip.max()) + 1):
+                name = clip_names[i] if i < len(clip_names) else str(i)
+                value = offset[up & (clip == i)]
+                out[f"kneel_turn_signed_rad/{name}"] = (
+                    float(np.mean(value)) if value.size else float("nan")
+                )
         return out
     settle = int(round(SETTLE_S / dt))
     errors = []  # (|mean vx - cmd vx|, |mean vxy - cmd vxy|, |mean yaw - cmd yaw|) per segment
@@ -342,6 +357,8 @@ def evaluate(args: EvalArgs) -> dict[str, float | list[float]]:
 
     from hexjax.wbc import checkpoint
 
+    if args.out is not None:  # before the rollouts, not after: nothing measured is lost
+        _writable(Path(args.out))
     policy = checkpoint.load_policy(args.ckpt, robot=args.robot, step=args.step)
     eval_cfg = args.eval
     if args.backend == "mjx":
@@ -361,7 +378,7 @@ def evaluate(args: EvalArgs) -> dict[str, float | list[float]]:
         "backend": args.backend,
         "step": policy.step,
         "seconds": eval_cfg.seconds,
-        **summarize(trace, kneel, env.dt),
+        **summarize(trace, kneel, env.dt, getattr(env, "clip_names", ())),
     }
     out = args.out
     if out is None and not is_release(policy.run):
@@ -369,6 +386,19 @@ def evaluate(args: EvalArgs) -> dict[str, float | list[float]]:
     if out is not None:
         Path(out).write_text(json.dumps(metrics, indent=2))
     return metrics
+
+
+def _writable(path: Path) -> None:
+    """Make ``path``'s folder; a ``ConfigError`` naming ``--out`` if the file cannot go there."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"cannot make the folder of --out {path}: {err}") from err
+    if path.is_dir():
+        raise ConfigError(f"--out {path} is a folder; pass a file path, e.g. {path / 'eval.json'}")
+    target = path if path.exists() else path.parent
+    if not os.access(target, os.W_OK):
+        raise ConfigError(f"--out {path} is not writable here; pass a file path you can write")
 
 
 def is_release(run: Path) -> bool:

@@ -82,3 +82,24 @@ def test_kneel_metrics_reach_return_and_drift_at_the_end_of_the_hold():
     assert out["kneel_success"] == pytest.approx(2 / 3)
     assert out["kneel_drift_m"] == pytest.approx(0.2)
     assert out["kneel_turn_rad"] == pytest.approx(1.0)
+    assert not any(k.startswith("kneel_turn_signed") for k in out)  # no signed trace given
+
+
+def test_kneel_turn_sign_is_averaged_per_clip_over_episodes_still_up():
+    steps, episodes = 10, 4
+    trace = {
+        "done": np.zeros((episodes, steps), bool),
+        "height_error": np.zeros((episodes, steps)),
+        "position_error": np.zeros((episodes, steps)),
+        "heading_error": np.zeros((episodes, steps)),
+        "mode": np.zeros((episodes, steps), int),
+        "heading_offset": np.zeros((episodes, steps)),
+        "clip": np.array([[0], [0], [1], [1]]).repeat(steps, axis=1),
+    }
+    trace["heading_offset"][:, 4] = [0.4, 0.8, -1.0, 2.0]  # the hold's last step
+    trace["done"][3, 2:] = True  # episode 3 (clip 1) fell before it
+    out = summarize(trace, kneel=True, dt=0.1, clip_names=("kneel_left", "kneel_right"))
+    assert out["kneel_turn_signed_rad/kneel_left"] == pytest.approx(0.6)
+    assert out["kneel_turn_signed_rad/kneel_right"] == pytest.approx(-1.0)
+    unnamed = summarize(trace, kneel=True, dt=0.1)
+    assert unnamed["kneel_turn_signed_rad/1"] == pytest.approx(-1.0)

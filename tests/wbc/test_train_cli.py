@@ -300,6 +300,22 @@ def test_load_policy_round_trips_and_refuses_another_robot(tmp_path, capsys):
     assert "--robot compact" in capsys.readouterr().err
 
 
+def test_eval_out_is_checked_before_the_rollouts(tmp_path, capsys):
+    run = _fake_run(tmp_path / "run")
+    folder = tmp_path / "a_folder"
+    folder.mkdir()
+    # a folder as --out: refused at once, naming the fix (no rollout runs: the fake run has no env)
+    assert eval_wbc.main(["--ckpt", str(run), "--out", str(folder)]) == 2
+    assert "is a folder; pass a file path" in capsys.readouterr().err
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    assert eval_wbc.main(["--ckpt", str(run), "--out", str(blocked / "eval.json")]) == 2
+    assert "cannot make the folder of --out" in capsys.readouterr().err
+    nested = tmp_path / "new" / "deeper" / "eval.json"
+    eval_wbc._writable(nested)  # a missing folder is made
+    assert nested.parent.is_dir() and not nested.exists()
+
+
 def test_corrupt_checkpoints_raise_checkpoint_errors_naming_the_file(tmp_path):
     with pytest.raises(CheckpointError, match="not a hexjax WBC run"):
         checkpoint.load_policy(tmp_path)

@@ -183,6 +183,7 @@ class KneelEnv(SkillEnv):
 
         frames = [_resample(c, embodiment) for c in clips]
         self.clips = frames
+        self.clip_names = tuple(str(c.name) for c in clips)  # in clip-index order
         lengths = [f[0].shape[0] for f in frames]
         pad = max(lengths)
         self._clip_qpos = jnp.asarray(
