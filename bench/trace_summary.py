@@ -70,7 +70,7 @@ def summarise(events: list[dict], calls: int, top: int = 15) -> dict:
         total[e["name"]] += float(e.get("dur", 0.0))
         count[e["name"]] += 1
     busy_us = sum(total.values())
-    kinds = {k: {"kernels_per_call": 0.0, "us_per_call": 0.0} for k, _ in (*KINDS, ("other", 0))}
+    kinds = {k: {"kernels_per_call": 0.0, "us_per_call": 0.0} for k in [*dict(KINDS), "other"]}
     for name, us in total.items():
         kinds[kind(name)]["kernels_per_call"] += count[name] / calls
         kinds[kind(name)]["us_per_call"] += us / calls

@@ -304,7 +304,7 @@ def test_eval_out_is_checked_before_the_rollouts(tmp_path, capsys):
     run = _fake_run(tmp_path / "run")
     folder = tmp_path / "a_folder"
     folder.mkdir()
-    # a folder as --out: refused at once, naming the fix (no rollout runs: the fake run has no env)
+    # a folder as --out: refused before the checkpoint is read, naming the fix
     assert eval_wbc.main(["--ckpt", str(run), "--out", str(folder)]) == 2
     assert "is a folder; pass a file path" in capsys.readouterr().err
     blocked = tmp_path / "file"
