@@ -487,3 +487,5 @@ def test_kneel_trains_with_amp_and_evaluates_kneel_success(tmp_path):
     assert train_wbc.main(args) == 0
     metrics = json.loads((tmp_path / "kneel" / "eval.json").read_text())
     assert {"fall_rate", "kneel_reached", "kneel_returned", "kneel_success"} <= set(metrics)
+    clip = motion_clip.load(motions).name  # the turn's sign, named by the run's one clip
+    assert f"kneel_turn_signed_rad/{clip}" in metrics
