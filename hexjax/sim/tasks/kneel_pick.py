@@ -3,10 +3,11 @@
 Setup: a stool (top a quarter of the robot's height) in front of the robot holds two blocks, one
 on each side, and an open box between them. The robot kneels, picks each block with the gripper on
 its side (assisted one-hand grasp, ``hexjax.sim.tasks.grasp``), drops it into the box, and stands
-back up. Kneeling is commanded as ``LegCommand(mode=kneel, height=...)``; until the trained
-half-kneel skill drives the legs, ``locomotion`` carries it out kinematically (the welded base
-anchor goes down and the legs fold into a deep flat-footed squat), so the stool sits at the height
-the hands reach from that squat with the waist leaning forward.
+back up. Kneeling is commanded as ``LegCommand(mode=kneel, height=...)``: the trained
+half-kneel skill goes down its clip, and without it ``locomotion`` carries it out kinematically
+(the welded base anchor goes down and the legs fold into a deep flat-footed squat). The stool
+sits where the hands reach, with the waist leaning forward, from the half-kneel clip's hip height
+(``KNEEL_DROP``); the kinematic squat goes lower and reaches it as well.
 
 Success (latched by the env): the robot has knelt, every block lies inside the box footprint near
 its floor, at rest and released, and the robot is standing again. Stages: ``kneel`` (not yet
@@ -35,7 +36,10 @@ from hexjax.sim.tasks.base import Task, TaskInfo
 N_BLOCKS = 2  # block 0 on the robot's right (right hand), block 1 on its left (left hand)
 BOX_HALF = (0.07, 0.09, 0.05)
 BOX_WALL = 0.006
-KNEEL_DROP = 0.46  # fraction of the standing hip height the kneel lowers the hip by
+# Fraction of the standing hip height the half-kneel clip lowers the hip by (0.389 on compact,
+# checked against the generated clip in the tests). 0.46 before: the kinematic squat's, 5.5 cm
+# deeper than the clip, which left the blocks below the trained kneel's reach.
+KNEEL_DROP = 0.39
 STOOL_HALF = (0.15, 0.36, 0.02)
 
 

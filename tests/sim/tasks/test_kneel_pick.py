@@ -146,3 +146,20 @@ def test_only_compact_kneels_and_picks():
     assert registry.robots("kneel_pick") == ("compact",)
     with pytest.raises(Exception, match="compact"):
         registry.check("kneel_pick", "tall")
+
+
+def test_stool_is_laid_for_the_half_kneel_clips_hip_height(task):
+    """The layout's kneeling hip is the generated clip's (the trained kneel goes down that clip),
+    and that clip goes low enough to count as knelt."""
+    from hexjax import embodiment
+    from hexjax.wbc import motions
+    from hexjax.wbc.motions.kinematics import SITE_ROLES, forward
+
+    emb = embodiment.load("compact")
+    solver = motions.IKSolver(emb, motions.IKConfig())
+    clip = motions.kneel_clip(solver, motions.KneelConfig(), "left", {"seed": 0})
+    facts = task.facts
+    hip_drop = facts.base_height - float(np.min(clip.qpos[:, 2]))
+    assert hip_drop == pytest.approx(kneel_pick.KNEEL_DROP * facts.base_height, abs=0.01)
+    torso = forward(emb, clip.qpos)[0][:, SITE_ROLES.index("torso"), 2]
+    assert facts.torso_height - float(np.min(torso)) > task.params.kneel_drop
