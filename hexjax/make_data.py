@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from hexjax.errors import HexjaxError
 
 
 @dataclass(frozen=True)
@@ -132,12 +135,17 @@ def run(cfg: MakeDataConfig) -> dict:
     return summary
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     import tyro
 
-    summary = run(tyro.cli(MakeDataConfig))
+    try:
+        summary = run(tyro.cli(MakeDataConfig, args=sys.argv[1:] if argv is None else argv))
+    except HexjaxError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -19,12 +19,14 @@ network (with a warning: the viewer has no authentication). Library code: ``hexj
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import tyro
 
+from hexjax.errors import HexjaxError
 from hexjax.viewer import app
 
 
@@ -54,7 +56,17 @@ class Live:
     port: int = app.DEFAULT_PORT
 
 
-def main(argv: Sequence[str] | None = None) -> None:
+def main(argv: Sequence[str] | None = None) -> int:
+    """The CLI: bad input prints one ``error:`` line and exits 2 (``run`` raises instead)."""
+    try:
+        run(argv)
+    except HexjaxError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def run(argv: Sequence[str] | None = None) -> None:
     cmd = tyro.cli(Replay | Live, args=argv)
     if isinstance(cmd, Replay):
         from hexjax.viewer import replay
@@ -78,4 +90,4 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

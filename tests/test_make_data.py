@@ -33,3 +33,16 @@ def test_one_column_of_the_records_becomes_an_episode_that_round_trips(tmp_path)
     np.testing.assert_array_equal(back.image, records["image"][:, 1])
     np.testing.assert_array_equal(back.qpos, records["qpos"][:, 1])
     assert back.instruction == env.task.instruction and back.meta["variant"] == "default"
+
+
+def test_cli_names_the_valid_tasks_and_robots_without_a_traceback(tmp_path, capsys):
+    from hexjax.make_data import main
+
+    out = tmp_path / "data"
+    assert main(["--task", "nope", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: unknown task 'nope'") and "kneel_pick" in err
+    assert main(["--task", "kneel_pick", "--robot", "tall", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "Robots that can: compact" in err and "Traceback" not in err
+    assert not out.exists()  # refused before anything was written

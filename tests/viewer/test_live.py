@@ -133,11 +133,11 @@ def test_cli_parses_task_and_variant(monkeypatch):
 
     calls = []
     monkeypatch.setattr(live, "serve", lambda *a, **kw: calls.append((a, kw)))
-    view.main(["live", "--task", "pour", "--variant", "distractors", "--num-envs", "2"])
+    view.run(["live", "--task", "pour", "--variant", "distractors", "--num-envs", "2"])
     ((args, kwargs),) = calls
     assert args == ("compact", None, 2)
     assert kwargs["task"] == "pour" and kwargs["variant"] == "distractors"
-    view.main(["live"])
+    view.run(["live"])
     assert calls[1][1]["task"] is None and calls[1][1]["variant"] == "default"
 
 
@@ -146,7 +146,7 @@ def test_unknown_task_gives_the_registry_error_before_a_server_starts(no_server)
     from hexjax.errors import UnknownNameError
 
     with pytest.raises(UnknownNameError, match="mirror_pose") as err:
-        view.main(["live", "--task", "fly"])
+        view.run(["live", "--task", "fly"])
     assert "pour" in str(err.value)
 
 
@@ -155,11 +155,11 @@ def test_unsupported_robot_gives_the_registry_error_before_a_server_starts(no_se
     from hexjax.errors import ConfigError, UnknownNameError
 
     with pytest.raises(ConfigError, match="Robots that can: compact, wheeled"):
-        view.main(["live", "--task", "pour", "--robot", "g1"])
+        view.run(["live", "--task", "pour", "--robot", "g1"])
     with pytest.raises(UnknownNameError, match="valid robots"):
-        view.main(["live", "--task", "pour", "--robot", "r2d2"])
+        view.run(["live", "--task", "pour", "--robot", "r2d2"])
     with pytest.raises(ConfigError, match="cannot do it"):
-        view.main(["live", "--task", "box_convey", "--robot", "wheeled"])
+        view.run(["live", "--task", "box_convey", "--robot", "wheeled"])
 
 
 def test_unknown_variant_lists_the_tasks_variants(no_server):
@@ -174,13 +174,13 @@ def test_task_with_ckpt_or_controllers_without_task_is_refused(no_server, tmp_pa
     from hexjax.errors import ConfigError
 
     with pytest.raises(ConfigError, match="--controllers"):
-        view.main(["live", "--task", "pour", "--ckpt", str(tmp_path / "run")])
+        view.run(["live", "--task", "pour", "--ckpt", str(tmp_path / "run")])
     with pytest.raises(ConfigError, match="needs --task"):
-        view.main(["live", "--variant", "distractors"])
+        view.run(["live", "--variant", "distractors"])
     with pytest.raises(ConfigError, match="needs --task"):
-        view.main(["live", "--controllers", str(tmp_path)])
+        view.run(["live", "--controllers", str(tmp_path)])
     with pytest.raises(ConfigError, match="holds no skill folder"):
-        view.main(["live", "--task", "pour", "--controllers", str(tmp_path)])
+        view.run(["live", "--task", "pour", "--controllers", str(tmp_path)])
 
 
 def test_task_text_shows_instruction_stage_and_success():

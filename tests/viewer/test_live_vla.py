@@ -126,7 +126,7 @@ def test_cli_passes_the_vla_run(monkeypatch, tmp_path):
 
     calls = []
     monkeypatch.setattr(live, "serve", lambda *a, **kw: calls.append((a, kw)))
-    view.main(["live", "--vla", str(tmp_path), "--task", "pour"])
+    view.run(["live", "--vla", str(tmp_path), "--task", "pour"])
     ((args, kwargs),) = calls
     assert args[0] is None  # the robot defaults to the run's first embodiment
     assert kwargs["vla"] == tmp_path and kwargs["task"] == "pour"
@@ -136,16 +136,16 @@ def test_vla_option_combinations_are_refused(no_server, tmp_path):
     from hexjax import view
 
     with pytest.raises(ConfigError, match="pass one of them"):
-        view.main(["live", "--vla", str(tmp_path), "--ckpt", str(tmp_path), "--task", "pour"])
+        view.run(["live", "--vla", str(tmp_path), "--ckpt", str(tmp_path), "--task", "pour"])
     with pytest.raises(ConfigError, match="needs --task"):
-        view.main(["live", "--vla", str(tmp_path)])
+        view.run(["live", "--vla", str(tmp_path)])
 
 
 def test_a_folder_that_is_not_a_run_names_train_vla(no_server, tmp_path):
     from hexjax import view
 
     with pytest.raises(CheckpointError, match="hexjax.train_vla"):
-        view.main(["live", "--vla", str(tmp_path), "--task", "mirror_pose"])
+        view.run(["live", "--vla", str(tmp_path), "--task", "mirror_pose"])
 
 
 def test_a_robot_the_run_was_not_trained_on_is_refused(no_server):

@@ -109,6 +109,17 @@ def test_cli_refuses_a_missing_episode_before_serving(tmp_path):
     from hexjax import view
 
     with pytest.raises(DataError, match="does not exist"):
-        view.main(["replay", str(tmp_path / "nope.mcap")])
+        view.run(["replay", str(tmp_path / "nope.mcap")])
     with pytest.raises(SystemExit):
-        view.main(["play"])  # unknown subcommand: tyro lists replay and live
+        view.run(["play"])  # unknown subcommand: tyro lists replay and live
+
+
+def test_cli_prints_bad_input_as_one_error_line(tmp_path, capsys):
+    from hexjax import view
+
+    text = tmp_path / "notes.txt"
+    text.write_text("not an episode")
+    assert view.main(["replay", str(text)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "MCAP episodes only" in err
+    assert "Traceback" not in err
