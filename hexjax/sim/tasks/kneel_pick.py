@@ -36,9 +36,9 @@ from hexjax.sim.tasks.base import Task, TaskInfo
 N_BLOCKS = 2  # block 0 on the robot's right (right hand), block 1 on its left (left hand)
 BOX_HALF = (0.07, 0.09, 0.05)
 BOX_WALL = 0.006
-# Fraction of the standing hip height the half-kneel clip lowers the hip by (0.389 on compact,
-# checked against the generated clip in the tests). 0.46 before: the kinematic squat's, 5.5 cm
-# deeper than the clip, which left the blocks below the trained kneel's reach.
+# Fraction of the standing hip height the half-kneel clip lowers the hip by (0.389 on compact;
+# the tests check it against the generated clip). The kinematic squat goes 5.5 cm deeper, and
+# its hands still reach the blocks.
 KNEEL_DROP = 0.39
 STOOL_HALF = (0.15, 0.36, 0.02)
 
