@@ -72,8 +72,9 @@ def summarise(events: list[dict], calls: int, top: int = 15) -> dict:
     busy_us = sum(total.values())
     kinds = {k: {"kernels_per_call": 0.0, "us_per_call": 0.0} for k in [*dict(KINDS), "other"]}
     for name, us in total.items():
-        kinds[kind(name)]["kernels_per_call"] += count[name] / calls
-        kinds[kind(name)]["us_per_call"] += us / calls
+        row = kinds[kind(name)]
+        row["kernels_per_call"] += count[name] / calls
+        row["us_per_call"] += us / calls
     longest = sorted(total, key=total.get, reverse=True)[:top]
     return {
         "devices": sorted(names[p] for p in device),
