@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import functools
+import sys
+from collections.abc import Callable, Iterable
+
+EXIT_BAD_INPUT = 2
+"""A command's exit status on bad input: tyro's, for a malformed command line, too."""
 
 
 class HexjaxError(Exception):
@@ -34,3 +39,21 @@ class CheckpointError(HexjaxError):
 
 class DataError(HexjaxError):
     """A dataset or episode file that is missing, truncated or corrupt."""
+
+
+def command[**P](main: Callable[P, int]) -> Callable[P, int]:
+    """Wrap a command's ``main``: a ``HexjaxError`` prints one ``error:`` line and returns 2.
+
+    Bad input then reads as a sentence naming the fix, never as a traceback from deep inside a
+    library; other exceptions (bugs) still raise, with their traceback.
+    """
+
+    @functools.wraps(main)
+    def wrapped(*args: P.args, **kwargs: P.kwargs) -> int:
+        try:
+            return main(*args, **kwargs)
+        except HexjaxError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+
+    return wrapped

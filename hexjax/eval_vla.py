@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hexjax.errors import HexjaxError
+from hexjax.errors import command
 
 
 @dataclass(frozen=True)
@@ -113,15 +113,11 @@ def _save(cfg: EvalVLAConfig, env, trace: dict, take: int, done: int) -> list[st
     return paths
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
-    try:
-        cfg = tyro.cli(EvalVLAConfig, args=sys.argv[1:] if argv is None else argv)
-        metrics = run(cfg)
-    except HexjaxError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    metrics = run(tyro.cli(EvalVLAConfig, args=sys.argv[1:] if argv is None else argv))
     shown = {k: metrics[k] for k in ("episodes", "success_rate", "fall_rate", "reached_stage")}
     print(json.dumps(shown, indent=2))
     return 0

@@ -38,7 +38,7 @@ from typing import Literal
 
 import numpy as np
 
-from hexjax.errors import ConfigError, HexjaxError
+from hexjax.errors import ConfigError, command
 from hexjax.wbc.skills.registry import EvalConfig
 
 SETTLE_S = 1.0
@@ -422,15 +422,12 @@ def print_metrics(metrics: dict, title: str) -> None:
     Console().print(table)
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
     args = tyro.cli(EvalArgs, args=sys.argv[1:] if argv is None else argv)
-    try:
-        metrics = evaluate(args)
-    except HexjaxError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    metrics = evaluate(args)
     print_metrics(metrics, f"{metrics['robot']}/{metrics['skill']} ({args.backend})")
     if args.out is None and is_release(args.ckpt):
         print(

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hexjax.errors import HexjaxError
+from hexjax.errors import command
 
 
 @dataclass(frozen=True)
@@ -135,14 +135,11 @@ def run(cfg: MakeDataConfig) -> dict:
     return summary
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
-    try:
-        summary = run(tyro.cli(MakeDataConfig, args=sys.argv[1:] if argv is None else argv))
-    except HexjaxError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    summary = run(tyro.cli(MakeDataConfig, args=sys.argv[1:] if argv is None else argv))
     print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
     return 0
 

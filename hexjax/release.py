@@ -23,7 +23,7 @@ from typing import Annotated, Any
 
 import tyro
 
-from hexjax.errors import CheckpointError, ConfigError, HexjaxError
+from hexjax.errors import CheckpointError, ConfigError, command
 from hexjax.runs import CHECKPOINTS, SIDECAR
 
 MANIFEST = "manifest.json"
@@ -113,13 +113,10 @@ def release(run: Path, to: Path, overwrite: bool = False) -> dict:
     return entry
 
 
+@command
 def main(argv: list[str] | None = None) -> int:
     args = tyro.cli(ReleaseArgs, args=sys.argv[1:] if argv is None else argv)
-    try:
-        entry = release(args.run, args.to, args.overwrite)
-    except HexjaxError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    entry = release(args.run, args.to, args.overwrite)
     print(f"released step {entry['step']} of {args.run} to {args.to} ({entry['card']})")
     return 0
 

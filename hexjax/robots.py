@@ -6,6 +6,7 @@ Columns: name, source, DoF per canonical part, nq/nv/nu, and whether the model l
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import tyro
@@ -14,7 +15,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from hexjax.embodiment import CANONICAL_PARTS, registry
-from hexjax.errors import HexjaxError
+from hexjax.errors import HexjaxError, command
 
 _SHORT = {
     "left_arm": "l_arm",
@@ -98,13 +99,11 @@ def main(args: Args) -> None:
     Console(width=200).print(table)
 
 
-def cli() -> None:
-    try:
-        main(tyro.cli(Args))
-    except HexjaxError as err:
-        Console(stderr=True).print(f"[red]error:[/red] {escape(str(err))}")
-        raise SystemExit(2) from None
+@command
+def cli(argv: list[str] | None = None) -> int:
+    main(tyro.cli(Args, args=argv))
+    return 0
 
 
 if __name__ == "__main__":
-    cli()
+    sys.exit(cli())

@@ -22,7 +22,7 @@ import argparse
 import dataclasses
 import sys
 
-from hexjax.errors import HexjaxError
+from hexjax.errors import command
 from hexjax.vla.config import get_config
 from hexjax.vla.optim import OptimConfig
 from hexjax.vla.train_loop import TrainConfig
@@ -47,15 +47,12 @@ def parse(argv: list[str], default: TrainConfig | None = None) -> TrainConfig:
     return tyro.cli(TrainConfig, default=base, args=argv, description=__doc__)
 
 
+@command
 def main(argv: list[str] | None = None, default: TrainConfig | None = None) -> int:
     """The CLI; ``default`` is a recipe's config (``train/vla_*.py``)."""
     from hexjax.vla.train_loop import train
 
-    try:
-        train(parse(sys.argv[1:] if argv is None else argv, default))
-    except HexjaxError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    train(parse(sys.argv[1:] if argv is None else argv, default))
     return 0
 
 

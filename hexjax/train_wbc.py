@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from hexjax.errors import HexjaxError
+from hexjax.errors import command
 from hexjax.wbc.skills.registry import TrainConfig, default_config, get
 
 RESUME_HELP = """--resume continues the run in --out from its latest checkpoint, up to
@@ -467,13 +467,10 @@ def train(cfg: TrainConfig) -> dict:
     return metrics
 
 
+@command
 def main(argv: list[str] | None = None, default: TrainConfig | None = None) -> int:
     """The CLI; ``default`` is a recipe's config (``train/wbc_*.py``), else the skill's defaults."""
-    try:
-        train(parse(sys.argv[1:] if argv is None else argv, default))
-    except HexjaxError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    train(parse(sys.argv[1:] if argv is None else argv, default))
     return 0
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import tyro
 
-from hexjax.errors import HexjaxError
+from hexjax.errors import command
 from hexjax.viewer import app
 
 
@@ -56,13 +56,10 @@ class Live:
     port: int = app.DEFAULT_PORT
 
 
+@command
 def main(argv: Sequence[str] | None = None) -> int:
     """The CLI: bad input prints one ``error:`` line and exits 2 (``run`` raises instead)."""
-    try:
-        run(argv)
-    except HexjaxError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    run(argv)
     return 0
 
 

@@ -1,6 +1,7 @@
 """``python -m hexjax.wbc.motions --robot compact --out DIR``: generate, check and save a library.
 
-Exits 0 when every clip passes its checks, 2 when some fail (they are still written, and listed).
+Exits 0 when every clip passes its checks, 2 when some fail (they are still written, and listed)
+and on bad input (one ``error:`` line: an unknown robot, a folder of motions without --overwrite).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import tyro
 
-from hexjax.errors import HexjaxError
+from hexjax.errors import ConfigError, command
 from hexjax.wbc.motions.library import MotionConfig
 
 
@@ -33,8 +34,7 @@ def main(args: Args) -> int:
 
     folder = args.out or library.library_path(args.robot)
     if any(Path(folder).glob("*.npz")) and not args.overwrite:
-        print(f"{folder} already holds motion files; pass --overwrite to replace them")
-        return 1
+        raise ConfigError(f"{folder} already holds motion files; pass --overwrite to replace them")
     emb = embodiment.load(args.robot)
     start = time.perf_counter()
     motions = library.generate(emb, args.config, args.seed)
@@ -49,12 +49,10 @@ def main(args: Args) -> int:
     return 0 if not failed else 2
 
 
-def cli() -> None:
-    try:
-        sys.exit(main(tyro.cli(Args)))
-    except HexjaxError as err:
-        sys.exit(f"error: {err}")
+@command
+def cli(argv: list[str] | None = None) -> int:
+    return main(tyro.cli(Args, args=argv))
 
 
 if __name__ == "__main__":
-    cli()
+    sys.exit(cli())
