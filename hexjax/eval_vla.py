@@ -64,7 +64,7 @@ def run(cfg: EvalVLAConfig) -> dict:
     env = registry.make_env(cfg.task, cfg.robot, task_cfg, controllers=cfg.controllers)
     vla.check(env)
     record = cfg.save_episodes > 0
-    run_batch = jax.jit(lambda k: rollout.rollout(env, vla, k, cfg.batch, record=record))
+    run_batch = rollout.jit_rollout(env, vla, cfg.batch, record=record)
     key = jax.random.key(cfg.seed)
     results, saved = [], []
     with tqdm(total=cfg.episodes, desc=f"{cfg.task}/{cfg.robot}", unit="ep") as bar:

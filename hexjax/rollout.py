@@ -16,8 +16,13 @@ step at a time (the live viewer): ``plan_chunk`` samples and decodes one chunk f
 
     vla = VLA.from_checkpoint("runs/vla_small")
     env = registry.make_env("pour", "compact", TaskConfig(camera=vla.camera()))
-    final, trace = jax.jit(lambda k: rollout(env, vla, k, n_envs=256, steps=600))(key)
+    run = jit_rollout(env, vla, n_envs=256, steps=600)  # rollout, compiled once
+    final, trace = run(key)
     success_rate = final.info["task"].success.mean()
+
+``jit_rollout`` passes the policy's parameters to the compiled program as an argument; a jitted
+closure over ``vla`` (``jax.jit(lambda k: rollout(env, vla, k, ...))``) would compile every weight
+into the program as a constant.
 
 Legs: legged robots move through the task env's kinematic base (``hexjax.sim.tasks.locomotion``)
 or, in an env made with ``controllers="ckpts/<robot>"``, on the released whole-body controllers;
@@ -28,6 +33,8 @@ envs, ``T`` chunk, ``nu`` actuators.
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -260,6 +267,21 @@ def rollout(
     return carry.state, trace
 
 
+def jit_rollout(
+    env: TaskEnv, vla: VLA, n_envs: int, steps: int | None = None, *, record: bool = False
+) -> Callable[[jax.Array], tuple[State, dict[str, jax.Array]]]:
+    """``key -> rollout(env, vla, key, n_envs, steps, record=record)``, jitted, with ``vla``'s
+    parameters an argument of the program rather than constants baked into it (``small``'s would
+    add 204 MB to its HLO, ``paper``'s the whole model)."""
+
+    @jax.jit
+    def run(params, key: jax.Array):
+        policy = dataclasses.replace(vla, params=params)
+        return rollout(env, policy, key, n_envs, steps, record=record)
+
+    return functools.partial(run, vla.params)
+
+
 def outcomes(final: State, trace: dict[str, Any]) -> dict[str, np.ndarray]:
     """Per-episode results on the host: success, fell (ever done), highest stage reached."""
     return {
@@ -277,6 +299,7 @@ __all__ = [
     "blend_weights",
     "execute_step",
     "instruction_tokens",
+    "jit_rollout",
     "observe",
     "outcomes",
     "plan_chunk",

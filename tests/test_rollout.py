@@ -9,6 +9,7 @@ from hexjax import rollout
 from hexjax.errors import ConfigError, UnknownNameError
 from hexjax.sim.tasks import registry
 from hexjax.sim.tasks.base import TaskConfig
+from hexjax.vla.program import baked_bytes
 
 
 def test_blend_ramps_arm_and_hand_targets_only():
@@ -31,11 +32,25 @@ def test_bad_pairings_are_refused():
         rollout.RolloutConfig(replan_every=0)
 
 
+def test_jit_rollout_passes_the_parameters_to_the_program():
+    vla = tiny_vla.vla(replan_every=1)
+    env = registry.make_env("walk_stop", "compact", TaskConfig(camera=vla.camera()))
+    key = jax.random.key(0)
+    run = rollout.jit_rollout(env, vla, n_envs=1, steps=1)
+    traced = run.func.trace(*run.args, key)  # (partial of the jitted program, params bound)
+    leaves = {id(x) for x in jax.tree.leaves(vla.params)}
+    assert not any(id(c) in leaves for c in traced.jaxpr.consts)
+    # what a jitted closure over the policy would have compiled in
+    closure = jax.jit(lambda k: rollout.rollout(env, vla, k, n_envs=1, steps=1)).trace(key)
+    weights = sum(x.nbytes for x in jax.tree.leaves(vla.params))
+    assert baked_bytes(closure) - baked_bytes(traced) >= weights
+
+
 @pytest.mark.slow
 def test_rollout_runs_policy_physics_and_camera_in_one_jit():
     vla = tiny_vla.vla(replan_every=3, blend_steps=2)
     env = registry.make_env("mirror_pose", "compact", TaskConfig(camera=vla.camera()))
-    run = jax.jit(lambda k: rollout.rollout(env, vla, k, n_envs=2, steps=5, record=True))
+    run = rollout.jit_rollout(env, vla, n_envs=2, steps=5, record=True)
     final, trace = run(jax.random.key(1))
     trace = jax.device_get(trace)
     assert trace["stage"].shape == (5, 2) and trace["image"].shape == (5, 2, 32, 32, 3)

@@ -23,6 +23,7 @@ failure to read a run raises ``hexjax.errors.CheckpointError`` naming the file a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import typing
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -304,9 +305,11 @@ def load_policy(
             f"{tuple(sidecar['embodiments'])}; the run folder was edited: retrain"
         )
 
-    @jax.jit
-    def sample(obs: Observation, cache: HistoryCache, rng: jax.Array) -> PolicyOutput:
-        return policy.sample_actions(params, obs, cache, rng, num_steps=num_steps)
+    # the parameters are an argument of the compiled sampler, bound here: closed over, every
+    # weight would be compiled into the program as a constant (hexjax.vla.program.baked_bytes)
+    sample = functools.partial(
+        jax.jit(functools.partial(policy.sample_actions, num_steps=num_steps)), params
+    )
 
     return LoadedPolicy(
         run=run,

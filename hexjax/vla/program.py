@@ -2,7 +2,10 @@
 
 At batch 1 the policy is bound by kernel launches, not arithmetic, so the number of matrix
 products one call executes is a figure of merit of its own: ``executed_dots`` counts them, a loop
-body ``length`` times, in whatever order the program runs them.
+body ``length`` times, in whatever order the program runs them. ``baked_bytes`` says how much data
+a program closes over: XLA compiles each closed-over array into the program as a constant, so a
+jitted closure over a model's parameters copies every weight into its HLO (204 MB of it for
+``small``); parameters belong in the arguments.
 """
 
 from __future__ import annotations
@@ -33,3 +36,9 @@ def executed_dots(jaxpr: jex.Jaxpr, shapes: set | None = None, times: int = 1) -
         inner = times * eqn.params["length"] if eqn.primitive.name == "scan" else times
         n += sum(executed_dots(sub, shapes, inner) for sub in _subjaxprs(eqn.params))
     return n
+
+
+def baked_bytes(traced) -> int:
+    """Bytes of the arrays a traced program (``jax.jit(f).trace(...)``) closes over, which its
+    compilation embeds as constants."""
+    return int(sum(getattr(c, "nbytes", 0) for c in traced.jaxpr.consts))

@@ -23,6 +23,7 @@ from test_from_data import write_dataset
 from hexjax import train_vla
 from hexjax.errors import CheckpointError
 from hexjax.vla.checkpoint import latest_step, load_policy, read_sidecar
+from hexjax.vla.program import baked_bytes
 
 # Identical optimiser flags in every run keep the compiled programs identical (cache hits).
 FLAGS = (
@@ -151,6 +152,10 @@ def test_load_policy_samples_actions_of_the_documented_shape(runs):
         np.asarray(out.actions), dims, np.asarray(obs.embodiment_id)
     )
     assert commands.shape == out.actions.shape
+    # the parameters are the compiled sampler's argument, not constants compiled into it
+    sampler = policy.sample_actions
+    traced = sampler.func.trace(*sampler.args, obs, policy.init_cache(3), jax.random.key(0))
+    assert baked_bytes(traced) < 0.01 * sum(x.nbytes for x in jax.tree.leaves(policy.params))
 
 
 def test_a_corrupt_checkpoint_is_a_checkpoint_error_naming_the_fix(runs, tmp_path):
