@@ -11,7 +11,8 @@ For each config:
     ``--attention`` (XLA's attention or cuDNN's fused kernel, bfloat16 only) and each
     ``--joint`` (the DiT's two cross-attentions as two attentions or one masked attention over
     both memories: ``action.joint_cross_attention``), the history
-    cache carried from call to call as in a rollout;
+    cache carried from call to call as in a rollout, with ``host_ms``: what the same arguments
+    cost a compiled program that does nothing with them (flattening them, dispatch, a new key);
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
     counted analytically, top-1 MoE, over the card's dense bf16 peak);
@@ -119,6 +120,14 @@ def _rollout(compiled, params, obs, cache):
     return call
 
 
+def _host_call(params, obs, cache):
+    """What a call costs before and after the device's work: a program that takes the sampler's
+    arguments (a new key each call, as ``_rollout`` makes) and does nothing with them."""
+    noop = jax.jit(lambda p, o, c, k: jnp.zeros((), jnp.int32))
+    noop(params, obs, cache, jax.random.key(0))
+    return lambda: noop(params, obs, cache, jax.random.key(1))
+
+
 def bench_inference(
     cfg,
     params,
@@ -133,6 +142,7 @@ def bench_inference(
     """One row per (attention, unroll, joint, flow steps), yielded as each is measured."""
     p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
     obs = cfg.fake_obs(1)
+    host_ms = 1e3 * statistics.median(timed(_host_call(p, obs, HexPolicy(cfg).init_cache(1)), 50))
     for impl, unrolled, joined in itertools.product(attention, unroll, joint):
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
@@ -178,6 +188,8 @@ def bench_inference(
                     "compile_s": compile_s,
                     "latency_ms_median": 1e3 * statistics.median(t),
                     "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
+                    # the same call's arguments to a program that does nothing with them
+                    "host_ms_median": host_ms,
                     "program_bytes": program_bytes(compiled),
                 }
             )
@@ -275,7 +287,8 @@ def print_table(results):
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"
                 f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}"
                 f"{' joint' if row.get('joint_cross_attention') else '      '}: "
-                f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90), "
+                f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90, "
+                f"host {row.get('host_ms_median', float('nan')):.2f}), "
                 f"{row['dots_per_call']} matmuls, program {_gib(row['program_bytes'])} GiB, "
                 f"compile {row['compile_s']:.0f} s"
             )
