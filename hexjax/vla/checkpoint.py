@@ -305,11 +305,16 @@ def load_policy(
             f"{tuple(sidecar['embodiments'])}; the run folder was edited: retrain"
         )
 
-    # the parameters are an argument of the compiled sampler, bound here: closed over, every
-    # weight would be compiled into the program as a constant (hexjax.vla.program.baked_bytes)
-    sample = functools.partial(
-        jax.jit(functools.partial(policy.sample_actions, num_steps=num_steps)), params
-    )
+    # The parameters are an argument of the compiled sampler, bound here: closed over, every
+    # weight would be compiled into the program as a constant (hexjax.vla.program.baked_bytes).
+    # They go in as a flat list: flattening the nnx.State on every call costs the host more than
+    # the rest of the call's dispatch (120-145 us of 180-225 us for `small` on a 2-core CPU).
+    leaves, treedef = jax.tree.flatten(params)
+
+    @jax.jit
+    def sample(leaves, obs: Observation, cache: HistoryCache, rng: jax.Array) -> PolicyOutput:
+        bound = jax.tree.unflatten(treedef, leaves)
+        return policy.sample_actions(bound, obs, cache, rng, num_steps=num_steps)
 
     return LoadedPolicy(
         run=run,
@@ -320,5 +325,5 @@ def load_policy(
         stats=stats,
         embodiments=tuple(sidecar["embodiments"]),
         sidecar=sidecar,
-        sample_actions=sample,
+        sample_actions=functools.partial(sample, leaves),
     )
