@@ -271,8 +271,9 @@ def jit_rollout(
     env: TaskEnv, vla: VLA, n_envs: int, steps: int | None = None, *, record: bool = False
 ) -> Callable[[jax.Array], tuple[State, dict[str, jax.Array]]]:
     """``key -> rollout(env, vla, key, n_envs, steps, record=record)``, jitted, with ``vla``'s
-    parameters an argument of the program rather than constants baked into it (``small``'s would
-    add 204 MB to its HLO, ``paper``'s the whole model)."""
+    parameters an argument of the program rather than constants baked into it (baked in, they
+    made ``small``'s sampler alone, bf16, 204 MB of HLO text; ``paper``'s would hold the whole
+    model)."""
 
     @jax.jit
     def run(params, key: jax.Array):
