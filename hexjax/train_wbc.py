@@ -55,6 +55,9 @@ def parse(argv: list[str], default: TrainConfig | None = None) -> TrainConfig:
 REWARD_KEYS = ("eval/episode_reward", "episode/sum_reward", "reward/total")
 LENGTH_KEYS = ("eval/avg_episode_length", "episode/length")
 TERM_PREFIXES = ("eval/episode_reward/", "episode/reward/")
+# Why episodes ended, by cause (``HumanoidEnv`` metrics ``end/<cause>``): a share of the episodes
+# that ended (brax's training episodes; its evaluator's, which end on falls and limits alike).
+END_PREFIXES = ("eval/episode_end/", "episode/end/")
 
 
 def _source(key: str) -> str:
@@ -221,21 +224,24 @@ def _amp_restore(run: Path, start: int, params, started_from: dict | None = None
 Series = list[tuple[str, list[tuple[float, float]]]]  # (label, [(env step, value)]) per curve
 
 
-def curve_series(history: list[dict]) -> tuple[Series, Series, Series]:
-    """The curves of :func:`plot_curves` (reward, reward terms, episode length), each labelled
-    with where its episodes come from (:data:`REWARD_KEYS`)."""
+def curve_series(history: list[dict]) -> tuple[Series, Series, Series, Series]:
+    """The curves of :func:`plot_curves` (reward, reward terms, episode length, what ended the
+    episodes), each labelled with where its episodes come from (:data:`REWARD_KEYS`)."""
 
     def points(key: str) -> list[tuple[float, float]]:
         return [(h["step"], h[key]) for h in history if key in h]
 
+    def by_name(prefixes: tuple[str, ...]) -> Series:
+        return [
+            (f"{k.removeprefix(prefix)} ({_source(k)})", points(k))
+            for prefix in prefixes
+            for k in sorted({k for h in history for k in h if k.startswith(prefix)})
+        ]
+
     reward = [(_source(k), points(k)) for k in (*REWARD_KEYS, "reward/task", "reward/style")]
-    terms = [
-        (f"{k.removeprefix(prefix)} ({_source(k)})", points(k))
-        for prefix in TERM_PREFIXES
-        for k in sorted({k for h in history for k in h if k.startswith(prefix)})
-    ]
     length = [(_source(k), points(k)) for k in LENGTH_KEYS]
-    return tuple([(label, p) for label, p in panel if p] for panel in (reward, terms, length))
+    panels = (reward, by_name(TERM_PREFIXES), length, by_name(END_PREFIXES))
+    return tuple([(label, p) for label, p in panel if p] for panel in panels)
 
 
 def plot_curves(history: list[dict], path: Path, title: str) -> None:
@@ -245,8 +251,8 @@ def plot_curves(history: list[dict], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    names = ("reward", "reward terms (per episode)", "episode length")
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4))
+    names = ("reward", "reward terms (per episode)", "episode length", "ended by (share)")
     for ax, name, panel in zip(axes, names, curve_series(history), strict=True):
         for label, points in panel:
             ax.plot(*zip(*points, strict=True), marker=".", label=label)

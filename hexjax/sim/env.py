@@ -5,7 +5,11 @@ over physics substeps at ``sim_dt``, actions in [-1, 1] scaled around the standi
 action latency, termination on a fall and on non-finite physics (the last finite physics state is
 kept, so NaN never propagates into a batch), and observations built from the canonical part state.
 Subclasses (skills, tasks) override ``_reward_terms``, ``_extra_obs`` (with
-``_extra_obs_blocks``, the names and sizes of its entries) and ``_terminated``.
+``_extra_obs_blocks``, the names and sizes of its entries) and ``_limits`` (named early
+terminations). Each step's metrics say why an episode ended (``end/<cause>``: ``fall``,
+``nonfinite`` and each limit, 1 at the step that ends it), so that brax's episode metrics give
+the share of training episodes each cause ended (``episode/end/<cause>``; those reaching the
+episode length end on none).
 
 The environment's own carry is one typed struct, ``EnvInfo``, stored under ``state.info["env"]``;
 the rest of ``state.info`` belongs to brax's wrappers (episode counters, auto-reset copies).
@@ -154,13 +158,12 @@ class HumanoidEnv(Env):
         data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=self._default_ctrl)
         data = mjx.forward(self.sys, data)
         info = EnvInfo(**self._initial_env_fields(key_latency, key_push, key_next))
-        metrics = {f"reward/{k}": jnp.zeros(()) for k in self._reward_names()}
         return State(
             pipeline_state=data,
             obs=self._observation(data, info),
             reward=jnp.zeros(()),
             done=jnp.zeros(()),
-            metrics=metrics,
+            metrics=self._initial_metrics(data, info),
             info={"env": info},
         )
 
@@ -190,9 +193,14 @@ class HumanoidEnv(Env):
         )
         terms = self._reward_terms(state.pipeline_state, data, applied, info)
         reward = sum(terms.values(), jnp.zeros(()))
-        done = (self._fallen(data) | ~finite | self._terminated(data, info)).astype(jnp.float32)
+        ends = self._episode_ends(data, info, finite)
+        done = jnp.any(jnp.stack(list(ends.values()))).astype(jnp.float32)
         # Keep keys other code added (brax's EvalWrapper adds "reward" at reset).
-        metrics = {**state.metrics, **{f"reward/{k}": v for k, v in terms.items()}}
+        metrics = {
+            **state.metrics,
+            **{f"reward/{k}": v for k, v in terms.items()},
+            **{f"end/{k}": v.astype(jnp.float32) for k, v in ends.items()},
+        }
         return state.replace(
             pipeline_state=data,
             obs=self._observation(data, info),
@@ -203,6 +211,20 @@ class HumanoidEnv(Env):
         )
 
     # --- pieces --------------------------------------------------------------------------------
+    def _initial_metrics(self, data: mjx.Data, info) -> dict[str, jax.Array]:
+        """A reset state's metrics: every reward term and end cause, at zero (``step`` fills
+        the same keys, as brax's scans and episode sums need)."""
+        ends = self._episode_ends(data, info, jnp.ones((), bool))
+        return {
+            **{f"reward/{k}": jnp.zeros(()) for k in self._reward_names()},
+            **{f"end/{k}": jnp.zeros(()) for k in ends},
+        }
+
+    def _episode_ends(self, data: mjx.Data, info, finite: jax.Array) -> dict[str, jax.Array]:
+        """What ends the episode at ``data``, by cause (each a bool; ``done`` is any of them):
+        a fall, non-finite physics, and each of the subclass's ``_limits``."""
+        return {"fall": self._fallen(data), "nonfinite": ~finite, **self._limits(data, info)}
+
     def _initial_env_fields(
         self, key_latency: jax.Array, key_push: jax.Array | None, key_next: jax.Array
     ) -> dict[str, jax.Array]:
@@ -284,5 +306,14 @@ class HumanoidEnv(Env):
     def _extra_obs(self, data: mjx.Data, info: EnvInfo) -> jax.Array:
         return jnp.zeros((0,))
 
+    def _limits(self, data: mjx.Data, info: EnvInfo) -> dict[str, jax.Array]:
+        """Early terminations other than a fall, by name (hook; each a bool that ends the
+        episode when True; the names must not depend on the state)."""
+        return {}
+
     def _terminated(self, data: mjx.Data, info: EnvInfo) -> jax.Array:
-        return jnp.zeros((), bool)
+        """Whether any of ``_limits`` ends the episode at ``data``."""
+        limits = self._limits(data, info)
+        if not limits:
+            return jnp.zeros((), bool)
+        return jnp.any(jnp.stack(list(limits.values())))

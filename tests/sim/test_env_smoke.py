@@ -59,7 +59,10 @@ def test_reset_step_and_stand_for_two_seconds(name):
     assert np.all(np.isfinite(np.asarray(state.pipeline_state.qpos)))
     assert min(heights) > 0.8 * h0
     assert float(state.reward) > 1.5  # alive (1) + upright (~1)
-    assert set(state.metrics) == {"reward/alive", "reward/upright", "reward"}
+    assert set(state.metrics) == {
+        "reward/alive", "reward/upright", "reward", "end/fall", "end/nonfinite"
+    }  # fmt: skip
+    assert float(state.metrics["end/fall"]) == float(state.metrics["end/nonfinite"]) == 0.0
 
 
 def test_non_finite_physics_terminates_without_nan():
@@ -69,6 +72,7 @@ def test_non_finite_physics_terminates_without_nan():
     after = step(state.replace(pipeline_state=bad), jnp.zeros(env.action_size))
     assert float(after.done) == 1.0
     assert bool(after.info["env"].nonfinite)
+    assert float(after.metrics["end/nonfinite"]) == 1.0
     assert np.all(np.isfinite(np.asarray(after.obs)))
     assert float(after.reward) == 0.0
 
@@ -81,6 +85,9 @@ def test_fall_terminates():
     after = step(state.replace(pipeline_state=lying), jnp.zeros(env.action_size))
     assert float(after.done) == 1.0
     assert not bool(after.info["env"].nonfinite)
+    # The cause is in the step's metrics: brax's episode sums make it a share of ended episodes.
+    assert float(after.metrics["end/fall"]) == 1.0
+    assert float(after.metrics["end/nonfinite"]) == 0.0
 
 
 def test_latency_queue_applies_the_action_latency_steps_old():

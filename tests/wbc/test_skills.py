@@ -506,7 +506,14 @@ def test_kneel_ends_a_training_episode_once_the_base_is_off_its_place(emb):
             phase=jnp.zeros(()), origin=jnp.zeros(3)
         )
         assert float(env.posture_error(data, carry)["position"]) == pytest.approx(0.25, abs=1e-6)
-        done[limit] = bool(env._terminated(data, SimpleNamespace(skill=carry)))
+        info = SimpleNamespace(skill=carry)
+        done[limit] = bool(env._terminated(data, info))
+        ends = env._episode_ends(data, info, jnp.ones((), bool))
+        # Each limit set is a named end cause (the step's ``end/<cause>`` metric), none if unset.
+        assert set(ends) == {"fall", "nonfinite"} | (set() if limit is None else {"position"})
+        assert not bool(ends["fall"]) and not bool(ends["nonfinite"])
+        if limit is not None:
+            assert bool(ends["position"]) is done[limit]
     assert done == {None: False, 0.2: True, 0.3: False}
     with pytest.raises(ConfigError, match="max_position_error"):
         KneelConfig(max_position_error=0.0)

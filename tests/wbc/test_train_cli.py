@@ -383,10 +383,11 @@ def test_ppo_without_evaluations_checkpoints_and_records_training_episodes(tmp_p
         assert "training/total_loss" in record
         assert "episode/sps" not in record and "episode/total_loss" not in record
 
-    reward, terms, length = train_wbc.curve_series(history)
+    reward, terms, length, ends = train_wbc.curve_series(history)
     assert [label for label, _ in reward] == ["training episodes"]
     assert [label for label, _ in terms] == ["reach (training episodes)"]
     assert [label for label, _ in length] == ["training episodes"]
+    assert ends == []  # the toy env names no end cause
     assert [s for s, _ in reward[0][1]] == points
     train_wbc.plot_curves(history, run / "curves.png", "toy reach")
     assert (run / "curves.png").stat().st_size > 0
@@ -430,9 +431,9 @@ def test_curves_label_evaluation_episodes_and_amp_rewards():
     history = [
         {"step": 1.0, "eval/episode_reward": 5.0, "eval/episode_reward/pose": 2.0},
         {"step": 2.0, "eval/episode_reward": 6.0, "eval/avg_episode_length": 40.0},
-        {"step": 3.0, "reward/total": 0.5, "reward/style": 0.2},
+        {"step": 3.0, "reward/total": 0.5, "reward/style": 0.2, "episode/end/fall": 0.25},
     ]
-    reward, terms, length = train_wbc.curve_series(history)
+    reward, terms, length, ends = train_wbc.curve_series(history)
     assert reward == [
         ("evaluation episodes", [(1.0, 5.0), (2.0, 6.0)]),
         ("reward/total", [(3.0, 0.5)]),
@@ -440,7 +441,8 @@ def test_curves_label_evaluation_episodes_and_amp_rewards():
     ]
     assert terms == [("pose (evaluation episodes)", [(1.0, 2.0)])]
     assert length == [("evaluation episodes", [(2.0, 40.0)])]
-    assert train_wbc.curve_series([]) == ([], [], [])
+    assert ends == [("fall (training episodes)", [(3.0, 0.25)])]
+    assert train_wbc.curve_series([]) == ([], [], [], [])
 
 
 # --- a tiny run end to end ---------------------------------------------------------------------
@@ -482,9 +484,17 @@ def test_kneel_trains_with_amp_and_evaluates_kneel_success(tmp_path):
         "amp.replay-size": 64,
         "amp.disc-updates-per-iteration": 1,
     }
-    args = _tiny_args(tmp_path / "kneel", motions, **amp)
+    # A turn limit of 0.1 mrad ends almost every training episode within its first steps (the
+    # evaluation never ends on it), so the curves must put those ends on the turn.
+    args = _tiny_args(tmp_path / "kneel", motions, **amp, **{"kneel.max-heading-error": 1e-4})
     args[args.index("walk")] = "kneel"
     assert train_wbc.main(args) == 0
+    history = json.loads((tmp_path / "kneel" / "metrics.json").read_text())
+    ends = [{k: v for k, v in h.items() if k.startswith("episode/end/")} for h in history]
+    assert ends and all(
+        set(e) == {f"episode/end/{c}" for c in ("fall", "nonfinite", "heading")} for e in ends
+    ), ends
+    assert all(e["episode/end/heading"] > 0.5 > e["episode/end/nonfinite"] for e in ends), ends
     metrics = json.loads((tmp_path / "kneel" / "eval.json").read_text())
     assert {"fall_rate", "kneel_reached", "kneel_returned", "kneel_success"} <= set(metrics)
     clip = motion_clip.load(motions).name  # the turn's sign, named by the run's one clip

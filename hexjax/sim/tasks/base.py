@@ -269,7 +269,7 @@ class TaskEnv(HumanoidEnv):
             obs=self._observation(d, env_info),
             reward=jnp.zeros(()),
             done=jnp.zeros(()),
-            metrics={f"reward/{k}": jnp.zeros(()) for k in self._reward_names()},
+            metrics=self._initial_metrics(d, env_info),
             info={"env": env_info, "task": info},
         )
 

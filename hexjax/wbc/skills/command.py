@@ -530,7 +530,7 @@ class SkillEnv(HumanoidEnv):
             obs=self._observation(data, info),
             reward=jnp.zeros(()),
             done=jnp.zeros(()),
-            metrics={f"reward/{k}": jnp.zeros(()) for k in self._reward_names()},
+            metrics=self._initial_metrics(data, info),
             info={"env": info},
         )
         return self._post_step(state)

@@ -410,16 +410,16 @@ class KneelEnv(SkillEnv):
         _, metrics = rewards.combine_rewards(terms, cfg)
         return {name: metrics[f"reward/{name}"] for name in KNEEL_TERMS}
 
-    def _terminated(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
+    def _limits(self, data: mjx.Data, info: SkillInfo) -> dict[str, jax.Array]:
         limits = {
             "position": self.kneel.max_position_error,
             "heading": self.kneel.max_heading_error,
         }
         limits = {name: limit for name, limit in limits.items() if limit is not None}
         if not limits:
-            return jnp.zeros((), bool)
+            return {}
         error = self.posture_error(data, info.skill)
-        return jnp.any(jnp.stack([error[name] > limit for name, limit in limits.items()]))
+        return {name: error[name] > limit for name, limit in limits.items()}
 
     def _extra_obs_blocks(self) -> tuple[tuple[str, int], ...]:
         blocks = (("command", self.command_obs_size),)

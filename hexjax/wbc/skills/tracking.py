@@ -416,11 +416,12 @@ class TrackingEnv(SkillEnv):
         _, metrics = rewards.combine_rewards(terms, cfg)
         return {name: metrics[f"reward/{name}"] for name in TRACKING_TERMS}
 
-    def _terminated(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
+    def _limits(self, data: mjx.Data, info: SkillInfo) -> dict[str, jax.Array]:
         errors = self.tracking_errors(data, info.skill)
-        return (errors["pose"] > self.tracking.max_pose_error) | (
-            errors["ee"] > self.tracking.max_ee_error
-        )
+        return {
+            "pose": errors["pose"] > self.tracking.max_pose_error,
+            "ee": errors["ee"] > self.tracking.max_ee_error,
+        }
 
     def _extra_obs_blocks(self) -> tuple[tuple[str, int], ...]:
         blocks = [("command", self.command_obs_size), ("phase", 2)]
