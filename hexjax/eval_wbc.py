@@ -120,8 +120,11 @@ def _measure(env, kneel: bool, data, info) -> dict:
     """Per-step quantities the metrics need, from mjx.Data or a Frame alike."""
     import jax.numpy as jnp
 
+    from hexjax.sim.env import any_of
+
+    finite = jnp.all(jnp.isfinite(data.qpos))
     out = {
-        "done": env._fallen(data) | env._terminated(data, info) | ~jnp.all(jnp.isfinite(data.qpos)),
+        "done": any_of(env._episode_ends(data, info, finite)),
         "next_push": info.next_push,  # redrawn at each push: where it changes, a push happened
     }
     command = info.skill.command

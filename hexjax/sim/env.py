@@ -82,6 +82,13 @@ class EnvInfo:
     nonfinite: jax.Array  # () bool, physics went non-finite this step
 
 
+def any_of(flags: dict[str, jax.Array]) -> jax.Array:
+    """Whether any of the named bools is True (False for none): one episode end of many."""
+    if not flags:
+        return jnp.zeros((), bool)
+    return jnp.any(jnp.stack(list(flags.values())))
+
+
 def delay_action(
     queue: Float[Array, "L1 A"], action: Float[Array, " A"], latency: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -194,7 +201,7 @@ class HumanoidEnv(Env):
         terms = self._reward_terms(state.pipeline_state, data, applied, info)
         reward = sum(terms.values(), jnp.zeros(()))
         ends = self._episode_ends(data, info, finite)
-        done = jnp.any(jnp.stack(list(ends.values()))).astype(jnp.float32)
+        done = any_of(ends).astype(jnp.float32)
         # Keep keys other code added (brax's EvalWrapper adds "reward" at reset).
         metrics = {
             **state.metrics,
@@ -313,7 +320,4 @@ class HumanoidEnv(Env):
 
     def _terminated(self, data: mjx.Data, info: EnvInfo) -> jax.Array:
         """Whether any of ``_limits`` ends the episode at ``data``."""
-        limits = self._limits(data, info)
-        if not limits:
-            return jnp.zeros((), bool)
-        return jnp.any(jnp.stack(list(limits.values())))
+        return any_of(self._limits(data, info))
