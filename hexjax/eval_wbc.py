@@ -210,18 +210,7 @@ def _rollout_mujoco(env, kneel: bool, params, sidecar: dict, cfg: EvalConfig) ->
             skill = env.advance(info.skill, key_skill).replace(prev_action=info.last_action)
             queue, delayed = delay_action(info.action_queue, applied, info.latency)
             pushed = env._maybe_push(frame, info, key_push)
-            info = info.replace(
-                rng=key_next,
-                step=info.step + 1,
-                last_action=delayed,
-                action_queue=queue,
-                next_push=jnp.where(
-                    info.step + 1 >= info.next_push,
-                    env._draw_push_step(key_push, info.step + 1),
-                    info.next_push,
-                ),
-                skill=skill,
-            )
+            info = env._advance_info(info, key_next, key_push, queue, delayed).replace(skill=skill)
             return env._ctrl(delayed), pushed.qvel, info, measured
 
         control = jax.jit(control)

@@ -186,18 +186,8 @@ class HumanoidEnv(Env):
         data = jax.tree.map(
             lambda new, old: jnp.where(finite, new, old), data, state.pipeline_state
         )
-        info = info.replace(
-            rng=key_next,
-            step=info.step + 1,
-            last_action=applied,
-            action_queue=queue,
-            next_push=jnp.where(
-                info.step + 1 >= info.next_push,
-                self._draw_push_step(key_wait, info.step + 1),
-                info.next_push,
-            ),
-            nonfinite=~finite,
-        )
+        info = self._advance_info(info, key_next, key_wait, queue, applied)
+        info = info.replace(nonfinite=~finite)
         terms = self._reward_terms(state.pipeline_state, data, applied, info)
         reward = sum(terms.values(), jnp.zeros(()))
         ends = self._episode_ends(data, info, finite)
@@ -260,6 +250,26 @@ class HumanoidEnv(Env):
     def _physics(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         data = data.replace(ctrl=ctrl)
         return jax.lax.fori_loop(0, self._n_substeps, lambda _, d: mjx.step(self.sys, d), data)
+
+    def _advance_info(
+        self,
+        info: EnvInfo,
+        key_next: jax.Array,
+        key_push: jax.Array,
+        queue: jax.Array,
+        applied: Float[Array, " A"],
+    ) -> EnvInfo:
+        """``info`` one control step on: the step count, the latency queue and the action it let
+        through (``delay_action``'s outputs), and the next push drawn once this step's is due."""
+        now = info.step + 1
+        due = now >= info.next_push
+        return info.replace(
+            rng=key_next,
+            step=now,
+            last_action=applied,
+            action_queue=queue,
+            next_push=jnp.where(due, self._draw_push_step(key_push, now), info.next_push),
+        )
 
     def _draw_push_step(self, key: jax.Array, now: jax.Array) -> jax.Array:
         lo, hi = self.config.push.interval_s
