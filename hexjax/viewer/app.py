@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import ipaddress
 import socket
+import threading
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -68,6 +69,28 @@ def start_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> viser.Vi
     server = viser.ViserServer(host=host, port=port, verbose=False)
     server.scene.set_up_direction("+z")
     return server
+
+
+def run_panel(
+    make_panel: Callable[[viser.ViserServer], object],
+    describe: str,
+    host: str,
+    port: int,
+    stop: threading.Event | None,
+) -> None:
+    """Start a server, build the panel on it (``make_panel(server)``, an object with
+    ``run(stop)``), print where to open it (``describe`` names the mode) and block until ``stop``
+    is set or Ctrl-C; the server stops either way."""
+    server = start_server(host, port)
+    stop = stop or threading.Event()
+    try:
+        panel = make_panel(server)
+        print(f"hexjax viewer ({describe}): http://{host}:{server.get_port()}")
+        panel.run(stop)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
 
 
 def look_at(server: viser.ViserServer, target: Sequence[float], distance: float = 3.0) -> None:

@@ -412,13 +412,4 @@ def serve(
         else:
             env, policy = HumanoidEnv(hemb.load(robot or "compact")), None
         sim, panel_type = LiveSim(env, policy, num_envs), LivePanel
-    server = app.start_server(host, port)
-    stop = stop or threading.Event()
-    try:
-        panel = panel_type(server, sim)
-        print(f"hexjax viewer (live, {sim.emb.name}): http://{host}:{server.get_port()}")
-        panel.run(stop)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.stop()
+    app.run_panel(lambda server: panel_type(server, sim), f"live, {sim.emb.name}", host, port, stop)

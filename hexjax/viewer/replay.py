@@ -213,13 +213,5 @@ def serve(
 ) -> None:
     """Open the replay viewer on ``path`` and block until ``stop`` is set (or Ctrl-C)."""
     files = episode_files(path)
-    server = app.start_server(host, port)
-    stop = stop or threading.Event()
-    try:
-        panel = ReplayPanel(server, files)
-        print(f"hexjax viewer: http://{host}:{server.get_port()} ({len(files)} episode(s))")
-        panel.run(stop)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.stop()
+    describe = f"replay, {len(files)} episode(s)"
+    app.run_panel(lambda server: ReplayPanel(server, files), describe, host, port, stop)
