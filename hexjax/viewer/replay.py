@@ -11,6 +11,11 @@ generalised positions the viewer needs:
   ``qpos`` (an optional field the data layer may add) is replayed from it exactly; otherwise the
   base stays at the stand pose and the panel says so.
 
+A task episode's raw ``qpos`` is its whole scene's (the robot's, then the props' free joints and
+the mannequins'), as ``python -m hexjax.make_data`` and ``eval_vla --save-episodes`` record it:
+``episode_model`` rebuilds that scene from the task registry (task, robot and the ``variant`` in
+the episode's meta), so the props move with the robot.
+
 Then ``convert.body_poses`` runs forward kinematics once for the whole episode, and playing is
 just sending body transforms.
 """
@@ -23,6 +28,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import viser
 from jaxtyping import Float
@@ -52,19 +58,53 @@ def episode_files(path: str | os.PathLike) -> list[Path]:
     return [path]
 
 
-def episode_qpos(emb: hemb.Embodiment, episode: hdata.Episode) -> Float[np.ndarray, "T nq"]:
-    """Generalised positions of every step of an episode recorded on ``emb`` (module doc)."""
+def episode_model(emb: hemb.Embodiment, episode: hdata.Episode) -> tuple[str, mujoco.MjModel]:
+    """The model an episode recorded on ``emb`` is drawn on, and a name for it: the scene of its
+    task when its raw ``qpos`` is that scene's (module doc), else the robot's own model."""
+    raw = getattr(episode, "qpos", None)
+    if raw is None or raw.shape[1] == emb.mj_model.nq:
+        return emb.name, emb.mj_model
+    from hexjax.sim.tasks import registry
+
+    task, variant = episode.task, str(episode.meta.get("variant", "default"))
+    known = (
+        task in registry.names()
+        and registry.supports(task, emb.name)
+        and variant in registry.variants(task)
+    )
+    if known:
+        model = registry.make(task, emb.name, variant).scene.embodiment.mj_model
+        if model.nq == raw.shape[1]:
+            return f"{task}/{variant} on {emb.name}", model
+        other = f"the {variant!r} scene of {task} has {model.nq}"
+    else:
+        other = f"{task!r} (variant {variant!r}) is no task of this hexjax for {emb.name}"
+    raise DataError(
+        f"the episode's qpos has {raw.shape[1]} entries per step, but {emb.name} has "
+        f"{emb.mj_model.nq} and {other}; it was recorded by another version of hexjax or of its "
+        "scene: re-record it with this one"
+    )
+
+
+def episode_qpos(
+    emb: hemb.Embodiment, episode: hdata.Episode, model: mujoco.MjModel | None = None
+) -> Float[np.ndarray, "T nq"]:
+    """Generalised positions of every step of an episode recorded on ``emb`` (module doc), for
+    ``model`` (``episode_model``'s; the robot's own when None)."""
     if episode.embodiment != emb.name:
         raise DataError(
             f"the episode was recorded on {episode.embodiment!r}, not {emb.name!r}; "
             f"replay it on embodiment.load({episode.embodiment!r})"
         )
-    nq = emb.mj_model.nq
+    nq = (emb.mj_model if model is None else model).nq
     raw = getattr(episode, "qpos", None)
     if raw is not None:
         raw = np.asarray(raw, np.float64)
         if raw.shape != (len(episode), nq):
-            raise DataError(f"episode qpos has shape {raw.shape}, expected ({len(episode)}, {nq})")
+            raise DataError(
+                f"episode qpos has shape {raw.shape}, expected ({len(episode)}, {nq}); replay it "
+                "with episode_model's model (its task's scene), or re-record it"
+            )
         return raw
     lay = part_state.layout(emb)
     if not np.array_equal(episode.state_mask[0], lay.state_index >= 0):
@@ -102,14 +142,17 @@ class LoadedEpisode:
     body_pos: Float[np.ndarray, "T nbody 3"]
     body_wxyz: Float[np.ndarray, "T nbody 4"]
     base_recorded: bool
+    model_name: str  # what it is drawn on (``episode_model``)
+    model: mujoco.MjModel
 
     @classmethod
     def load(cls, path: Path, emb: hemb.Embodiment) -> LoadedEpisode:
         episode = hdata.read_episode(path)
-        qpos = episode_qpos(emb, episode)
-        pos, wxyz = convert.body_poses(emb.mj_model, qpos)
+        name, model = episode_model(emb, episode)
+        qpos = episode_qpos(emb, episode, model)
+        pos, wxyz = convert.body_poses(model, qpos)
         recorded = getattr(episode, "qpos", None) is not None or not emb.floating_base
-        return cls(path, episode, pos, wxyz, recorded)
+        return cls(path, episode, pos, wxyz, recorded, name, model)
 
     def caption(self, t: int) -> str:
         ep = self.episode
@@ -154,16 +197,17 @@ class ReplayPanel:
         return [p.name for p in self.files].index(self.file.value)
 
     def open(self, path: Path) -> None:
-        """Load an episode and its robot (rebuilt when the embodiment changes), show step 0."""
+        """Load an episode and what it is drawn on (rebuilt when that changes), show step 0."""
         info = hdata.read_episode_info(path)
         emb = hemb.load(info.embodiment)
         loaded = LoadedEpisode.load(path, emb)
         with self._lock:
             self.playing = False
-            if self.robot is None or self.robot_name != emb.name:
+            if self.robot is None or self.robot_name != loaded.model_name:
                 if self.robot is not None:
                     self.server.scene.remove_by_name(self.robot.root)
-                self.robot, self.robot_name = app.RobotScene(self.server, emb.mj_model), emb.name
+                self.robot = app.RobotScene(self.server, loaded.model)
+                self.robot_name = loaded.model_name
                 app.look_at(self.server, loaded.body_pos[0, 1], distance=3.0)
             self.current = loaded
             self.timeline.max = max(len(loaded.episode) - 1, 1)

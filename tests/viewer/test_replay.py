@@ -3,6 +3,8 @@ browser (a real viser server on a free local port, always stopped)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -52,6 +54,48 @@ def test_episode_of_another_robot_is_refused(compact, episode_from_qpos, waving_
     episode = episode_from_qpos(tall, waving_qpos(tall, 2))
     with pytest.raises(DataError, match="recorded on 'tall'"):
         replay.episode_qpos(compact, episode)
+
+
+def _task_episode(emb, episode_from_qpos, task: str, variant: str, steps: int):
+    """An episode of ``task`` whose raw qpos is its scene's, as make_data records it, with the
+    bottle lifted 1 cm a step; returns it and the scene's model."""
+    from hexjax.sim.tasks import registry, scene
+
+    model = registry.make(task, emb.name, variant).scene.embodiment.mj_model
+    qpos = np.tile(model.qpos0, (steps, 1))
+    adr, _ = scene.free_qpos_adr(model, "bottle")
+    qpos[:, adr + 2] += 0.01 * np.arange(steps)
+    robot = episode_from_qpos(emb, np.tile(emb.default_qpos, (steps, 1)))
+    meta = {"variant": variant}
+    return dataclasses.replace(robot, qpos=qpos, task=task, meta=meta), model
+
+
+def test_task_episode_replays_on_its_scene_with_the_props(tmp_path, compact, episode_from_qpos):
+    episode, model = _task_episode(compact, episode_from_qpos, "pour", "distractors", 3)
+    assert model.nq > compact.mj_model.nq  # the bottle's free joint and more
+    path = hdata.write_episode(tmp_path / "pour.mcap", episode)
+    loaded = replay.LoadedEpisode.load(path, compact)
+    assert loaded.model.nq == model.nq and "pour/distractors" in loaded.model_name
+    bottle = model.body("bottle").id
+    np.testing.assert_allclose(np.diff(loaded.body_pos[:, bottle, 2]), 0.01, atol=1e-5)
+    server = app.start_server(port=0)
+    try:  # the panel draws the scene's bodies, the bottle among them
+        panel = replay.ReplayPanel(server, [path])
+        panel.step(2)
+        np.testing.assert_allclose(
+            panel.robot.frames[bottle].position, loaded.body_pos[2, bottle], atol=1e-6
+        )
+    finally:
+        server.stop()
+
+
+def test_task_episode_of_another_scene_is_refused(compact, episode_from_qpos):
+    episode, _ = _task_episode(compact, episode_from_qpos, "pour", "default", 2)
+    with pytest.raises(DataError, match="re-record"):  # a task this hexjax does not have
+        replay.episode_model(compact, dataclasses.replace(episode, task="juggle"))
+    short = dataclasses.replace(episode, qpos=episode.qpos[:, :-1])
+    with pytest.raises(DataError, match="scene of pour has"):
+        replay.episode_model(compact, short)
 
 
 def test_episode_files_accept_mcap_only(tmp_path):
