@@ -58,6 +58,22 @@ def saved_steps(run: str | Path, item_names: tuple[str, ...]) -> list[int]:
         manager.close()
 
 
+def step_to_restore(run: str | Path, item_names: tuple[str, ...], step: int | None) -> int:
+    """``step``, or the newest saved one when None; a ``CheckpointError`` naming the fix when the
+    run saved none, or lists the saved steps when ``step`` is not one of them."""
+    folder = Path(run) / CHECKPOINTS
+    saved = saved_steps(run, item_names)
+    if not saved:
+        raise CheckpointError(
+            f"no checkpoint under {folder}; the run never saved one: retrain with --overwrite"
+        )
+    if step is None:
+        return saved[-1]
+    if step not in saved:
+        raise CheckpointError(f"{folder} has no step {step}; its saved steps are {saved}")
+    return step
+
+
 # --- run folders --------------------------------------------------------------------------------
 def check_run_folder(
     out: str | Path, overwrite: bool, resume: bool, sidecar: str = SIDECAR
@@ -157,6 +173,18 @@ def write_sidecar(run: str | Path, sidecar: Mapping[str, Any], name: str = SIDEC
     return write_json(Path(run) / name, dict(sidecar))
 
 
+# Which trainer wrote a sidecar, from what only it writes: (kind, key, the module that writes it).
+_KINDS = (("VLA", "embodiments", "hexjax.train_vla"), ("WBC", "skill", "hexjax.train_wbc"))
+
+
+def _written_by(sidecar: dict) -> tuple[str, str] | None:
+    """(kind, module) of the trainer that wrote ``sidecar``, or None when neither did."""
+    for kind, key, script in _KINDS:
+        if key in sidecar:
+            return kind, script
+    return None
+
+
 def read_sidecar(
     run: str | Path,
     *,
@@ -183,6 +211,12 @@ def read_sidecar(
         sidecar = json.loads(path.read_text())
         if not isinstance(sidecar, dict):
             raise TypeError(f"a JSON {type(sidecar).__name__}, not an object")
+        other = _written_by(sidecar)
+        if other is not None and other[0] != what:
+            raise CheckpointError(
+                f"{run} is a hexjax {other[0]} run (python -m {other[1]} wrote it), not a {what} "
+                f"run; pass a run folder of python -m {script}"
+            )
         if check is not None:
             check(sidecar)
         for key in required:

@@ -146,6 +146,27 @@ def test_check_may_refuse_a_sidecar(tmp_path):
         runs.read_sidecar(tmp_path, check=check, **_ARGS)
 
 
+@pytest.mark.parametrize(
+    ("written", "expected", "script"),
+    [
+        ({"skill": "walk", "robot": "g1"}, "WBC", "train_vla"),
+        ({"embodiments": []}, "VLA", "train_wbc"),
+    ],
+)
+def test_a_run_of_the_other_trainer_is_named_as_such(tmp_path, written, expected, script):
+    runs.write_sidecar(tmp_path, written)
+    reader = {"WBC": "VLA", "VLA": "WBC"}[expected]
+    with pytest.raises(CheckpointError, match=f"is a hexjax {expected} run.*not a {reader} run"):
+        runs.read_sidecar(tmp_path, what=reader, script=f"hexjax.{script}")
+    assert runs.read_sidecar(tmp_path, what=expected, script="x") == written  # its own reader
+
+
+def test_a_run_without_checkpoints_has_no_step_to_restore(tmp_path):
+    for step in (None, 3):
+        with pytest.raises(CheckpointError, match="never saved one: retrain with --overwrite"):
+            runs.step_to_restore(tmp_path, ("params",), step)
+
+
 # --- layering -----------------------------------------------------------------------------------
 def test_runs_imports_no_subpackage():
     names = set()

@@ -194,11 +194,7 @@ def _restore(run: Path, step: int | None, items: dict[str, Any]) -> tuple[int, d
     import orbax.checkpoint as ocp
 
     folder = Path(run) / CHECKPOINTS
-    step = latest_step(run) if step is None else step
-    if step is None:
-        raise CheckpointError(
-            f"no checkpoint under {folder}; the run never saved one: retrain with --overwrite"
-        )
+    step = runs.step_to_restore(run, ITEMS, step)
     manager = _manager(run, create=False)
     try:
         args = {k: ocp.args.StandardRestore(v) for k, v in items.items()}

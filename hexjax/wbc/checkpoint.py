@@ -222,15 +222,7 @@ def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> t
     import orbax.checkpoint as ocp
 
     folder = Path(run) / CHECKPOINTS
-    saved = saved_steps(run)  # one look at the folder serves both checks
-    if step is None:
-        step = saved[-1] if saved else None
-    if step is None:
-        raise CheckpointError(
-            f"no checkpoint under {folder}; the run never saved one: retrain with --overwrite"
-        )
-    if saved and step not in saved:
-        raise CheckpointError(f"{folder} has no step {step}; its saved steps are {saved}")
+    step = runs.step_to_restore(run, ITEMS, step)
     templates = _templates(sidecar)
     # Abstract targets on this process's first device: a checkpoint written on a GPU restores on a
     # CPU (orbax refuses a device topology it cannot see unless told where the arrays go).

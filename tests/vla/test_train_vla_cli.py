@@ -166,6 +166,8 @@ def test_a_corrupt_checkpoint_is_a_checkpoint_error_naming_the_fix(runs, tmp_pat
             f.write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="corrupt.*delete that step folder"):
         load_policy(run)
+    with pytest.raises(CheckpointError, match=r"has no step 99; its saved steps are \[2\]"):
+        load_policy(run, step=99)
     (run / "run.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="run.json is corrupt.*--overwrite"):
         load_policy(run)
