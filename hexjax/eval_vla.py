@@ -60,6 +60,7 @@ def run(cfg: EvalVLAConfig) -> dict:
     if cfg.replan_every is not None:
         overrides["replan_every"] = cfg.replan_every
     vla = rollout.VLA.from_checkpoint(cfg.ckpt, cfg.step, **overrides)
+    vla.check_robot(cfg.robot)  # before the env is built
     task_cfg = TaskConfig(variant=cfg.variant, camera=vla.camera(), episode_s=cfg.episode_s)
     env = registry.make_env(cfg.task, cfg.robot, task_cfg, controllers=cfg.controllers)
     vla.check(env)

@@ -101,6 +101,16 @@ class VLA:
         size = self.model_config.vlm.image_size
         return CameraConfig(width=size, height=size, **overrides)
 
+    def check_robot(self, robot: str) -> None:
+        """Refuse a robot the policy was not trained on (its embodiment ids are the run's)."""
+        trained = self.stats.embodiments
+        if robot not in trained:
+            raise ConfigError(
+                f"the VLA run was trained on {', '.join(trained)}, not {robot!r}: pass --robot "
+                f"{trained[0]} (or another of those), or fine-tune the run with data of {robot!r} "
+                "(python -m hexjax.train_vla --init RUN), which adds the robot"
+            )
+
     def check(self, env: TaskEnv) -> None:
         """Refuse an env this policy cannot drive (names the fix)."""
         cfg = self.model_config
@@ -111,7 +121,7 @@ class VLA:
                 f"the env renders {got} but the policy reads {cfg.vlm.image_size}x"
                 f"{cfg.vlm.image_size}; build it with TaskConfig(camera=vla.camera())"
             )
-        self.stats.index(env.task.robot)  # UnknownNameError lists the robots it was trained on
+        self.check_robot(env.task.robot)
         if self.config.replan_every > cfg.action.chunk_len:
             raise ConfigError(
                 f"replan_every ({self.config.replan_every}) exceeds the action chunk "

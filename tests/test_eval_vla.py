@@ -7,6 +7,7 @@ training step and the hierarchical rollout); the bad-input checks fail before an
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -21,6 +22,13 @@ def test_save_episodes_without_out_is_refused(tmp_path, capsys):
 def test_a_folder_that_is_no_run_is_refused(tmp_path, capsys):
     code = eval_vla.main(["--ckpt", str(tmp_path / "nothing")])
     assert code == 2 and "train_vla" in capsys.readouterr().err
+
+
+def test_a_whole_body_controller_run_is_named_as_such(capsys):
+    walk = Path(__file__).resolve().parents[1] / "ckpts" / "compact" / "walk"
+    code = eval_vla.main(["--ckpt", str(walk)])
+    err = capsys.readouterr().err
+    assert code == 2 and "is a hexjax WBC run" in err and "python -m hexjax.train_vla" in err
 
 
 @pytest.mark.slow

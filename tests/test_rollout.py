@@ -6,7 +6,7 @@ import pytest
 import tiny_vla
 
 from hexjax import rollout
-from hexjax.errors import ConfigError, UnknownNameError
+from hexjax.errors import ConfigError
 from hexjax.sim.tasks import registry
 from hexjax.sim.tasks.base import TaskConfig
 from hexjax.vla.program import baked_bytes
@@ -26,7 +26,7 @@ def test_bad_pairings_are_refused():
     vla = tiny_vla.vla()
     with pytest.raises(ConfigError, match="TaskConfig"):
         vla.check(registry.make_env("mirror_pose", "compact"))  # no camera
-    with pytest.raises(UnknownNameError, match="compact"):
+    with pytest.raises(ConfigError, match="trained on compact, not 'tall'.*--robot compact"):
         vla.check(registry.make_env("mirror_pose", "tall", TaskConfig(camera=vla.camera())))
     with pytest.raises(ConfigError, match="replan_every"):
         rollout.RolloutConfig(replan_every=0)

@@ -248,12 +248,7 @@ def make_sim(
     model's camera and the ``VLASim`` (every refusal raises here, before a server starts)."""
     name = "VLA" if isinstance(vla, rollout.VLA) else f"VLA run {vla}"
     vla = load_vla(vla)
-    trained = vla.stats.embodiments
-    robot = robot or trained[0]
-    if robot not in trained:
-        raise ConfigError(
-            f"the VLA run was trained on {', '.join(trained)}, not {robot!r}: pass --robot "
-            f"{trained[0]} (or another robot the run's data held)"
-        )
+    robot = robot or vla.stats.embodiments[0]
+    vla.check_robot(robot)
     env = live.load_task(task, robot, variant, camera=vla.camera(), controllers=controllers)
     return VLASim(env, vla, num_envs, name=name)
