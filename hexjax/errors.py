@@ -17,9 +17,14 @@ class HexjaxError(Exception):
 class UnknownNameError(HexjaxError, KeyError):
     """A name (robot, skill, task, config) that is not registered."""
 
-    def __init__(self, kind: str, name: str, valid: Iterable[str]):
+    def __init__(self, kind: str, name: str, valid: Iterable[str], where: str = ""):
+        """``where`` places the name ("of pour": "unknown variant 'x' of pour; valid variants
+        of pour are: ...")."""
         self.kind, self.name, self.valid = kind, name, sorted(valid)
-        super().__init__(f"unknown {kind} {name!r}; valid {kind}s are: {', '.join(self.valid)}")
+        at = f" {where}" if where else ""
+        super().__init__(
+            f"unknown {kind} {name!r}{at}; valid {kind}s{at} are: {', '.join(self.valid)}"
+        )
 
     def __str__(self) -> str:  # KeyError would quote the message otherwise
         return self.args[0]

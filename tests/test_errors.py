@@ -19,6 +19,13 @@ def test_command_turns_a_user_error_into_one_line_and_status_2(capsys):
     assert err == "error: unknown robot 'h2'; valid robots are: compact, g1\n"
 
 
+def test_an_unknown_name_can_say_where_it_was_looked_up():
+    err = UnknownNameError("variant", "slow", ["fast", "default"], "of mirror_pose")
+    assert str(err) == (
+        "unknown variant 'slow' of mirror_pose; valid variants of mirror_pose are: default, fast"
+    )
+
+
 def test_command_passes_results_and_bugs_through():
     @command
     def ok(code: int) -> int:

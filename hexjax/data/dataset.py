@@ -197,7 +197,9 @@ class Dataset:
         else:
             unknown = sorted(set(weights) - set(groups))
             if unknown:
-                raise UnknownNameError(f"{key} in DatasetConfig.weights", unknown[0], groups)
+                raise UnknownNameError(
+                    key, unknown[0], groups, "in --weights (DatasetConfig.weights)"
+                )
             w = np.array([float(weights.get(g, 0.0)) for g in groups], np.float64)
         if w.sum() <= 0:
             raise ConfigError(f"DatasetConfig.weights give every {key} weight 0: {dict(weights)}")

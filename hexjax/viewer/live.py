@@ -235,7 +235,7 @@ def load_task(
     registry.check(task, robot)  # unknown task / robot, or a robot that cannot do it
     valid = registry.variants(task)
     if variant not in valid:
-        raise UnknownNameError(f"variant of {task}", variant, valid)
+        raise UnknownNameError("variant", variant, valid, f"of {task}")
     config = TaskConfig(variant=variant, camera=camera)
     return registry.make_env(task, robot, config, controllers=controllers)
 

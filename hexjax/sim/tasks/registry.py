@@ -77,7 +77,7 @@ def variants(task: str) -> list[str]:
 def variant_params(task, variant: str):
     table = type(task).variants
     if variant not in table:
-        raise UnknownNameError(f"variant of {task.name}", variant, table)
+        raise UnknownNameError("variant", variant, table, f"of {task.name}")
     return table[variant]
 
 
