@@ -34,7 +34,7 @@ from flax import serialization
 from jaxtyping import Array, Float
 
 from hexjax import runs
-from hexjax.errors import CheckpointError
+from hexjax.errors import CheckpointError, UnknownNameError
 from hexjax.wbc.amp_state import LEARNER_ITEMS
 
 SIDECAR = "run.json"
@@ -149,7 +149,12 @@ def write_sidecar(run: Path, sidecar: Mapping[str, Any]) -> None:
 
 
 def check_run(sidecar: Mapping[str, Any], run: Path, robot: str | None, skill: str | None) -> None:
-    """Refuse a run made for another robot or skill than the caller's."""
+    """Refuse a run made for another robot or skill than the caller's (and a robot name that
+    names no robot at all)."""
+    from hexjax.embodiment import registry
+
+    if robot is not None and robot not in registry.names():
+        raise UnknownNameError("robot", robot, registry.names())
     for key, want in (("robot", robot), ("skill", skill)):
         if want is not None and sidecar[key] != want:
             raise CheckpointError(

@@ -298,6 +298,8 @@ def test_load_policy_round_trips_and_refuses_another_robot(tmp_path, capsys):
         checkpoint.load_policy(run, robot="g1")
     assert eval_wbc.main(["--ckpt", str(run), "--robot", "g1"]) == 2
     assert "--robot compact" in capsys.readouterr().err
+    assert eval_wbc.main(["--ckpt", str(run), "--robot", "nosuch"]) == 2  # no robot at all
+    assert "unknown robot 'nosuch'; valid robots are: compact" in capsys.readouterr().err
 
 
 def test_eval_out_is_checked_before_the_rollouts(tmp_path, capsys):
