@@ -404,7 +404,7 @@ def print_metrics(metrics: dict, title: str) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=title)
+    table = Table(title=title, caption=_nan_note(metrics))
     table.add_column("metric")
     table.add_column("value", justify="right")
     for k, v in metrics.items():
@@ -412,6 +412,16 @@ def print_metrics(metrics: dict, title: str) -> None:
             v = ", ".join(f"{x:.1f}" for x in v) or "-"
         table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
     Console().print(table)
+
+
+def _nan_note(metrics: dict) -> str | None:
+    """Why the velocity errors are NaN, when they are: no command segment was long enough."""
+    if not np.isnan(metrics.get("forward_velocity_error", 0.0)):
+        return None
+    return (
+        f"velocity errors are nan: no command was held {2 * SETTLE_S:g} s by a robot still up "
+        f"({SETTLE_S:g} s to settle, then measured); evaluate longer episodes (--eval.seconds)"
+    )
 
 
 @command

@@ -103,3 +103,16 @@ def test_kneel_turn_sign_is_averaged_per_clip_over_episodes_still_up():
     assert out["kneel_turn_signed_rad/kneel_right"] == pytest.approx(-1.0)
     unnamed = summarize(trace, kneel=True, dt=0.1)
     assert unnamed["kneel_turn_signed_rad/1"] == pytest.approx(-1.0)
+
+
+def test_velocity_errors_of_too_short_episodes_are_nan_and_the_table_says_why(capsys):
+    from hexjax.eval_wbc import print_metrics
+
+    short = summarize(_tracking_trace(steps=10), kneel=False, dt=0.1)  # 1 s: nothing settles
+    assert np.isnan(short["forward_velocity_error"])
+    print_metrics(short, "short")
+    assert "--eval.seconds" in capsys.readouterr().out
+    long = summarize(_tracking_trace(steps=30), kneel=False, dt=0.1)  # 3 s, one command
+    assert long["forward_velocity_error"] == 0.0
+    print_metrics(long, "long")
+    assert "--eval.seconds" not in capsys.readouterr().out
