@@ -203,9 +203,11 @@ def read_sidecar(
     """
     path = Path(run) / name
     if not path.is_file():
+        inside = sorted(p.parent.name for p in Path(run).glob(f"*/{name}"))
+        hint = f" (it holds the runs {', '.join(inside)}: pass one of them)" if inside else ""
         raise CheckpointError(
-            f"{path} not found: {run} is not a hexjax {what} run folder; pass the --out folder "
-            f"that python -m {script} wrote"
+            f"{path} not found: {run} is not a hexjax {what} run folder{hint}; pass the --out "
+            f"folder that python -m {script} wrote"
         )
     try:
         sidecar = json.loads(path.read_text())

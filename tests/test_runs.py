@@ -124,7 +124,12 @@ def test_a_failed_write_keeps_the_old_file_and_no_temp_file(tmp_path):
 
 
 def test_a_missing_sidecar_names_the_script(tmp_path):
-    with pytest.raises(CheckpointError, match="not a hexjax TEST run folder.*hexjax.train_test"):
+    with pytest.raises(CheckpointError, match="not a hexjax TEST run folder;.*hexjax.train_test"):
+        runs.read_sidecar(tmp_path, **_ARGS)
+    for skill in ("walk", "stand"):  # a folder of runs, such as ckpts/compact
+        (tmp_path / skill).mkdir()
+        runs.write_sidecar(tmp_path / skill, {"robot": "g1"})
+    with pytest.raises(CheckpointError, match="holds the runs stand, walk: pass one of them"):
         runs.read_sidecar(tmp_path, **_ARGS)
 
 
