@@ -24,20 +24,20 @@ from hexjax.errors import command
 
 @dataclass(frozen=True)
 class MakeDataConfig:
-    task: str = "mirror_pose"
-    robot: str = "compact"
-    episodes: int = 8
-    out: Path = Path("data")
-    variant: str = "default"
+    task: str = "mirror_pose"  # a task of hexjax.sim.tasks.registry
+    robot: str = "compact"  # the robot's registry name (python -m hexjax.robots lists them)
+    episodes: int = 8  # episodes to write
+    out: Path = Path("data")  # folder for the .mcap episodes and summary.json
+    variant: str = "default"  # the task's variant
     batch: int = 8  # envs per jitted rollout
-    seed: int = 0
+    seed: int = 0  # PRNG seed of the rollouts (each batch folds its index in)
     image_size: tuple[int, int] = (96, 96)  # (height, width) of the head camera
     episode_s: float | None = None  # None: the task's length
     only_success: bool = False  # drop episodes the expert failed
     # Released whole-body controllers (a folder like ckpts/compact) for the legs; None: the
     # kinematic base
     controllers: Path | None = None
-    overwrite: bool = False
+    overwrite: bool = False  # replace episode files of the same names in out
 
 
 def episode_from_records(records: dict, env, index: int, **meta):

@@ -52,8 +52,8 @@ class Live:
     # Released whole-body controllers (a folder like ckpts/compact) for the task's legs; None:
     # the kinematic base (needs --task)
     controllers: Path | None = None
-    host: str = app.DEFAULT_HOST
-    port: int = app.DEFAULT_PORT
+    host: str = app.DEFAULT_HOST  # bind address; anything but loopback is reachable by others
+    port: int = app.DEFAULT_PORT  # 0 picks a free port
 
 
 @command

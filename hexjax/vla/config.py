@@ -39,27 +39,29 @@ class VLMConfig:
     """
 
     width: int = 2048  # D_vl: LM hidden size, also the width of every VL feature
-    depth: int = 28
-    num_heads: int = 16
-    num_kv_heads: int = 8  # grouped-query attention
-    head_dim: int = 128
+    depth: int = 28  # LM decoder layers
+    num_heads: int = 16  # LM query heads
+    num_kv_heads: int = 8  # LM key/value heads (grouped-query attention)
+    head_dim: int = 128  # LM width of each attention head
     mlp_dim: int = 6144  # SwiGLU intermediate size
     vocab_size: int = 151_936  # >= ByteTokenizer.vocab_size (259); Qwen's size for the paper
     max_text_len: int = 48  # L: instruction tokens, padded
-    rope_theta: float = 1_000_000.0
+    rope_theta: float = 1_000_000.0  # RoPE base of the LM's token positions
     image_size: int = 224  # head camera, square, Hi = Wi
-    patch_size: int = 16
+    patch_size: int = 16  # ViT patch side in pixels
     spatial_merge: int = 2  # k x k neighbouring patches merged into one LM token
-    vision_width: int = 1024
-    vision_depth: int = 24
-    vision_heads: int = 16
-    vision_mlp_dim: int = 4096
+    vision_width: int = 1024  # ViT hidden size
+    vision_depth: int = 24  # ViT layers
+    vision_heads: int = 16  # ViT attention heads (each vision_width / vision_heads wide)
+    vision_mlp_dim: int = 4096  # ViT GELU MLP inner size
     # Query tokens appended after the image (Q_t). The paper writes one query "token" Q_t
     # without a count; the release takes the last 8 hidden states per frame: 8.
     num_query_tokens: int = 8
-    # Inference only, same numbers: write the layer stacks out instead of looping over them
-    # (hexjax.vla.layers.scan_blocks). Off: one compiled layer per stack, fast compiles.
+    # Inference only, same numbers: write the layer stacks out instead of looping over them (see
+    # hexjax.vla.layers.scan_blocks). Off: one compiled layer per stack, fast compiles.
     unroll_layers: bool = False
+    # Attention kernel of the ViT and the LM: "xla" anywhere; "cudnn" (one fused kernel per
+    # attention, fewer launches at batch 1) on an NVIDIA GPU with bfloat16 compute only.
     attention: AttentionImpl = "xla"
 
     @property
@@ -117,16 +119,16 @@ class UPPConfig:
 
     width: int = 768  # d: part-latent width
     depth: int = 4  # even layers cross-attend to VL features, odd layers self-attend (release)
-    num_heads: int = 8
-    head_dim: int = 96
+    num_heads: int = 8  # attention heads
+    head_dim: int = 96  # width of each attention head
     mlp_dim: int = 3072  # GEGLU inner size (4 x width, diffusers' default the release uses)
-    dropout: float = 0.1
+    dropout: float = 0.1  # dropout rate of the attention and GEGLU outputs (training only)
     horizon: int = 50  # tau_p: future state steps supervised by L_s (H of future_state)
     # Paper: the current part tokens plus tau_p = 50 future query slots (51 time slots).
     # Release: 50 time slots in all (current + 49 future); L_s then covers future steps 1..49.
     horizon_convention: Convention = "paper"
-    moe: MoEConfig = MoEConfig()
-    attention: AttentionImpl = "xla"
+    moe: MoEConfig = MoEConfig()  # the morphology-aware MoE layers before and after the blocks
+    attention: AttentionImpl = "xla"  # attention kernel of the UPP blocks, as VLMConfig.attention
 
     @property
     def time_slots(self) -> int:
@@ -153,8 +155,8 @@ class ActionConfig:
     # paper's own total of 2.4B parameters (2.39B; 16 whole blocks would give 2.52B), so it is the
     # default. layers_per_block = 1 builds 16 whole blocks (the literal reading).
     layers_per_block: int = 2
-    num_heads: int = 12
-    head_dim: int = 64
+    num_heads: int = 12  # attention heads (DiT-B: 12)
+    head_dim: int = 64  # width of each attention head (DiT-B: 64)
     mlp_dim: int = 3072  # GELU feed-forward, 4 x width
     # The paper's "hidden size 1024" is the release's hidden_size / output_dim: the DiT's output
     # projection and the width of the per-embodiment action decoder MLP.
@@ -177,7 +179,7 @@ class ActionConfig:
     # over both memories (hexjax.vla.action_expert.JointMemory): half the cross-attention kernels of
     # a flow step, for logits twice as wide; for batch-1 latency, where launches dominate.
     joint_cross_attention: bool = False
-    attention: AttentionImpl = "xla"
+    attention: AttentionImpl = "xla"  # attention kernel of the DiT blocks, as VLMConfig.attention
 
     @property
     def num_blocks(self) -> int:
@@ -196,9 +198,12 @@ class ActionConfig:
 
 @dataclasses.dataclass(frozen=True)
 class HexConfig:
-    """The whole HEX policy. Compose variants with ``dataclasses.replace``."""
+    """The whole HEX policy. Compose variants with ``dataclasses.replace``.
 
-    name: str = "paper"
+    The ``use_*`` switches are the ablations of the paper's Table 4 (all on = full HEX).
+    """
+
+    name: str = "paper"  # the preset it came from (tiny, small, paper); checkpoints record it
     vlm: VLMConfig = VLMConfig()
     upp: UPPConfig = UPPConfig()
     action: ActionConfig = ActionConfig()
@@ -210,11 +215,11 @@ class HexConfig:
     state_loss_weight: float = 1.0  # alpha in L = L_a + alpha L_s (release; paper leaves open)
     compute_dtype: DType = "float32"  # "bfloat16" for mixed-precision training or inference
     remat: bool = False  # rematerialise each transformer block in the backward pass
-    # Ablations of the paper's Table 4 (all on = full HEX):
     use_history: bool = True  # False: only the current frame's queries join the VL memory
     use_upp: bool = True  # False: no UPP and no L_s; the action expert sees the VL memory only
-    use_moe: bool = True  # False: a dense SwiGLU, as wide as one routed plus the shared experts,
-    #                       in place of each MoE layer of the UPP
+    # False: a dense SwiGLU, as wide as one routed plus the shared experts, in place of each MoE
+    # layer of the UPP.
+    use_moe: bool = True
 
     def __post_init__(self):
         _check(self.num_embodiments >= 1, "num_embodiments must be >= 1")

@@ -31,11 +31,12 @@ import dataclasses
 import functools
 import math
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Annotated, Any
 
 import jax
 import jax.numpy as jnp
 import optax
+import tyro
 from brax import envs
 from brax.training import acting, gradients, types
 from brax.training.acme import running_statistics, specs
@@ -69,15 +70,18 @@ class AMPConfig:
     ``task_weight = 0`` the policy is trained on style alone (a pure motion prior).
     """
 
-    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
-    disc_hidden_layer_sizes: tuple[int, ...] = (1024, 512)  # AMP paper
-    disc_learning_rate: float = 1e-4
+    # The policy's PPO settings. Hidden from the command line: train_wbc puts TrainConfig.ppo
+    # here (the --ppo.* flags).
+    ppo: Annotated[PPOConfig, tyro.conf.Suppress] = dataclasses.field(default_factory=PPOConfig)
+    disc_hidden_layer_sizes: tuple[int, ...] = (1024, 512)  # discriminator hidden sizes (AMP paper)
+    disc_learning_rate: float = 1e-4  # Adam learning rate of the discriminator
     disc_updates_per_iteration: int = 8  # discriminator minibatch steps per PPO iteration
     disc_batch_size: int = 4096  # expert pairs and policy pairs per discriminator step
     grad_penalty_weight: float = 10.0  # w_gp (AMP paper), applied as w_gp / 2
     replay_size: int = 200_000  # policy pairs kept for the discriminator
-    style_weight: float = 0.5  # reward = style_weight * r_style + task_weight * r_task
-    task_weight: float = 0.5
+    # Weight of the style reward: reward = style_weight * r_style + task_weight * r_task.
+    style_weight: float = 0.5
+    task_weight: float = 0.5  # weight of the env's task reward (0: style alone, a motion prior)
 
     def __post_init__(self):
         for name in (

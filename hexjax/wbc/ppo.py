@@ -29,60 +29,68 @@ ProgressFn = Callable[[int, Mapping[str, Any]], None]
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters, as brax names them unless noted."""
+    """PPO hyperparameters, as brax names them unless noted.
 
-    num_timesteps: int = 200_000_000
-    num_envs: int = 8192
-    episode_length: int = 1000
-    action_repeat: int = 1
-    # One training step collects batch_size * num_minibatches unrolls of unroll_length steps.
+    The network fields (hidden sizes, activation, observation keys, distribution) reach brax
+    through its network factory (make_network_factory).
+    """
+
+    num_timesteps: int = 200_000_000  # env steps to train for, over all envs
+    num_envs: int = 8192  # envs stepped in parallel
+    episode_length: int = 1000  # env steps before an episode is truncated (its time limit)
+    action_repeat: int = 1  # env steps each policy action is repeated for
+    # Env steps per unroll; one training step collects batch_size * num_minibatches unrolls.
     unroll_length: int = 20
-    batch_size: int = 256
+    batch_size: int = 256  # unrolls per minibatch
+    # Minibatches per epoch; batch_size * num_minibatches must be a multiple of num_envs.
     num_minibatches: int = 32
     num_updates_per_batch: int = 4  # epochs over each batch
-    learning_rate: float = 3e-4
+    learning_rate: float = 3e-4  # Adam learning rate (the starting one under adaptive_kl)
     # "constant", or brax's "adaptive_kl": after each minibatch update the rate is divided by 1.5
-    # when the policy's KL passes 2 x desired_kl and multiplied by 1.5 below desired_kl / 2
-    # (within 1e-5..1e-2; the schedule of legged_gym / rsl_rl). brax PPO only.
+    # when the policy's KL passes 2 x desired_kl and multiplied by 1.5 below desired_kl / 2,
+    # within 1e-5..1e-2 (the schedule of legged_gym / rsl_rl). brax PPO only.
     learning_rate_schedule: Literal["constant", "adaptive_kl"] = "constant"
-    desired_kl: float = 0.01
+    desired_kl: float = 0.01  # the KL that adaptive_kl steers towards (unused when constant)
+    # Clip of the gradients' global norm (None: no clipping); AMP's discriminator uses it too.
     max_grad_norm: float | None = 1.0
-    entropy_cost: float = 5e-3
-    discounting: float = 0.97
-    gae_lambda: float = 0.95
-    clipping_epsilon: float = 0.2
-    reward_scaling: float = 1.0
-    # Bootstrap the value at episode_length truncations instead of treating them as terminal
-    # (the episode hits its time limit without failing). brax PPO only.
+    entropy_cost: float = 5e-3  # weight of the entropy bonus in the PPO loss
+    discounting: float = 0.97  # discount factor gamma of the returns, in (0, 1]
+    gae_lambda: float = 0.95  # lambda of generalised advantage estimation
+    clipping_epsilon: float = 0.2  # PPO clip range of the probability ratio
+    reward_scaling: float = 1.0  # factor on the rewards in the PPO loss
+    # Bootstrap the value at episode_length truncations instead of treating them as terminal: the
+    # episode hits its time limit without failing. brax PPO only.
     bootstrap_on_timeout: bool = False
-    normalize_observations: bool = True
-    # Networks (hexjax names; brax takes them through the network factory).
-    policy_hidden_layer_sizes: tuple[int, ...] = (512, 256, 128)
-    value_hidden_layer_sizes: tuple[int, ...] = (512, 256, 128)
+    normalize_observations: bool = True  # running mean / std normalisation of the observations
+    policy_hidden_layer_sizes: tuple[int, ...] = (512, 256, 128)  # hidden sizes of the policy MLP
+    value_hidden_layer_sizes: tuple[int, ...] = (512, 256, 128)  # hidden sizes of the value MLP
     activation: str = "swish"  # a name in brax.training.networks.ACTIVATION
-    # Keys of dict observations; ignored for array observations. Separate keys give an
-    # asymmetric actor-critic (the critic may see privileged simulator state).
+    # Key of dict observations that the policy reads; ignored for array observations.
     policy_obs_key: str = "state"
+    # Key of dict observations that the value reads; ignored for array observations. A key other
+    # than policy_obs_key gives an asymmetric actor-critic (the critic may see privileged
+    # simulator state).
     value_obs_key: str = "state"
     # Action distribution. "tanh_normal" (brax's and MuJoCo Playground's default): the policy
     # network outputs the std too (softplus, about 0.69 before tanh at initialisation) and
     # init_noise_std is not used. "normal": a Gaussian with a learned state-independent std that
     # starts at init_noise_std (the env clips actions to [-1, 1]).
     distribution: Literal["tanh_normal", "normal"] = "tanh_normal"
+    # Starting std of the "normal" distribution; must stay 1.0 with "tanh_normal" (unused there).
     init_noise_std: float = 1.0
-    # Evaluation. brax splits training into num_evals - 1 equal parts (the untrained policy is
-    # the first point); after each part hexjax checkpoints and reports progress.
+    # Evaluation points: brax splits training into num_evals - 1 equal parts (the untrained
+    # policy is the first point); after each part hexjax checkpoints and reports progress.
     num_evals: int = 10
     # False skips brax's evaluator (num_eval_envs fresh episodes of episode_length sequential
     # steps at every point, a fixed cost however many envs train). Progress and checkpoints still
-    # come at each point, with the metrics of the training episodes instead: brax's
-    # ``episode/sum_reward``, ``episode/length``, ``episode/<env metric>``, each the mean over the
-    # last 100 training episodes to end (stochastic policy, randomised envs). The AMP trainer
-    # (kneel) honours it too: off, its curves are its per-iteration rewards (task, style).
+    # come at each point, with the metrics of the training episodes instead: brax's episode/
+    # sum_reward, episode/length, episode/<env metric>, each the mean over the last 100 training
+    # episodes to end (stochastic policy, randomised envs). The AMP trainer of the kneel honours
+    # it too: off, its curves are its per-iteration rewards (task, style).
     run_evals: bool = True
-    num_eval_envs: int = 128
-    deterministic_eval: bool = False
-    seed: int = 0
+    num_eval_envs: int = 128  # episodes of each evaluation (in parallel envs), with run_evals
+    deterministic_eval: bool = False  # evaluate the policy's mode instead of sampling actions
+    seed: int = 0  # PRNG seed of training (env resets, network init, action sampling)
 
     def __post_init__(self):
         positive = (

@@ -181,36 +181,34 @@ class RewardConfig:
 
     A term named ``n`` in the dict given to :func:`combine_rewards` is multiplied by the field
     ``n`` here. Tracking rewards carry positive weights; regulariser costs carry negative ones.
-    Defaults: the paper's DeepMimic reward, every regulariser off.
+    Defaults: the paper's DeepMimic reward, every command term and regulariser off. The four
+    DeepMimic weights (pose, velocity, end_effector, com) sum to 1, so a perfect imitation earns
+    1 per step; their kernel scales (``*_scale``, the paper's) are sharper when larger.
     """
 
-    # DeepMimic weights (paper): they sum to 1, so a perfect imitation earns 1 per step.
-    pose: float = 0.65
-    velocity: float = 0.1
-    end_effector: float = 0.15
-    com: float = 0.1
-    # Command tracking (positive), off by default.
-    command_velocity: float = 0.0
-    upper_body: float = 0.0
-    height: float = 0.0
-    position: float = 0.0
-    heading: float = 0.0
-    # Regularisers (negative when on), off by default.
-    action_rate: float = 0.0
-    torque: float = 0.0
-    joint_limit: float = 0.0
-    feet_slip: float = 0.0
-    orientation: float = 0.0
-    base_height: float = 0.0
+    pose: float = 0.65  # DeepMimic weight of the joint positions against the reference
+    velocity: float = 0.1  # DeepMimic weight of the joint velocities against the reference
+    end_effector: float = 0.15  # DeepMimic weight of hand and foot positions against the reference
+    com: float = 0.1  # DeepMimic weight of the centre of mass against the reference
+    command_velocity: float = 0.0  # weight of the base velocity against its command
+    upper_body: float = 0.0  # weight of the arm and waist joints against their commanded targets
+    height: float = 0.0  # weight of the torso height against its command (a bounded reward)
+    position: float = 0.0  # weight of the base's horizontal position against the reference's
+    heading: float = 0.0  # weight of the base's heading against the reference's
+    action_rate: float = 0.0  # cost weight (negative) of sum (a_t - a_{t-1})^2: jerky actions
+    torque: float = 0.0  # cost weight (negative) of sum tau^2: actuator effort
+    joint_limit: float = 0.0  # cost weight (negative) of joint travel past the soft limits
+    feet_slip: float = 0.0  # cost weight (negative) of the sliding of feet in ground contact
+    orientation: float = 0.0  # cost weight (negative) of base tilt (g_x^2 + g_y^2, base frame)
+    base_height: float = 0.0  # cost weight (negative) of (h - h_target)^2, the commanded height
 
-    # Kernel scales of the DeepMimic terms (paper): larger is sharper.
-    pose_scale: float = 2.0
-    velocity_scale: float = 0.1
-    end_effector_scale: float = 40.0
-    com_scale: float = 10.0
-    # Kernel widths of the command terms (squared error at which the reward is 1/e).
+    pose_scale: float = 2.0  # k of the pose term exp(-k sum (q - q_ref)^2), 1/rad^2
+    velocity_scale: float = 0.1  # k of the velocity term exp(-k sum (qd - qd_ref)^2)
+    end_effector_scale: float = 40.0  # k of the end-effector term exp(-k sum |dp|^2), 1/m^2
+    com_scale: float = 10.0  # k of the centre-of-mass term exp(-k |dp|^2), 1/m^2
+    # Squared velocity error at which the command_velocity reward falls to 1/e.
     command_velocity_sigma: float = 0.25
-    upper_body_sigma: float = 0.25
+    upper_body_sigma: float = 0.25  # rad^2: squared joint error at which upper_body is 1/e
     height_sigma: float = 0.02  # m^2: 1/e at 0.14 m from the commanded height
     position_sigma: float = 0.05  # m^2: 1/e at 0.22 m from the reference's base position
     heading_sigma: float = 0.5  # rad^2: 1/e at 0.71 rad (40 deg) from the reference's heading

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tyro
 from test_skills import kneel_clip, walk_library
 from toy_envs import PointMassReach
 
@@ -106,8 +107,13 @@ def _fake_run(
 # --- flags and refusals ------------------------------------------------------------------------
 def _leaf_flags(cls, prefix: str = "") -> list[str]:
     flags = []
+    hints = typing.get_type_hints(cls, include_extras=True)
     for f in dataclasses.fields(cls):
-        hint = typing.get_type_hints(cls)[f.name]
+        hint = hints[f.name]
+        if typing.get_origin(hint) is typing.Annotated:
+            if tyro.conf.Suppress in hint.__metadata__:
+                continue  # not on the command line (AMPConfig.ppo: --ppo.* stands for it)
+            hint = hint.__origin__
         name = f"{prefix}{f.name.replace('_', '-')}"
         if dataclasses.is_dataclass(hint):
             flags += _leaf_flags(hint, f"{name}.")

@@ -59,19 +59,23 @@ def get(name: str) -> SkillSpec:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    episodes: int = 64  # parallel episodes (MJX) or sequential ones (MuJoCo: capped by max_cpu)
-    seconds: float = 20.0
-    seed: int = 1
+    """Evaluation episodes: how many, how long, and under which pushes and commands."""
+
+    # Parallel episodes (MJX) or sequential ones (MuJoCo: capped by max_cpu_episodes).
+    episodes: int = 64
+    seconds: float = 20.0  # length of each episode in s (only a fall ends one sooner)
+    seed: int = 1  # PRNG seed of the episodes' starts, commands and pushes
     max_cpu_episodes: int = 8  # plain-MuJoCo episodes run one after another on the CPU
     # False: no pushes, so the fall rate and the kneel's drift are the controller's own (every
-    # 20 s episode is pushed otherwise, the kneel's within its hold: a kneeling robot cannot step
-    # back to its place)
+    # episode of 20 s is pushed otherwise, the kneel's within its hold: a kneeling robot cannot
+    # step back to its place).
     pushes: bool = True
-    # Shares of episodes whose hand (finger) and head targets the env draws in their ranges, as
-    # a task's high level drives them (``CommandConfig.hand_fraction``, ``head_fraction``). None:
-    # as the run trained. Compare two runs trained with different shares under the same ones:
-    # otherwise each is evaluated under the commands it trained with.
+    # Share of episodes whose hand (finger) targets the env draws in their ranges, as a task's
+    # high level drives them (``CommandConfig.hand_fraction``). None: as the run trained. Set it
+    # to compare two runs trained with different shares under the same commands.
     hand_fraction: float | None = None
+    # Share of episodes whose head targets the env draws in their ranges, as a task's high level
+    # drives them (``CommandConfig.head_fraction``). None: as the run trained.
     head_fraction: float | None = None
 
     def __post_init__(self):
@@ -90,26 +94,25 @@ class EvalConfig:
 class TrainConfig:
     """One skill's training run. ``amp.ppo`` is ignored: ``ppo`` is the one PPO config."""
 
-    robot: str = "compact"
-    skill: str = "walk"
-    out: Path = Path(
-        "runs/wbc"
-    )  # the run folder (refused if it exists, unless --overwrite/--resume)
+    robot: str = "compact"  # the robot's registry name (python -m hexjax.robots lists them)
+    skill: str = "walk"  # stand, walk or kneel; train_wbc takes every other default from it
+    # The run folder (refused if it exists, unless --overwrite or --resume).
+    out: Path = Path("runs/wbc")
     overwrite: bool = False  # delete an existing run folder first
     resume: bool = False  # continue `out` from its latest checkpoint (PPO: Adam restarts)
     # A new run starts from the policy, value and normaliser of this trained run (or release) of
     # the same robot, at step 0 (a kneel: from a stand, or from a kneel, whose discriminator it
     # takes over too); "{robot}" stands for --robot. None: from scratch.
     init_from: str | None = None
-    ppo: PPOConfig = PPOConfig()
-    amp: AMPConfig = AMPConfig()
-    tracking: TrackingConfig = TrackingConfig()  # stand and walk
-    kneel: KneelConfig = KneelConfig()
+    ppo: PPOConfig = PPOConfig()  # PPO settings of every skill (the kneel's AMP trainer's too)
+    amp: AMPConfig = AMPConfig()  # the kneel's discriminator and reward mix (AMP trainer only)
+    tracking: TrackingConfig = TrackingConfig()  # the stand and walk skills' env, commands, reward
+    kneel: KneelConfig = KneelConfig()  # the kneel skill's env, commands and reward
     domain_randomization: bool = True  # friction, masses and PD gains (every skill)
-    randomize: RandomizeConfig = RandomizeConfig()
+    randomize: RandomizeConfig = RandomizeConfig()  # ranges of the domain randomisation
     motions: Path | None = None  # a motion .npz (library or clip); None: generate them
-    motion_seed: int = 0
-    eval: EvalConfig = EvalConfig()
+    motion_seed: int = 0  # seed of the generated reference motions (when motions is None)
+    eval: EvalConfig = EvalConfig()  # the final evaluation (final_eval)
     final_eval: bool = True  # evaluate the last checkpoint in MJX after training (eval.json)
     keep_checkpoints: int = 3  # the newest checkpoints a run keeps (bench_time_to_walk reads all)
     progress: bool = True  # show a progress bar
