@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +38,9 @@ class MakeDataConfig:
     # Released whole-body controllers (a folder like ckpts/compact) for the legs; None: the
     # kinematic base
     controllers: Path | None = None
-    overwrite: bool = False  # replace episode files of the same names in out
+    # Replace the episodes of this task and robot that out already holds (deleted first, so a
+    # smaller run leaves none of the earlier ones behind); without it such an out is refused.
+    overwrite: bool = False
 
 
 def episode_from_records(records: dict, env, index: int, **meta):
@@ -72,6 +75,19 @@ def episode_from_records(records: dict, env, index: int, **meta):
     )
 
 
+def episode_name(task: str, robot: str, index: int) -> str:
+    """The file name of a recorded episode."""
+    return f"{task}_{robot}_{index:05d}.mcap"
+
+
+def earlier_episodes(out: Path, task: str, robot: str) -> list[Path]:
+    """The episodes of ``task`` on ``robot`` that a run wrote into ``out`` before (sorted)."""
+    pattern = re.compile(rf"{re.escape(task)}_{re.escape(robot)}_\d{{5}}\.mcap")
+    return (
+        sorted(p for p in out.glob("*.mcap") if pattern.fullmatch(p.name)) if out.is_dir() else []
+    )
+
+
 def run(cfg: MakeDataConfig) -> dict:
     """Record ``cfg.episodes`` episodes; returns a summary (also written as ``summary.json``)."""
     import jax
@@ -85,6 +101,13 @@ def run(cfg: MakeDataConfig) -> dict:
 
     if cfg.episodes < 1 or cfg.batch < 1:
         raise ConfigError(f"--episodes and --batch must be >= 1, got {cfg.episodes}, {cfg.batch}")
+    out = Path(cfg.out)
+    earlier = earlier_episodes(out, cfg.task, cfg.robot)
+    if earlier and not cfg.overwrite:  # before any rollout: nothing is recorded in vain
+        raise ConfigError(
+            f"{out} already holds {len(earlier)} {cfg.task} episode(s) of {cfg.robot} "
+            f"({earlier[0].name} ...); pass --overwrite to replace them, or choose another --out"
+        )
     h, w = cfg.image_size
     task_cfg = TaskConfig(
         variant=cfg.variant,
@@ -94,7 +117,6 @@ def run(cfg: MakeDataConfig) -> dict:
     env = registry.make_env(cfg.task, cfg.robot, task_cfg, controllers=cfg.controllers)
     expert = experts.make(env)
     rollout = jax.jit(lambda key: experts.rollout(env, expert, key, cfg.batch))
-    out = Path(cfg.out)
     written, successes, tried = [], 0, 0
     key = jax.random.PRNGKey(cfg.seed)
     with tqdm(total=cfg.episodes, desc=f"{cfg.task}/{cfg.robot}", unit="ep") as bar:
@@ -111,7 +133,10 @@ def run(cfg: MakeDataConfig) -> dict:
                 successes += ok
                 if cfg.only_success and not ok:
                     continue
-                path = out / f"{cfg.task}_{cfg.robot}_{len(written):05d}.mcap"
+                for path in earlier:  # --overwrite: the earlier episodes go, once new ones come
+                    path.unlink()
+                earlier = []
+                path = out / episode_name(cfg.task, cfg.robot, len(written))
                 episode = episode_from_records(
                     records, env, i, seed=cfg.seed, batch=batch_index, column=i,
                     expert_success=ok, legs=str(cfg.controllers or "kinematic"),

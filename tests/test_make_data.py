@@ -46,3 +46,20 @@ def test_cli_names_the_valid_tasks_and_robots_without_a_traceback(tmp_path, caps
     err = capsys.readouterr().err
     assert "Robots that can: compact" in err and "Traceback" not in err
     assert not out.exists()  # refused before anything was written
+
+
+def test_an_out_with_earlier_episodes_is_refused_before_any_rollout(tmp_path, capsys):
+    from hexjax.make_data import earlier_episodes, main
+
+    out = tmp_path / "data"
+    out.mkdir()
+    for name in ("pour_compact_00000.mcap", "pour_compact_00001.mcap", "pour_tall_00000.mcap",
+                 "eval_pour_compact_00000.mcap", "pour_compact_notes.mcap"):  # fmt: skip
+        (out / name).write_bytes(b"x")
+    mine = earlier_episodes(out, "pour", "compact")
+    assert [p.name for p in mine] == ["pour_compact_00000.mcap", "pour_compact_00001.mcap"]
+    assert main(["--task", "pour", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "holds 2 pour episode(s) of compact" in err and "--overwrite" in err
+    assert (out / "pour_compact_00000.mcap").read_bytes() == b"x"  # nothing touched
+    assert earlier_episodes(tmp_path / "none", "pour", "compact") == []

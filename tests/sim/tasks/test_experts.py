@@ -4,6 +4,7 @@ The default suite runs the mirror-pose expert with the in-graph camera on (tiny 
 expert and make_data are slow-marked (one more MJX compile each, about two minutes here).
 """
 
+import dataclasses
 import functools
 
 import jax
@@ -81,6 +82,12 @@ def test_make_data_writes_readable_episodes(tmp_path):
     assert ep.task == "mirror_pose" and ep.embodiment == "compact"
     assert ep.image.shape == (50, 8, 12, 3)
     assert ep.qpos is not None and ep.qpos.shape[0] == 50
+    from hexjax.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--overwrite"):
+        make_data.run(cfg)
+    make_data.run(dataclasses.replace(cfg, episodes=1, overwrite=True))
+    assert [p.name for p in tmp_path.glob("*.mcap")] == ["mirror_pose_compact_00000.mcap"]
 
 
 @pytest.mark.parametrize("robot", ["compact", "wheeled"])
