@@ -25,12 +25,12 @@ from hexjax.errors import command
 @dataclass(frozen=True)
 class EvalVLAConfig:
     ckpt: Path  # a python -m hexjax.train_vla run folder
-    task: str = "mirror_pose"
-    robot: str = "compact"
-    variant: str = "default"
-    episodes: int = 64
+    task: str = "mirror_pose"  # a task of hexjax.sim.tasks.registry
+    robot: str = "compact"  # the robot's registry name; one the VLA run was trained on
+    variant: str = "default"  # the task's variant
+    episodes: int = 64  # episodes to evaluate (the last batch's extra envs are dropped)
     batch: int = 64  # envs per jitted rollout
-    seed: int = 0
+    seed: int = 0  # PRNG seed of the rollouts (each batch folds its index in)
     step: int | None = None  # checkpoint step (None: the latest)
     replan_every: int | None = None  # None: the run's history stride
     blend_steps: int = 5  # arm/hand interpolation into each new chunk (0: off)

@@ -50,6 +50,7 @@ class EvalArgs:
     """Evaluate a WBC checkpoint."""
 
     ckpt: Path  # a run folder written by python -m hexjax.train_wbc
+    # mjx: the training env, vmapped and jitted; mujoco: sim-to-sim, physics in C MuJoCo
     backend: Literal["mjx", "mujoco"] = "mjx"
     robot: str | None = None  # refuse a checkpoint of another robot
     step: int | None = None  # the checkpoint to evaluate (default: the newest)

@@ -35,41 +35,7 @@ ROOTS: tuple[type, ...] = (
 
 # Fields still without a help text, all in files this change leaves alone: remove an entry once
 # its field gets a comment (the test fails on a stale entry, and on any field missing from here).
-NOT_WRITTEN_YET: dict[str, frozenset[str]] = {
-    "hexjax.eval_vla.EvalVLAConfig": frozenset({"task", "robot", "variant", "episodes", "seed"}),
-    "hexjax.eval_wbc.EvalArgs": frozenset({"backend"}),
-    "hexjax.sim.env.EnvConfig": frozenset({"push"}),
-    "hexjax.sim.env.PushConfig": frozenset({"enabled"}),
-    "hexjax.wbc.skills.tracking.TrackingConfig": frozenset({"env", "stand_start_prob"}),
-    "hexjax.wbc.motions.__main__.Args": frozenset({"robot", "seed"}),
-    "hexjax.wbc.motions.library.MotionConfig": frozenset({"squat", "kneel"}),
-    "hexjax.vla.optim.OptimConfig": frozenset(
-        {
-            "vlm_lr",
-            "upp_lr",
-            "action_lr",
-            "min_lr",
-            "upp_warmup_steps",
-            "total_steps",
-            "b1",
-            "b2",
-            "eps",
-            "grad_clip",
-        }
-    ),
-    "hexjax.vla.train_loop.TrainConfig": frozenset(
-        {
-            "mix_by",
-            "eval_every",
-            "eval_batches",
-            "log_every",
-            "save_every",
-            "fsdp_min_size",
-            "skip_bad_files",
-            "progress",
-        }
-    ),
-}
+NOT_WRITTEN_YET: dict[str, frozenset[str]] = {}
 
 
 def _name(cls: type) -> str:

@@ -38,7 +38,7 @@ from hexjax.errors import ConfigError
 
 @dataclass(frozen=True)
 class PushConfig:
-    enabled: bool = True
+    enabled: bool = True  # random horizontal kicks to the base (floating-base robots only)
     interval_s: tuple[float, float] = (5.0, 10.0)  # time between pushes, uniform
     max_speed: float = 0.5  # m/s added to the base's horizontal velocity
 
@@ -50,7 +50,7 @@ class EnvConfig:
     fall_height_fraction: float = 0.6  # fall: torso below this fraction of its standing height
     fall_tilt_cos: float = 0.5  # fall: torso z-axis' world-z component below this (60 deg)
     max_latency_steps: int = 0  # actions delayed by 0..N control steps, drawn per episode
-    push: PushConfig = PushConfig(enabled=False)
+    push: PushConfig = PushConfig(enabled=False)  # random base pushes: whether, how often, how hard
     # Physics step (s); None keeps the model's (0.002). A larger step means fewer MJX steps per
     # control step: 0.004 halves the physics cost of an env step (robots stand stably at 0.004
     # and 0.005 in C MuJoCo). Must divide the embodiment's ctrl_dt.

@@ -30,19 +30,19 @@ GROUPS = {"vlm": "vlm", "query_proj": "vlm", "upp": "upp", "action": "action"}
 
 @dataclasses.dataclass(frozen=True)
 class OptimConfig:
-    vlm_lr: float = 1e-5
-    upp_lr: float = 2e-5
-    action_lr: float = 2e-5
-    min_lr: float = 1e-6
+    vlm_lr: float = 1e-5  # peak learning rate of the VLM and the query projection
+    upp_lr: float = 2e-5  # peak learning rate of the UPP
+    action_lr: float = 2e-5  # peak learning rate of the action expert
+    min_lr: float = 1e-6  # learning rate every group's cosine decay ends at (total_steps)
     warmup_steps: int = 5_000  # VLM and action expert
-    upp_warmup_steps: int = 2_000
-    total_steps: int = 200_000
+    upp_warmup_steps: int = 2_000  # steps of the UPP's linear warm-up from 0
+    total_steps: int = 200_000  # schedule length, warm-ups included (train_vla's default stop)
     upp_stage_steps: int = 2_000  # UPP-only warm-up on L_s before the joint loss (release)
-    b1: float = 0.9
-    b2: float = 0.95
-    eps: float = 1e-8
+    b1: float = 0.9  # AdamW decay rate of the first moment
+    b2: float = 0.95  # AdamW decay rate of the second moment
+    eps: float = 1e-8  # AdamW epsilon added to the denominator
     weight_decay: float = 1e-8  # the release's AdamW value (in effect none)
-    grad_clip: float = 1.0
+    grad_clip: float = 1.0  # gradients clipped to this global norm
 
     def __post_init__(self):
         if self.total_steps <= max(self.warmup_steps, self.upp_warmup_steps):

@@ -72,13 +72,18 @@ class TrainConfig:
     weights: dict[str, float] | None = None
     """Mixture weight per embodiment (or task, see mix_by); None: every step equally likely."""
     mix_by: Literal["embodiment", "task"] = "embodiment"
+    """What the mixture's groups (and the --weights keys) are: embodiments or tasks."""
     history_stride: int = 20  # steps between history frames (the 0.4 s replanning period at 50 Hz)
     eval_fraction: float = 0.05
     """Share of each data path's episode files held out for the eval loss (0: none)."""
     eval_every: int = 1000
+    """Steps between held-out eval losses (the last step gets one too)."""
     eval_batches: int = 4
+    """Held-out batches each eval loss averages over (the same ones every time)."""
     log_every: int = 50
+    """Steps between logged training metrics (means over the steps since the last log)."""
     save_every: int = 5000
+    """Steps between checkpoints, metrics.json and curves.png (the last step is saved too)."""
     keep: int = 3
     """Checkpoints kept (the oldest are deleted)."""
     seed: int = 0
@@ -86,14 +91,17 @@ class TrainConfig:
     fsdp: int = 1
     """Devices each parameter is split over (the rest replicate); 1 = pure data parallelism."""
     fsdp_min_size: int = sharding.DEFAULT_MIN_SIZE
+    """Leaves with fewer elements than this stay replicated when --fsdp > 1."""
     distributed: bool = False
     """Multi-host: call jax.distributed.initialize() first (every host runs the same command)."""
     verify: bool = True
     """Decode every episode once at start (catches corrupt files before training)."""
     skip_bad_files: bool = False
+    """Leave out episode files that fail to load (with a warning) instead of stopping."""
     jit_init: bool = False
     """Initialise parameters with jax.random on the device (fast for paper on a GPU)."""
     progress: bool = True
+    """Show a tqdm progress bar (on the lead process)."""
     fast_compile: bool = False
     """XLA backend optimisation level 0: compiles a small model several times faster on a CPU."""
 

@@ -21,9 +21,9 @@ from hexjax.wbc.motions.library import MotionConfig
 class Args:
     """Generate a robot's reference motions (stand postures, walk grid, squat, half-kneel)."""
 
-    robot: str = "compact"
+    robot: str = "compact"  # a legged robot's registry name (python -m hexjax.robots)
     out: Path | None = None  # folder for the npz files (default: library_path(robot))
-    seed: int = 0
+    seed: int = 0  # draws the extra random stand postures (the rest is deterministic)
     overwrite: bool = False  # replace existing files in `out`
     config: MotionConfig = field(default_factory=MotionConfig)
 

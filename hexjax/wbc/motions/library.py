@@ -49,8 +49,8 @@ class MotionConfig:
     ik: IKConfig = field(default_factory=IKConfig)
     gait: GaitConfig = field(default_factory=GaitConfig)
     stand: StandConfig = field(default_factory=StandConfig)
-    squat: SquatConfig = field(default_factory=SquatConfig)
-    kneel: KneelConfig = field(default_factory=KneelConfig)
+    squat: SquatConfig = field(default_factory=SquatConfig)  # the stand-squat-stand clip
+    kneel: KneelConfig = field(default_factory=KneelConfig)  # the half-kneel clips, one a side
     check: CheckConfig = field(default_factory=CheckConfig)
 
     def to_json(self) -> dict:

@@ -91,14 +91,17 @@ TRACKING_REWARD = rewards.RewardConfig(
 
 @dataclass(frozen=True)
 class TrackingConfig:
-    env: EnvConfig = EnvConfig(max_latency_steps=1, push=PushConfig(enabled=True))
+    # The humanoid env: actions delayed by 0 or 1 control steps, random pushes on.
+    env: EnvConfig = EnvConfig(
+        max_latency_steps=1,
+        push=PushConfig(enabled=True),
+    )
     command: CommandConfig = CommandConfig()
     reward: rewards.RewardConfig = TRACKING_REWARD
     max_pose_error: float = 3.0  # sum of squared tracked-joint errors (rad^2) ending an episode
     max_ee_error: float = 0.3  # mean foot position error (m) ending an episode
-    stand_start_prob: float = (
-        0.1  # episodes starting in the stand keyframe instead of the reference
-    )
+    # Share of episodes that start at the stand pose instead of a random phase of the reference.
+    stand_start_prob: float = 0.1
     observe_base_velocity: bool = True  # heading-frame base velocity in the obs (a state estimate)
     contact_height: float = 0.02  # a foot site below this height (m) counts as in contact
     reference_feedforward: bool = True  # tracked-joint actions: residuals around the reference
