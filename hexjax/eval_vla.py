@@ -5,7 +5,8 @@
 Each batch of ``--batch`` episodes is one call of ``hexjax.rollout.rollout`` (policy, lower
 level, MJX physics and the head camera in one compiled program). Prints and writes (``--out``)
 the success rate, the fall rate and the fraction of episodes that reached each of the task's
-stages; ``--save-episodes N`` also writes the first N episodes as MCAP files for
+stages (null for mirror_pose, whose stages are the gestures shown, not progress);
+``--save-episodes N`` also writes the first N episodes as MCAP files for
 ``python -m hexjax.view``.
 """
 
@@ -86,7 +87,7 @@ def run(cfg: EvalVLAConfig) -> dict:
         "episodes": len(success),
         "success_rate": float(np.mean(success)),
         "fall_rate": float(np.mean(fell)),
-        "reached_stage": {s: float((reached >= i).mean()) for i, s in enumerate(env.task.stages)},
+        "reached_stage": _reached_stage(env.task, reached),
         "ckpt": str(Path(cfg.ckpt).absolute()),
         "legs": str(Path(cfg.controllers).absolute()) if cfg.controllers else "kinematic",
         "rollout": dataclasses.asdict(vla.config),
@@ -97,6 +98,14 @@ def run(cfg: EvalVLAConfig) -> dict:
         Path(cfg.out).mkdir(parents=True, exist_ok=True)
         (Path(cfg.out) / "eval.json").write_text(json.dumps(metrics, indent=2))
     return metrics
+
+
+def _reached_stage(task, reached: np.ndarray) -> dict[str, float] | None:
+    """Per stage, the share of episodes that got at least that far; None for a task whose stages
+    are not progress (``Task.stages_are_progress``: mirror_pose's are the gestures shown)."""
+    if not task.stages_are_progress:
+        return None
+    return {s: float((reached >= i).mean()) for i, s in enumerate(task.stages)}
 
 
 def _save(cfg: EvalVLAConfig, env, trace: dict, take: int, done: int) -> list[str]:

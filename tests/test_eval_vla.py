@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hexjax import eval_vla, make_data, train_vla
@@ -22,6 +23,15 @@ def test_save_episodes_without_out_is_refused(tmp_path, capsys):
 def test_a_folder_that_is_no_run_is_refused(tmp_path, capsys):
     code = eval_vla.main(["--ckpt", str(tmp_path / "nothing")])
     assert code == 2 and "train_vla" in capsys.readouterr().err
+
+
+def test_reached_stage_is_the_share_of_episodes_at_least_that_far():
+    from hexjax.sim.tasks import registry
+
+    pour = registry.make("pour", "compact")  # reach, carry, pour, done
+    shares = eval_vla._reached_stage(pour, np.array([0, 2, 3, 1]))
+    assert shares == {"reach": 1.0, "carry": 0.75, "pour": 0.5, "done": 0.25}
+    assert eval_vla._reached_stage(registry.make("mirror_pose", "compact"), np.array([3])) is None
 
 
 def test_a_whole_body_controller_run_is_named_as_such(capsys):
@@ -58,8 +68,7 @@ def test_demonstrations_train_then_evaluate(tmp_path):
     metrics = json.loads((out / "eval.json").read_text())
     assert metrics["episodes"] == 2 and metrics["rollout"]["replan_every"] == 5
     assert 0.0 <= metrics["success_rate"] <= 1.0
-    assert list(metrics["reached_stage"]) == ["rest", "mirror_V", "mirror_L", "mirror_A"]
-    assert metrics["reached_stage"]["rest"] == 1.0  # every episode starts in the first stage
+    assert metrics["reached_stage"] is None  # mirror_pose's stages are the gestures shown
     from hexjax import data as hdata
 
     ep = hdata.read_episode(metrics["saved_episodes"][0])

@@ -119,6 +119,10 @@ class Task(abc.ABC):
     name: ClassVar[str]
     instruction: ClassVar[str]
     stages: ClassVar[tuple[str, ...]]
+    # The stages are steps of progress passed in order, so the highest an episode reached says
+    # how far it got (eval_vla's ``reached_stage``); False where a stage is the scene's own
+    # schedule instead (mirror_pose: the gesture on show, whatever the robot does).
+    stages_are_progress: ClassVar[bool] = True
     episode_s: ClassVar[float]
     Params: ClassVar[type]  # frozen dataclass of the variant parameters
     variants: ClassVar[dict[str, Any]]  # variant name -> Params

@@ -90,6 +90,7 @@ class MirrorPose(Task):
     name = "mirror_pose"
     instruction = "Mirror the person's arm pose."
     stages = ("rest", *(f"mirror_{g}" for g in GESTURES))
+    stages_are_progress = False  # the gesture on show: the mannequin's schedule
     Params = Params
     variants = {
         "default": Params(),
