@@ -5,6 +5,15 @@ A launch-bound program shows many short kernels and a busy time well below its w
 latency; a compute-bound one shows the reverse. Reads the perfetto JSON that
 ``jax.profiler.trace(..., create_perfetto_trace=True)`` writes.
 
+``host`` says where the rest of a call goes, per run of the traced program's thunks (XLA's
+``GpuExecutable::ExecuteThunks``, the ``calls`` longest): how long after the thunks start the GPU
+runs its first kernel, how long it then takes to its last (``gpu_span_us``; busy time near it
+means back-to-back kernels), and the host's time in XLA's CUDA graphs (``command_buffer::update``
+and ``cuGraphLaunch``). A graph's kernels start only once its launch returns, so a program in
+one large graph costs its launch plus its GPU span, one after the other. Medians over the calls;
+the profiler itself slows the host down, so compare these with each other, not with latencies
+timed without it.
+
     python bench/trace_summary.py TRACE_DIR --calls 3 [--top 15] [--json out.json]
 """
 
@@ -83,7 +92,46 @@ def summarise(events: list[dict], calls: int, top: int = 15) -> dict:
         "mean_kernel_us": busy_us / len(kernels) if kernels else 0.0,
         "kinds": kinds,
         "top": [{"name": n, "us_per_call": total[n] / calls, "count": count[n]} for n in longest],
+        "host": host_side(events, device, calls),
     }
+
+
+def _median(values: list[float]) -> float:
+    values = sorted(values)
+    return values[len(values) // 2] if values else 0.0
+
+
+def host_side(events: list[dict], device: set, calls: int) -> dict:
+    """The per-call host timeline of the module doc (``host``); zeros without thunk events."""
+    host = [e for e in events if e.get("ph") == "X" and e.get("pid") not in device]
+    every = sorted(
+        (e for e in host if "GpuExecutable::ExecuteThunks" in e.get("name", "")),
+        key=lambda e: e["ts"],
+    )
+    longest = {id(e) for e in sorted(every, key=lambda e: -float(e["dur"]))[:calls]}
+    kernels = sorted(
+        (e for e in events if e.get("ph") == "X" and e.get("pid") in device and "ts" in e),
+        key=lambda e: e["ts"],
+    )
+    rows = {"first_kernel_after_us": [], "gpu_span_us": [], "graph_update_us": []}
+    rows["graph_launch_us"] = []
+    # a run's kernels: those before the next call of any program begins (its input copies too)
+    calls_start = sorted(float(e["ts"]) for e in host if "LoadedExecutable::Execute" in e["name"])
+    for run in every:
+        if id(run) not in longest:
+            continue
+        start, end = float(run["ts"]), float(run["ts"]) + float(run["dur"])
+        until = next((t for t in calls_start if t > end), float("inf"))
+        mine = [k for k in kernels if start <= float(k["ts"]) < until]
+        if mine:
+            rows["first_kernel_after_us"].append(float(mine[0]["ts"]) - start)
+            last = max(float(k["ts"]) + float(k["dur"]) for k in mine)
+            rows["gpu_span_us"].append(last - float(mine[0]["ts"]))
+        inside = [e for e in host if start <= float(e.get("ts", -1.0)) <= end]
+        for key, needle in (("graph_update_us", "command_buffer::update"),
+                            ("graph_launch_us", "cuGraphLaunch")):  # fmt: skip
+            rows[key].append(sum(float(e["dur"]) for e in inside if needle in e["name"]))
+    return {"thunk_runs": len(longest), **{k: _median(v) for k, v in rows.items()}}
 
 
 def main(args: Args) -> dict:
@@ -101,6 +149,13 @@ def main(args: Args) -> dict:
     for name, row in result["kinds"].items():
         print(
             f"  {name:7s} {row['kernels_per_call']:6.0f} kernels, {row['us_per_call']:9.1f} us/call"
+        )
+    h = result["host"]
+    if h["thunk_runs"]:
+        print(
+            f"  host: first kernel {h['first_kernel_after_us']:.0f} us after the thunks start, "
+            f"then {h['gpu_span_us']:.0f} us to the last; CUDA graphs: update "
+            f"{h['graph_update_us']:.0f} us, launch {h['graph_launch_us']:.0f} us (medians)"
         )
     for row in result["top"]:
         print(f"  {row['us_per_call']:9.1f} us/call  x{row['count']:<5d} {row['name'][:90]}")

@@ -60,3 +60,41 @@ def test_a_trace_folder_is_searched_and_summarised(trace_summary, tmp_path, caps
     assert "3 kernels per call" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="no perfetto_trace"):
         trace_summary.trace_file(tmp_path / "small_bfloat16_4" / "plugins" / "profile" / "none")
+
+
+def _x(pid: int, ts: float, dur: float, name: str) -> dict:
+    return {"ph": "X", "pid": pid, "ts": ts, "dur": dur, "name": name}
+
+
+def test_host_side_times_the_graph_launch_before_the_kernels(trace_summary):
+    """Two calls of a program in one CUDA graph: the host updates and launches the graph, and
+    the GPU starts only when the launch returns; a short second program's run (and the next
+    call's input copy) must not count as the first program's."""
+    events = [
+        {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "/host:CPU"}},
+        {"ph": "M", "name": "process_name", "pid": 2, "args": {"name": "/device:GPU:0"}},
+    ]
+    execute, thunks = "PjRtCApiLoadedExecutable::Execute", "[0] GpuExecutable::ExecuteThunks"
+    for t0 in (0.0, 10_000.0):
+        events += [
+            _x(1, t0, 3000.0, execute),
+            _x(1, t0 + 10, 2900.0, thunks),
+            _x(1, t0 + 20, 300.0, "command_buffer::update"),
+            _x(1, t0 + 330, 2000.0, "cuGraphLaunch (CudaGraph:1)"),
+        ]
+        # the graph's 100 kernels of 10 us, back to back, from the launch's end
+        events += [_x(2, t0 + 2330 + 10 * k, 10.0, f"fusion_{k}") for k in range(100)]
+        # a short program after it (its own call), then the next call's input copy
+        events += [
+            _x(1, t0 + 5000, 50.0, execute),
+            _x(1, t0 + 5010, 20.0, thunks),
+            _x(2, t0 + 5040, 5.0, "other_program"),
+            _x(2, t0 + 9990, 2.0, "MemcpyH2D"),
+        ]
+    host = trace_summary.summarise(events, calls=2)["host"]
+    assert host["thunk_runs"] == 2
+    assert host["first_kernel_after_us"] == pytest.approx(2320.0)
+    assert host["gpu_span_us"] == pytest.approx(1000.0)
+    assert host["graph_update_us"] == pytest.approx(300.0)
+    assert host["graph_launch_us"] == pytest.approx(2000.0)
+    assert trace_summary.summarise(_events(), calls=2)["host"]["thunk_runs"] == 0  # no thunks
