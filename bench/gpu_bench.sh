@@ -17,12 +17,16 @@
 #            with the DiT's two cross-attentions as two attentions and as one masked attention
 #            over both memories (`action.joint_cross_attention`), in one process per config
 #   xla      `small`'s latency (bf16, 4 flow steps, written out, two and one joint cross-attention)
-#            under each of the XLA flag sets in XLA_SETS (';'-separated; default: every GEMM
-#            through Triton, which fuses the element-wise work around a product into it:
-#            --xla_gpu_triton_gemm_any=true), one process each
+#            under each of the XLA flag sets in XLA_SETS (';'-separated; default: XLA's CUDA
+#            graphs off, --xla_gpu_enable_command_buffer=, so the host's kernel launches overlap
+#            the GPU instead of preceding it (the 2026-12-15 trace: the written-out program's
+#            1,235 kernels ran back to back in 2.6 ms only after a graph update and launch of
+#            about as long); then every GEMM through Triton, which fuses the element-wise work
+#            around a product into it: --xla_gpu_triton_gemm_any=true), one process each
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
-#            bench/trace_summary.py: kernels per call and GPU busy time vs latency
+#            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
+#            update and launch, first kernel); TRACE_XLA_FLAGS adds XLA flags to it alone
 #   camera   head-camera images/s at batch 1, 64, 1024
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
 #            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
@@ -133,7 +137,8 @@ if wanted joint; then
     --json "$OUT/bench_joint_paper.json"
 fi
 if wanted xla; then
-  IFS=';' read -r -a SETS <<< "${XLA_SETS:---xla_gpu_triton_gemm_any=true}"
+  IFS=';' read -r -a SETS <<< \
+    "${XLA_SETS:---xla_gpu_enable_command_buffer=;--xla_gpu_triton_gemm_any=true}"
   for I in "${!SETS[@]}"; do
     XLA_FLAGS="${XLA_FLAGS:-} ${SETS[$I]}" stage "${XLA_S:-120}" python3 bench/bench_vla.py \
       --config small --dtypes bfloat16 --skip-training --iters 30 --flow-steps 4 --unroll True \
@@ -144,7 +149,8 @@ if wanted trace; then
   # TRACE_STEPS: the flow steps to trace (default 4; "4 10" needs TRACE_S=300 or so, the
   # written-out 10-step program alone compiles for about 90 s)
   read -r -a STEPS <<< "${TRACE_STEPS:-4}"
-  stage "${TRACE_S:-180}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
+  XLA_FLAGS="${XLA_FLAGS:-} ${TRACE_XLA_FLAGS:-}" stage "${TRACE_S:-180}" python3 \
+    bench/bench_vla.py --config small --dtypes bfloat16 \
     --skip-training --iters 20 --flow-steps "${STEPS[@]}" --unroll False True \
     --trace /tmp/vla_trace --json "$OUT/bench_vla_trace.json"
   for RUN in "${STEPS[@]}" "${STEPS[@]/%/_unrolled}"; do
