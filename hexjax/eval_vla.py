@@ -26,7 +26,9 @@ from hexjax.errors import command
 @dataclass(frozen=True)
 class EvalVLAConfig:
     ckpt: Path  # a python -m hexjax.train_vla run folder
-    task: str = "mirror_pose"  # a task of hexjax.sim.tasks.registry
+    # The task: mirror_pose, pour, human_assistant, walk_stop, kneel_pick, tidy_table,
+    # bring_pack, box_convey.
+    task: str = "mirror_pose"
     robot: str = "compact"  # the robot's registry name; one the VLA run was trained on
     variant: str = "default"  # the task's variant
     episodes: int = 64  # episodes to evaluate (the last batch's extra envs are dropped)

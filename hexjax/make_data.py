@@ -25,7 +25,9 @@ from hexjax.errors import command
 
 @dataclass(frozen=True)
 class MakeDataConfig:
-    task: str = "mirror_pose"  # a task of hexjax.sim.tasks.registry
+    # The task: mirror_pose, pour, human_assistant, walk_stop, kneel_pick, tidy_table,
+    # bring_pack, box_convey.
+    task: str = "mirror_pose"
     robot: str = "compact"  # the robot's registry name (python -m hexjax.robots lists them)
     episodes: int = 8  # episodes to write
     out: Path = Path("data")  # folder for the .mcap episodes and summary.json

@@ -46,7 +46,9 @@ class Live:
     robot: str | None = None  # registry name; default: the checkpoint's robot, else "compact"
     ckpt: Path | None = None  # a WBC skill run (python -m hexjax.train_wbc); None: hold stand
     num_envs: int = 4  # envs stepped together; a selector picks the one shown
-    task: str | None = None  # a task of hexjax.sim.tasks.registry (not with --ckpt yet)
+    # A task to run instead of the bare robot (not with --ckpt): mirror_pose, pour,
+    # human_assistant, walk_stop, kneel_pick, tidy_table, bring_pack, box_convey.
+    task: str | None = None
     vla: Path | None = None  # a HEX policy run (python -m hexjax.train_vla) to drive --task
     variant: str = "default"  # the task's variant (needs --task)
     # Released whole-body controllers (a folder like ckpts/compact) for the task's legs; None:

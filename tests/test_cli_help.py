@@ -33,8 +33,8 @@ ROOTS: tuple[type, ...] = (
     motions_cli.Args,
 )
 
-# Fields still without a help text, all in files this change leaves alone: remove an entry once
-# its field gets a comment (the test fails on a stale entry, and on any field missing from here).
+# Fields allowed to go without a help text, by class (none now): an entry must name a field that
+# has none (the test fails on a stale entry, and on any field without a text missing from here).
 NOT_WRITTEN_YET: dict[str, frozenset[str]] = {}
 
 
@@ -137,3 +137,15 @@ def test_train_wbc_refuses_amp_ppo_flags_and_keeps_ppo_in_amp():
     cfg = train_wbc.parse(["--skill", "kneel", "--ppo.seed", "3"])
     assert cfg.ppo.seed == 3
     assert cfg.amp.ppo == registry.default_config("kneel").amp.ppo  # untouched by the CLI
+
+
+@pytest.mark.parametrize(
+    ("cls", "field"),
+    [(make_data.MakeDataConfig, "task"), (eval_vla.EvalVLAConfig, "task"), (view.Live, "task")],
+)
+def test_task_flags_list_every_registered_task(cls, field):
+    from hexjax.sim.tasks import registry
+
+    text = _docstrings.get_field_docstring(cls, field, ())
+    missing = [name for name in registry.names() if name not in text]
+    assert not missing, f"{_name(cls)}.{field}'s help text lacks the tasks {missing}"
