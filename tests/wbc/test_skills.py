@@ -462,6 +462,28 @@ def test_kneel_observes_its_base_offset_from_the_clip_path_laid_from_where_it_to
     assert off.observation_size == env.observation_size - 2
 
 
+def test_kneel_resets_down_its_clip_start_on_the_clip_base_path(emb):
+    """A reset at a random frame of a clip whose base moves puts the base where the clip's path
+    has it by then, so the position term and limit start at zero (it started over the origin,
+    up to 0.18 m off the path of the generated compact clips)."""
+    root = _root_qadr(emb)
+    qpos = np.array(kneel_clip(emb).qpos)
+    qpos[:, root] += np.linspace(0.0, 0.2, len(qpos))  # the clip's base moves 0.2 m forward
+    clip = make_clip(emb, "kneel", qpos, "kneel", cyclic=False)
+    env = KneelEnv(emb, [clip], KneelConfig(clip_start_prob=1.0, max_position_error=0.05))
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 8))
+    carry = states.info["env"].skill
+    assert float(carry.phase.max()) > 0.5  # some starts are far down the clip
+    error = jax.vmap(env.posture_error)(states.pipeline_state, carry)
+    np.testing.assert_allclose(np.asarray(error["position"]), 0.0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(error["heading"]), 0.0, atol=1e-5)
+    base_x = np.asarray(states.pipeline_state.qpos[:, root])
+    want = np.asarray(jax.vmap(env.reference_base_xy)(carry))[:, 0]
+    np.testing.assert_allclose(base_x, want, atol=1e-6)
+    assert base_x.max() > 0.1  # on the path, not over the origin
+    assert not np.asarray(states.done).any()
+
+
 def test_kneel_observes_and_scores_its_turn_from_the_clip_heading(emb):
     root = _root_qadr(emb)
     env = KneelEnv(emb, [kneel_clip(emb)], KneelConfig(max_heading_error=0.5))

@@ -302,9 +302,11 @@ class KneelEnv(SkillEnv):
 
     def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
         """The clip's frame at the carry's posture phase (the way down: the way up passes the
-        same poses), or at phase 0 the stand pose with joint noise."""
+        same poses), its base on the clip's path laid from the origin (where the position and
+        heading terms want it), or at phase 0 the stand pose with joint noise."""
         k = self._frame(carry, carry.phase)
-        qpos = self._clip_qpos[carry.clip, k].at[self.root_qadr : self.root_qadr + 2].set(0.0)
+        base = self.reference_base_xy(carry)  # the origin is (0, 0), facing +x, at a reset
+        qpos = self._clip_qpos[carry.clip, k].at[self.root_qadr : self.root_qadr + 2].set(base)
         qpos = qpos.at[self._upper_qadr].set(carry.command.upper)
         qvel = self._clip_qvel[carry.clip, k].at[self._upper_dadr].set(0.0)
         stand_qpos, stand_qvel = super()._initial_state(key, carry)
