@@ -34,7 +34,7 @@ class OptimConfig:
     upp_lr: float = 2e-5  # peak learning rate of the UPP
     action_lr: float = 2e-5  # peak learning rate of the action expert
     min_lr: float = 1e-6  # learning rate every group's cosine decay ends at (total_steps)
-    warmup_steps: int = 5_000  # VLM and action expert
+    warmup_steps: int = 5_000  # steps of the VLM's and the action expert's linear warm-up from 0
     upp_warmup_steps: int = 2_000  # steps of the UPP's linear warm-up from 0
     total_steps: int = 200_000  # schedule length, warm-ups included (train_vla's default stop)
     upp_stage_steps: int = 2_000  # UPP-only warm-up on L_s before the joint loss (release)
