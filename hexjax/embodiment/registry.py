@@ -77,7 +77,8 @@ def find_model_file(name: str, path: str | os.PathLike | None = None) -> Path:
         tried.append("mujoco-menagerie (does not ship this robot)")
     raise RobotModelError(
         f"cannot find the model of robot {name!r}; tried: {'; '.join(tried)}. Fix: set "
-        f"{ROBOTS_ENV} to a folder containing {robot.local_file}, or pass path=..."
+        f"{ROBOTS_ENV} to a folder containing {robot.local_file} (in Python, "
+        "embodiment.load(name, path=...) also takes the model file)"
     )
 
 

@@ -228,8 +228,9 @@ def test_wheeled_robots_are_refused(emb):
     wheeled = [n for n in embodiment.names() if not _legged(n)]
     if not wheeled:
         pytest.skip("no wheeled robot registered")
-    with pytest.raises(RobotModelError, match="legged"):
+    with pytest.raises(RobotModelError, match="legged") as refused:
         measure(embodiment.load(wheeled[0]))
+    assert "pick one of those: compact, tall" in str(refused.value)  # the legged ones, named
 
 
 def _legged(name: str) -> bool:

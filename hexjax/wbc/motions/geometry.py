@@ -219,13 +219,28 @@ def _leg(emb: Embodiment, m, d, side: str) -> LegGeometry:
     )
 
 
+def _legged_robots() -> list[str]:
+    """The registered robots with legs (real ones whose models are not at hand are left out)."""
+    from hexjax import embodiment
+
+    legged = []
+    for name in embodiment.names():
+        try:
+            if embodiment.load(name).legged:
+                legged.append(name)
+        except RobotModelError:
+            continue
+    return legged
+
+
 @cache
 def _measure(emb: Embodiment) -> RobotGeometry:
     m = emb.mj_model
     if not emb.legged or not emb.floating_base:
         raise RobotModelError(
             f"{emb.name} is not a legged robot with a floating base: reference motions (stand, "
-            "walk, squat, half-kneel) exist only for legged robots; pick one of those"
+            "walk, squat, half-kneel) exist only for legged robots; pick one of those: "
+            f"{', '.join(_legged_robots())}"
         )
     d = mujoco.MjData(m)
     d.qpos[:] = emb.default_qpos
