@@ -281,15 +281,23 @@ class LoadedPolicy:
 
 
 def load_policy(
-    path: str | Path, step: int | None = None, *, num_steps: int | None = None
+    path: str | Path,
+    step: int | None = None,
+    *,
+    num_steps: int | None = None,
+    written_out: bool | None = None,
 ) -> LoadedPolicy:
     """Load a run's latest (or ``step``'s) parameters onto the default device.
 
-    ``num_steps`` overrides the config's Euler steps of the flow sampler.
+    ``num_steps`` overrides the config's Euler steps of the flow sampler; ``written_out``
+    (``HexConfig.written_out``) its loops, e.g. True for a batch-1 control loop, where the
+    written-out program is faster; None keeps the run's.
     """
     run = Path(path).absolute()
     sidecar = read_sidecar(run)
     config = model_config(sidecar)
+    if written_out is not None:
+        config = config.written_out(written_out)
     policy = HexPolicy(config)
     abstract = policy.abstract_params()
     device = jax.sharding.SingleDeviceSharding(jax.devices()[0])

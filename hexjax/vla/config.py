@@ -229,6 +229,17 @@ class HexConfig:
     def cache_slots(self) -> int:
         return self.history + 1
 
+    def written_out(self, on: bool = True) -> HexConfig:
+        """This config with the Euler loop and every layer stack written out (``on``) or looped:
+        the same numbers from another program (``unroll_flow``, ``unroll_layers``). Written out,
+        ``small``'s batch-1 sampler took 5.3 ms instead of 6.2 ms on an H100 (2026-12-15), for a
+        compile about 2.4 times as long."""
+        return dataclasses.replace(
+            self,
+            vlm=dataclasses.replace(self.vlm, unroll_layers=on),
+            action=dataclasses.replace(self.action, unroll_flow=on, unroll_layers=on),
+        )
+
     def fake_obs(self, batch_size: int = 1, seed: int = 0):
         """A deterministic ``Observation`` of this config's shapes (mixed embodiments)."""
         from hexjax.vla.fake import fake_obs

@@ -155,11 +155,10 @@ def test_cached_sampler_equals_uncached(sample, tiny_policy, tiny_params):
 
 def _unrolled(cfg):
     """``cfg`` with the Euler loop and every layer stack written out."""
-    return dataclasses.replace(
-        cfg,
-        vlm=dataclasses.replace(cfg.vlm, unroll_layers=True),
-        action=dataclasses.replace(cfg.action, unroll_flow=True, unroll_layers=True),
-    )
+    unrolled = cfg.written_out()
+    assert unrolled.vlm.unroll_layers and unrolled.action.unroll_flow
+    assert unrolled.action.unroll_layers and unrolled.written_out(False) == cfg
+    return unrolled
 
 
 def test_unrolled_sampler_equals_the_looped_one(sample, tiny_policy, tiny_params):

@@ -156,6 +156,11 @@ def test_load_policy_samples_actions_of_the_documented_shape(runs):
     sampler = policy.sample_actions
     traced = sampler.func.trace(*sampler.args, obs, policy.init_cache(3), jax.random.key(0))
     assert baked_bytes(traced) < 0.01 * sum(x.nbytes for x in jax.tree.leaves(policy.params))
+    # written out (a batch-1 control loop's choice): another program, the same actions
+    unrolled = load_policy(runs["resumed"], written_out=True)
+    assert unrolled.config.action.unroll_flow and not cfg.action.unroll_flow
+    again = unrolled(obs, unrolled.init_cache(3), jax.random.key(0))
+    np.testing.assert_allclose(again.actions, out.actions, rtol=1e-5, atol=1e-5)
 
 
 def test_a_corrupt_checkpoint_is_a_checkpoint_error_naming_the_fix(runs, tmp_path):
