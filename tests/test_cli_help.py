@@ -33,10 +33,6 @@ ROOTS: tuple[type, ...] = (
     motions_cli.Args,
 )
 
-# Fields allowed to go without a help text, by class (none now): an entry must name a field that
-# has none (the test fails on a stale entry, and on any field without a text missing from here).
-NOT_WRITTEN_YET: dict[str, frozenset[str]] = {}
-
 
 def _name(cls: type) -> str:
     return f"{cls.__module__}.{cls.__qualname__}"
@@ -107,15 +103,8 @@ def test_no_two_fields_share_a_help_text(cls):
 
 @pytest.mark.parametrize("cls", CLASSES, ids=_name)
 def test_every_field_has_a_help_text(cls):
-    missing = {name for name, text in _help_texts(cls).items() if not text}
-    allowed = NOT_WRITTEN_YET.get(_name(cls), frozenset())
-    assert not missing - allowed, f"{_name(cls)}: no help text for {sorted(missing - allowed)}"
-    stale = sorted(allowed - missing)
-    assert not stale, f"{_name(cls)}: {stale} have a help text now; drop them from NOT_WRITTEN_YET"
-
-
-def test_every_not_written_yet_class_is_walked():
-    assert set(NOT_WRITTEN_YET) <= {_name(cls) for cls in CLASSES}
+    missing = sorted(name for name, text in _help_texts(cls).items() if not text)
+    assert not missing, f"{_name(cls)}: no help text for {missing}"
 
 
 def test_train_wbc_help_hides_amp_ppo(capsys, monkeypatch):

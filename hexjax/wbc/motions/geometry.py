@@ -220,13 +220,15 @@ def _leg(emb: Embodiment, m, d, side: str) -> LegGeometry:
 
 
 def _legged_robots() -> list[str]:
-    """The registered robots with legs (real ones whose models are not at hand are left out)."""
+    """The registered robots :func:`_measure` takes: legged, with a floating base (real ones
+    whose models are not at hand are left out)."""
     from hexjax import embodiment
 
     legged = []
     for name in embodiment.names():
         try:
-            if embodiment.load(name).legged:
+            emb = embodiment.load(name)
+            if emb.legged and emb.floating_base:
                 legged.append(name)
         except RobotModelError:
             continue
