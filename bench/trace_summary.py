@@ -104,22 +104,17 @@ def _median(values: list[float]) -> float:
 def host_side(events: list[dict], device: set, calls: int) -> dict:
     """The per-call host timeline of the module doc (``host``); zeros without thunk events."""
     host = [e for e in events if e.get("ph") == "X" and e.get("pid") not in device]
-    every = sorted(
-        (e for e in host if "GpuExecutable::ExecuteThunks" in e.get("name", "")),
-        key=lambda e: e["ts"],
-    )
-    longest = {id(e) for e in sorted(every, key=lambda e: -float(e["dur"]))[:calls]}
+    thunks = [e for e in host if "GpuExecutable::ExecuteThunks" in e.get("name", "")]
+    runs = sorted(sorted(thunks, key=lambda e: -float(e["dur"]))[:calls], key=lambda e: e["ts"])
     kernels = sorted(
         (e for e in events if e.get("ph") == "X" and e.get("pid") in device and "ts" in e),
         key=lambda e: e["ts"],
     )
-    rows = {"first_kernel_after_us": [], "gpu_span_us": [], "graph_update_us": []}
-    rows["graph_launch_us"] = []
+    keys = ("first_kernel_after_us", "gpu_span_us", "graph_update_us", "graph_launch_us")
+    rows: dict[str, list[float]] = {key: [] for key in keys}
     # a run's kernels: those before the next call of any program begins (its input copies too)
     calls_start = sorted(float(e["ts"]) for e in host if "LoadedExecutable::Execute" in e["name"])
-    for run in every:
-        if id(run) not in longest:
-            continue
+    for run in runs:
         start, end = float(run["ts"]), float(run["ts"]) + float(run["dur"])
         until = next((t for t in calls_start if t > end), float("inf"))
         mine = [k for k in kernels if start <= float(k["ts"]) < until]
@@ -131,7 +126,7 @@ def host_side(events: list[dict], device: set, calls: int) -> dict:
         for key, needle in (("graph_update_us", "command_buffer::update"),
                             ("graph_launch_us", "cuGraphLaunch")):  # fmt: skip
             rows[key].append(sum(float(e["dur"]) for e in inside if needle in e["name"]))
-    return {"thunk_runs": len(longest), **{k: _median(v) for k, v in rows.items()}}
+    return {"thunk_runs": len(runs), **{k: _median(v) for k, v in rows.items()}}
 
 
 def main(args: Args) -> dict:
