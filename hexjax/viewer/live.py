@@ -228,14 +228,10 @@ def load_task(
     camera, as a VLA needs; ``controllers``: a folder of released whole-body controllers, such as
     ckpts/compact, for the legs instead of the kinematic base); unknown names raise the
     registry's errors."""
-    from hexjax.errors import UnknownNameError
     from hexjax.sim.tasks import registry
     from hexjax.sim.tasks.base import TaskConfig
 
     registry.check(task, robot)  # unknown task / robot, or a robot that cannot do it
-    valid = registry.variants(task)
-    if variant not in valid:
-        raise UnknownNameError("variant", variant, valid, f"of {task}")
     config = TaskConfig(variant=variant, camera=camera)
     return registry.make_env(task, robot, config, controllers=controllers)
 

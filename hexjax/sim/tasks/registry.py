@@ -74,11 +74,16 @@ def variants(task: str) -> list[str]:
     return list(task_class(task).variants)
 
 
+def check_variant(task: str, variant: str) -> None:
+    """Raise a clear error for a variant the task does not have (listing its variants)."""
+    valid = variants(task)
+    if variant not in valid:
+        raise UnknownNameError("variant", variant, valid, f"of {task}")
+
+
 def variant_params(task, variant: str):
-    table = type(task).variants
-    if variant not in table:
-        raise UnknownNameError("variant", variant, table, f"of {task.name}")
-    return table[variant]
+    check_variant(task.name, variant)
+    return type(task).variants[variant]
 
 
 def base_embodiment(robot: str):
@@ -128,6 +133,7 @@ def make_env(task: str, robot: str = "compact", config=None, lower=None, control
     from hexjax.sim.tasks.base import TaskConfig, TaskEnv
 
     config = config or TaskConfig()
+    check_variant(task, config.variant)  # before any controller is loaded
     if controllers is not None:
         from hexjax.wbc.controller import WholeBodyController
 

@@ -12,6 +12,7 @@ import pytest
 from hexjax.errors import ConfigError, RobotModelError, UnknownNameError
 from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks import locomotion, mirror_pose, pour, registry, scene
+from hexjax.sim.tasks.base import TaskConfig
 
 BUILTIN = ("compact", "tall", "wheeled")
 
@@ -35,9 +36,13 @@ def test_registry_holds_the_papers_suite_in_order():
     assert registry.robots("kneel_pick") == ("compact",)
 
 
-def test_unknown_variant_lists_variants():
+def test_unknown_variant_lists_variants(tmp_path):
     with pytest.raises(UnknownNameError, match="intervention"):
         registry.make("mirror_pose", "compact", "slow")
+    # make_env refuses it before it loads any controller (this folder holds none)
+    config = TaskConfig(variant="slow")
+    with pytest.raises(UnknownNameError, match="variant 'slow' of mirror_pose"):
+        registry.make_env("mirror_pose", "compact", config, controllers=tmp_path)
 
 
 PAIRS = [(t, r) for t in registry.names() for r in registry.robots(t)]
@@ -229,8 +234,6 @@ def test_squat_keeps_feet_flat_and_lowers_the_hip():
 
 
 def test_task_config_is_frozen():
-    from hexjax.sim.tasks.base import TaskConfig
-
     with pytest.raises(dataclasses.FrozenInstanceError):
         TaskConfig().variant = "fast"  # type: ignore[misc]
     assert scene.ANCHOR_WELD
