@@ -19,7 +19,10 @@
 # TRAIN_FLAGS, e.g. TRAIN_FLAGS="--ppo.num-timesteps 40000000 --ppo.num-evals 9". RESUME=1 goes on
 # from the run folders in runs/<robot>_<skill> (unpack an earlier call's tar there and carry
 # them, e.g. carry=[".whl", "runs/compact_walk"]) with --resume instead of starting again; pass the
-# same TRAIN_FLAGS as the first call, with a larger --ppo.num-timesteps.
+# same TRAIN_FLAGS as the first call, with a larger --ppo.num-timesteps. RUNS=DIR puts the run
+# folders there instead (a first call's default is a temporary folder): a first call with
+# RUNS=$PWD/runs leaves its run where a RESUME=1 call finds it, so the machine, while it stays
+# warm, goes on from it without carrying it back (ignored paths outlive a call there).
 set -euo pipefail
 ROBOT=${1:?usage: train/gpu_wbc.sh ROBOT [SKILL ...]}
 shift
@@ -35,7 +38,9 @@ done
 export HEXJAX_MOTIONS=${HEXJAX_MOTIONS:-/tmp/hexjax_motions}  # generate the motions once per call
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 
-if [ "${RESUME:-0}" = 1 ]; then RUNS=$PWD/runs MODE=--resume; else RUNS=$(mktemp -d) MODE=--overwrite; fi
+if [ "${RESUME:-0}" = 1 ]; then MODE=--resume DEFAULT_RUNS=$PWD/runs; else MODE=--overwrite DEFAULT_RUNS=""; fi
+RUNS=${RUNS:-${DEFAULT_RUNS:-$(mktemp -d)}}
+mkdir -p "$RUNS"
 START=$(date +%s)
 for SKILL in $SKILLS; do
   RUN=$RUNS/${ROBOT}_${SKILL}
