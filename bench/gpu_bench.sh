@@ -17,12 +17,13 @@
 #            with the DiT's two cross-attentions as two attentions and as one masked attention
 #            over both memories (`action.joint_cross_attention`), in one process per config
 #   xla      `small`'s latency (bf16, 4 flow steps, written out, two and one joint cross-attention)
-#            under each of the XLA flag sets in XLA_SETS (';'-separated; default: XLA's CUDA
-#            graphs off, --xla_gpu_enable_command_buffer=, so the host's kernel launches overlap
-#            the GPU instead of preceding it (the 2026-12-15 trace: the written-out program's
-#            1,235 kernels ran back to back in 2.6 ms only after a graph update and launch of
-#            about as long); then every GEMM through Triton, which fuses the element-wise work
-#            around a product into it: --xla_gpu_triton_gemm_any=true), one process each
+#            under each of the XLA flag sets in XLA_SETS (';'-separated, one process each; an
+#            empty set is XLA's defaults, the baseline). Default: the defaults; XLA's CUDA graphs
+#            off (--xla_gpu_enable_command_buffer=); every GEMM through Triton
+#            (--xla_gpu_triton_gemm_any=true). On 2026-12-24 (H100, no baseline in that call)
+#            both were far slower than the 5.3 ms the defaults gave on 2026-12-15: 12.1-12.95 ms
+#            with graphs off (the host then spends about 10 us launching each of the 1,238
+#            kernels) and 10.96 ms with Triton GEMMs
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
@@ -31,8 +32,7 @@
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
 #            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
-# each: STAGES=experts, STAGES="joint xla trace" (JOINT_S=150 JOINT_PAPER_S=0 XLA_S=100
-# TRACE_S=170 fit one call), and STAGES=ab with BASELINE holding the tree of ae27740^ (before the
+# each: STAGES=experts, STAGES=joint (JOINT_S=200, JOINT_PAPER_S=200), and STAGES=ab with BASELINE holding the tree of ae27740^ (before the
 # time conditioning was hoisted out of the Euler loop); the rest was measured on 2026-12-12 to
 # 2026-12-14 (BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S,
 # PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S,
@@ -138,9 +138,9 @@ if wanted joint; then
 fi
 if wanted xla; then
   IFS=';' read -r -a SETS <<< \
-    "${XLA_SETS:---xla_gpu_enable_command_buffer=;--xla_gpu_triton_gemm_any=true}"
+    "${XLA_SETS-;--xla_gpu_enable_command_buffer=;--xla_gpu_triton_gemm_any=true}"
   for I in "${!SETS[@]}"; do
-    XLA_FLAGS="${XLA_FLAGS:-} ${SETS[$I]}" stage "${XLA_S:-120}" python3 bench/bench_vla.py \
+    XLA_FLAGS="${XLA_FLAGS:-} ${SETS[$I]}" stage "${XLA_S:-180}" python3 bench/bench_vla.py \
       --config small --dtypes bfloat16 --skip-training --iters 30 --flow-steps 4 --unroll True \
       --joint False True --json "$OUT/bench_xla_$I.json"
   done
