@@ -1,8 +1,11 @@
 """Every task of the suite solved by its scripted expert in MJX (compact, 2 envs, one jitted
-rollout each). Slow: each task compiles its own program (several minutes on a 2-core CPU).
+rollout each; box_convey also on h1_2 and on the released G1 controllers). Slow: each task
+compiles its own program (several minutes on a 2-core CPU).
 
 Mirror pose and pour have their expert tests in ``test_experts.py`` (with the camera on).
 """
+
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -53,3 +56,23 @@ def test_expert_solves_the_task(task):
     assert set(np.unique(rec["stage"])) == set(range(len(env.task.stages)))
     if EXTRA[task] is not None:
         assert EXTRA[task](info), f"{task}: {EXTRA[task].__name__} failed"
+
+
+CKPTS = Path(__file__).resolve().parents[3] / "ckpts"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "robot, controllers",
+    [("h1_2", None), ("g1", CKPTS / "g1")],
+    ids=["h1_2-kinematic", "g1-released-controllers"],
+)
+def test_box_convey_beyond_compact(robot, controllers):
+    """The box convey's two failures seen off compact: on h1_2's kinematic base the hands let
+    the box go as the robot rose, and on the released G1 controllers the squat before the put-down
+    took the box off the table's edge."""
+    env = registry.make_env("box_convey", robot, controllers=controllers)
+    run = jax.jit(lambda k: experts.rollout(env, experts.make(env), k, N_ENVS))
+    final, _ = jax.device_get(run(jax.random.PRNGKey(0)))
+    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
+    assert _every_stage_latched(final.info["task"])
