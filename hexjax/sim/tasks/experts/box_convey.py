@@ -6,10 +6,11 @@ While the robot rises on trained controllers the arms keep the hands on the box'
 on their joint targets, the hands drifted 6 cm apart as the compact controllers rose (all 4 envs),
 where the two-hand grasp lets go. On the kinematic base the joint targets hold instead: there the
 walls' goals, which move with the box the hands carry, set h1_2's hands swinging 0.32-0.45 m
-apart about the box's 0.38 m, and the grasp let go as the rise ended (2 of 2 envs). While it turns and walks the arms are not driven: their targets hold, so the hands (and
-the box between them) move with the torso. (Goals about the box's centre there chase its offset
-from the hands' midpoint, and the box drifted 0.47 m sideways in a walk; goals about that midpoint
-made the hands oscillate against the box walls and drop it.)
+apart about the box's 0.38 m, and the grasp let go as the rise ended (2 of 2 envs). While it
+turns and walks the arms are not driven: their targets hold, so the hands (and the box between
+them) move with the torso. (Goals about the box's centre there chase its offset from the hands'
+midpoint, and the box drifted 0.47 m sideways in a walk; goals about that midpoint made the hands
+oscillate against the box walls and drop it.)
 """
 
 from __future__ import annotations
