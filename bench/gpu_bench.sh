@@ -34,13 +34,14 @@
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
 # each: STAGES=experts (six tasks left), STAGES=joint (JOINT_S=200, JOINT_PAPER_S=200), and
 # STAGES=ab with BASELINE holding the tree of ae27740^ (before the time conditioning was hoisted
-# out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md). Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S,
-# PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S,
-# JOINT_PAPER_S, XLA_S per flag set, TRACE_S, CAMERA_S, EXPERTS_S; 0 skips a stage) and writes
-# JSON as rows finish, so a stage that runs out of time still returns what it measured. On an
-# H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs needs N x 40 s
-# or so. $OUT receives log.txt (versions, card, every printed table) and one JSON per stage or
-# run; at most 8 files come back from a call, so pick the stages of one call accordingly.
+# out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
+# Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S, PAPER_S, LATENCY_S per config,
+# AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S, JOINT_PAPER_S, XLA_S per flag
+# set, TRACE_S, CAMERA_S, EXPERTS_S; 0 skips a stage) and writes JSON as rows finish, so a
+# stage that runs out of time still returns what it measured. On an H100 each MJX or VLA program
+# takes 10-70 s to compile: a stage with N programs needs N x 40 s or so. $OUT receives log.txt
+# (versions, card, every printed table) and one JSON per stage or run; at most 8 files come back
+# from a call, so pick the stages of one call accordingly.
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
 #     .whl        bash ../shared/gpu/fetch_wheels.sh

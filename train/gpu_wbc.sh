@@ -38,7 +38,8 @@ done
 export HEXJAX_MOTIONS=${HEXJAX_MOTIONS:-/tmp/hexjax_motions}  # generate the motions once per call
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 
-if [ "${RESUME:-0}" = 1 ]; then MODE=--resume DEFAULT_RUNS=$PWD/runs; else MODE=--overwrite DEFAULT_RUNS=""; fi
+MODE=--overwrite DEFAULT_RUNS=""
+if [ "${RESUME:-0}" = 1 ]; then MODE=--resume DEFAULT_RUNS=$PWD/runs; fi
 RUNS=${RUNS:-${DEFAULT_RUNS:-$(mktemp -d)}}
 mkdir -p "$RUNS"
 START=$(date +%s)
