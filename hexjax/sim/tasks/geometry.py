@@ -56,6 +56,11 @@ def wrap_angle(a: Float[Array, "..."]) -> Float[Array, "..."]:
     return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
 
 
+def clip_norm(v: Float[Array, "... n"], max_norm, eps: float = 1e-6) -> Float[Array, "... n"]:
+    """``v`` scaled down to length ``max_norm`` where it is longer (``eps`` guards zero)."""
+    return v * jnp.minimum(1.0, max_norm / (jnp.linalg.norm(v, axis=-1, keepdims=True) + eps))
+
+
 def to_heading(yaw: Float[Array, "..."], v: Float[Array, "... 2"]) -> Float[Array, "... 2"]:
     """A world-frame planar vector expressed in the heading frame of ``yaw``."""
     c, s = jnp.cos(yaw), jnp.sin(yaw)

@@ -210,6 +210,13 @@ def test_relative_and_compose_pose_are_inverse():
     np.testing.assert_allclose(geo.quat_yaw(geo.yaw_quat(jnp.asarray(0.7))), 0.7, atol=1e-6)
 
 
+def test_clip_norm_shortens_only_what_is_too_long():
+    long, short = jnp.array([3.0, 4.0]), jnp.array([0.03, 0.04])
+    np.testing.assert_allclose(geo.clip_norm(long, 0.5), [0.3, 0.4], atol=1e-6)
+    np.testing.assert_allclose(geo.clip_norm(short, 0.5), short)
+    np.testing.assert_allclose(geo.clip_norm(jnp.zeros(3), 0.5), 0.0)
+
+
 def test_squat_keeps_feet_flat_and_lowers_the_hip():
     emb = registry.make("mirror_pose", "compact").scene.embodiment
     loco = locomotion.Locomotion(emb, kinematic=True)

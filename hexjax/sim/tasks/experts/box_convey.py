@@ -93,7 +93,7 @@ def program(env) -> tuple[Step, ...]:
         box = v.d.xpos[task._box, :2]
         goal = place_point(v)
         vel = geo.to_heading(v.base_yaw, WALK_GAIN * (goal - box))
-        vel = vel * jnp.minimum(1.0, MAX_SPEED / (jnp.linalg.norm(vel) + 1e-6))
+        vel = geo.clip_norm(vel, MAX_SPEED)
         rate, _ = yaw_rate(v)
         done = jnp.linalg.norm(goal - box) < arrive_tol
         return v.goal(velocity=jnp.concatenate([vel, rate[None]]), mode=WALKING, done=done)
@@ -108,7 +108,7 @@ def program(env) -> tuple[Step, ...]:
         0.1 m towards the robot, off the table's edge (2 of 2 envs let it go there)."""
         target = jnp.append(place_point(v), v.info.carry.table[2] + half_z + CLEARANCE)
         err = target - v.d.xpos[task._box]
-        lead = err * jnp.minimum(1.0, PLACE_STEP / (jnp.linalg.norm(err) + 1e-6))
+        lead = geo.clip_norm(err, PLACE_STEP)
         done = jnp.linalg.norm(err) < PLACE_TOL
         return v.goal(hand=v.hands + lead, hand_on=both, height=low, done=done)
 

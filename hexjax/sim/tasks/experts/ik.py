@@ -84,13 +84,11 @@ class ArmIK:
             point = d.site_xpos[self.site[arm]] + offset[arm]
             jac = self.jacobian(d, arm, point)  # (3, J)
             err = goal[arm] - point
-            err = err * jnp.minimum(1.0, cfg.max_error / (jnp.linalg.norm(err) + 1e-9))
+            err = geo.clip_norm(err, cfg.max_error, eps=1e-9)
             w = jnp.where(rot_on[arm], cfg.rot_weight, 0.0)
             jac_rot = w * d.xaxis[self.joint[arm]].T  # (3, J)
             err_rot = rotation_error(rot[arm], d.xquat[self.body[arm]])
-            err_rot = err_rot * jnp.minimum(
-                1.0, cfg.max_rot_error / (jnp.linalg.norm(err_rot) + 1e-9)
-            )
+            err_rot = geo.clip_norm(err_rot, cfg.max_rot_error, eps=1e-9)
             jac6 = jnp.concatenate([jac, jac_rot], 0)  # (6, J)
             err6 = jnp.concatenate([err, w * err_rot])
             q = d.qpos[self.qpos_adr[arm]]
