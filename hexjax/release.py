@@ -6,7 +6,11 @@ every checkpoint it saved; a release keeps the newest one and everything needed 
 ``manifest.json``: kind, robot and skill (or embodiments), the full training config, the commit
 that trained it, its metrics, the card, wall time, env steps/s and the date. The released folder
 is itself a run: ``hexjax.wbc.checkpoint.load_policy``, ``eval_wbc --ckpt`` and the viewers
-take it as they take the run.
+take it as they take the run. Of a kneel's AMP learner it keeps what judges style (the
+discriminator and its feature statistics, which ``--init-from`` the release takes over), not the
+two optimisers' states, which only going on with that run's training would use and which are
+most of its size (8 of 12.5 MB for G1); a run started from or resumed on a release begins them
+afresh (``hexjax.wbc.amp_state.AMPRestore``).
 
     python -m hexjax.release /tmp/out/compact_walk --to ckpts/compact/walk
 """
@@ -27,6 +31,7 @@ from hexjax.errors import CheckpointError, ConfigError, command
 from hexjax.runs import CHECKPOINTS, SIDECAR
 
 MANIFEST = "manifest.json"
+ORBAX_METADATA = "_CHECKPOINT_METADATA"  # orbax's per-step record of the items it saved
 EVALS = ("eval.json", "eval_mujoco.json")  # train_wbc's closing MJX and C MuJoCo evaluations
 
 
@@ -52,6 +57,21 @@ def _read_json(path: Path) -> Any:
         raise CheckpointError(
             f"{path} is unreadable ({err}); is {path.parent} a whole run?"
         ) from err
+
+
+def _copy_step(src: Path, dst: Path) -> None:
+    """One orbax step folder without the optimiser items (see the module docstring); orbax's
+    metadata file then lists only the items that are there."""
+    from hexjax.wbc.amp_state import OPTIMIZER_ITEMS  # imports brax: only when releasing
+
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(*OPTIMIZER_ITEMS))
+    meta = dst / ORBAX_METADATA
+    if meta.is_file():
+        data = _read_json(meta)
+        handlers = data.get("item_handlers")
+        if isinstance(handlers, dict):
+            data["item_handlers"] = {k: v for k, v in handlers.items() if k not in OPTIMIZER_ITEMS}
+        meta.write_text(json.dumps(data))
 
 
 def manifest(run: Path, sidecar: dict, step: int) -> dict:
@@ -103,7 +123,7 @@ def release(run: Path, to: Path, overwrite: bool = False) -> dict:
     to.mkdir(parents=True, exist_ok=True)
     for item in run.iterdir():
         if item.name == CHECKPOINTS:
-            shutil.copytree(item / str(step), to / CHECKPOINTS / str(step))
+            _copy_step(item / str(step), to / CHECKPOINTS / str(step))
         elif item.is_dir():
             shutil.copytree(item, to / item.name)
         else:

@@ -197,7 +197,8 @@ def _amp_restore(run: Path, start: int, params, started_from: dict | None = None
     sidecar's ``init_from`` record), a new run's policy, value and normaliser from another run
     (``--init-from``). Started from a stand, its discriminator and optimisers are new; started
     from another kneel run, it takes over that run's discriminator (the AMP features are the
-    same), and only the PPO optimiser is new."""
+    same) with its optimiser state where the source kept one (a release does not), and the PPO
+    optimiser is new."""
     from hexjax.wbc import checkpoint
     from hexjax.wbc.amp_state import DISCRIMINATOR_ITEMS
     from hexjax.wbc.amp_train import AMPRestore
@@ -209,7 +210,8 @@ def _amp_restore(run: Path, start: int, params, started_from: dict | None = None
         if get(started_from["skill"]).trainer == "amp":
             saved = checkpoint.restore_learner(Path(started_from["run"]), started_from["step"])
             if saved is not None:
-                learner = {k: saved[k] for k in DISCRIMINATOR_ITEMS}
+                keep = (*DISCRIMINATOR_ITEMS, "disc_optimizer")
+                learner = {k: saved[k] for k in keep if k in saved}
                 print(f"{run}: the discriminator goes on from {started_from['run']}")
         return AMPRestore(step=0, params=params, learner=learner)
     learner = checkpoint.restore_learner(run, start)

@@ -26,9 +26,13 @@ from hexjax.errors import ConfigError
 from hexjax.wbc import amp
 
 LEARNER_ITEMS = ("disc_params", "disc_optimizer", "ppo_optimizer", "feature_stats")
-# what judges style: a new kneel run started from another kneel run takes these over (it sees the
-# same AMP features), not the PPO optimiser state (its policy may read other inputs)
-DISCRIMINATOR_ITEMS = ("disc_params", "disc_optimizer", "feature_stats")
+# What judges style: a new kneel run started from another kneel run takes these over (it sees the
+# same AMP features), with the discriminator's optimiser state where the source kept it, never the
+# PPO optimiser state (its policy may read other inputs).
+DISCRIMINATOR_ITEMS = ("disc_params", "feature_stats")
+# What only training goes on with: a release (``hexjax.release``) leaves both out, and a run
+# resumed or started from it begins them afresh.
+OPTIMIZER_ITEMS = ("disc_optimizer", "ppo_optimizer")
 
 
 @struct.dataclass
@@ -50,8 +54,9 @@ class AMPRestore:
 
     ``learner`` is :func:`learner_state` of the saved run (state dicts, as a checkpoint returns
     them); ``None`` (a run saved before the learner was kept) restarts the discriminator, its
-    statistics and both optimisers from their initial values; without ``ppo_optimizer`` (a new
-    run started from another kneel run) only the PPO optimiser starts afresh.
+    statistics and both optimisers from their initial values. It must hold
+    ``DISCRIMINATOR_ITEMS``; each of ``OPTIMIZER_ITEMS`` it lacks starts afresh (the PPO
+    optimiser of a new run started from another kneel run; both of a run from a release).
     """
 
     step: int
@@ -112,28 +117,32 @@ def restored(ts: AMPTrainingState, restore: AMPRestore) -> AMPTrainingState:
     if missing:
         raise ConfigError(
             f"AMPRestore.learner lacks {missing}; it needs {list(DISCRIMINATOR_ITEMS)} and may "
-            "hold 'ppo_optimizer'"
+            f"hold {list(OPTIMIZER_ITEMS)}"
         )
     saved = restore.learner
     ts = ts.replace(
         disc_params=_onto(ts.disc_params, saved["disc_params"], "discriminator"),
-        disc_optimizer_state=_onto(
-            ts.disc_optimizer_state, saved["disc_optimizer"], "discriminator optimiser state"
-        ),
         feature_stats=_onto(ts.feature_stats, saved["feature_stats"], "AMP feature statistics"),
     )
-    if "ppo_optimizer" not in saved:  # a new run started from another: its networks are new
-        return ts
-    return ts.replace(
-        ppo_optimizer_state=_onto(
-            ts.ppo_optimizer_state, saved["ppo_optimizer"], "PPO optimiser state"
+    if "disc_optimizer" in saved:
+        ts = ts.replace(
+            disc_optimizer_state=_onto(
+                ts.disc_optimizer_state, saved["disc_optimizer"], "discriminator optimiser state"
+            )
         )
-    )
+    if "ppo_optimizer" in saved:  # absent for a new run started from another: its nets are new
+        ts = ts.replace(
+            ppo_optimizer_state=_onto(
+                ts.ppo_optimizer_state, saved["ppo_optimizer"], "PPO optimiser state"
+            )
+        )
+    return ts
 
 
 __all__ = [
     "DISCRIMINATOR_ITEMS",
     "LEARNER_ITEMS",
+    "OPTIMIZER_ITEMS",
     "AMPRestore",
     "AMPTrainingState",
     "host_copy",

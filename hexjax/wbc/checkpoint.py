@@ -35,7 +35,7 @@ from jaxtyping import Array, Float
 
 from hexjax import runs
 from hexjax.errors import CheckpointError, UnknownNameError
-from hexjax.wbc.amp_state import LEARNER_ITEMS
+from hexjax.wbc.amp_state import DISCRIMINATOR_ITEMS, LEARNER_ITEMS
 
 SIDECAR = "run.json"
 CHECKPOINTS = runs.CHECKPOINTS
@@ -259,8 +259,9 @@ def restore(run: Path, sidecar: Mapping[str, Any], step: int | None = None) -> t
 def restore_learner(run: Path, step: int) -> dict[str, Any] | None:
     """The AMP learner items saved at ``step`` (plain state dicts), or ``None`` if it has none.
 
-    ``None`` for PPO runs and for kneel runs saved before the learner was kept; a step holding
-    some learner items but not all is incomplete and raises.
+    ``None`` for PPO runs and for kneel runs saved before the learner was kept. A release keeps
+    ``DISCRIMINATOR_ITEMS`` without the optimiser states (``hexjax.release``): that gives those
+    two. A step holding any other part of the learner is incomplete and raises.
     """
     import orbax.checkpoint as ocp
 
@@ -268,7 +269,7 @@ def restore_learner(run: Path, step: int) -> dict[str, Any] | None:
     present = [name for name in LEARNER_ITEMS if (folder / name).is_dir()]
     if not present:
         return None
-    if len(present) != len(LEARNER_ITEMS):
+    if set(present) not in (set(LEARNER_ITEMS), set(DISCRIMINATOR_ITEMS)):
         missing = sorted(set(LEARNER_ITEMS) - set(present))
         raise CheckpointError(
             f"checkpoint {folder} lacks the AMP learner items {missing}; delete that step folder "
@@ -278,9 +279,9 @@ def restore_learner(run: Path, step: int) -> dict[str, Any] | None:
     try:
         restored = manager.restore(
             int(step),
-            args=ocp.args.Composite(**{k: ocp.args.StandardRestore() for k in LEARNER_ITEMS}),
+            args=ocp.args.Composite(**{k: ocp.args.StandardRestore() for k in present}),
         )
-        return {name: restored[name] for name in LEARNER_ITEMS}
+        return {name: restored[name] for name in present}
     except Exception as err:  # orbax raises many kinds on a damaged folder
         raise CheckpointError(
             f"checkpoint {folder} has corrupt AMP learner items ({type(err).__name__}: {err}); "

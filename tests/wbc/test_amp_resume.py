@@ -22,11 +22,11 @@ from brax.envs.wrappers.training import DomainRandomizationVmapWrapper, VmapWrap
 from test_skills import kneel_clip
 from toy_envs import VelocityImitation, expert_velocity_pairs
 
-from hexjax import embodiment, train_wbc
+from hexjax import embodiment, release, train_wbc
 from hexjax.errors import CheckpointError, ConfigError
 from hexjax.sim.randomize import RandomizeConfig, domain_randomizer
 from hexjax.wbc import amp_train, checkpoint
-from hexjax.wbc.amp_state import LEARNER_ITEMS
+from hexjax.wbc.amp_state import DISCRIMINATOR_ITEMS, LEARNER_ITEMS, OPTIMIZER_ITEMS
 from hexjax.wbc.amp_train import AMPConfig, AMPRestore, train_amp
 from hexjax.wbc.motions import clip as motion_clip
 from hexjax.wbc.ppo import PPOConfig
@@ -147,6 +147,18 @@ def test_resume_restores_params_and_learner_and_continues_the_step(saved, expert
     )
     assert _adam_count(started[0][2]["ppo_optimizer"]) == 2 * 4
     assert _adam_count(started[0][2]["disc_optimizer"]) == 4 * 3
+    # From a release (no optimiser states): the discriminator's params go on, both Adams restart.
+    judged = {k: learner[k] for k in DISCRIMINATOR_ITEMS}
+    released = []
+    train_amp(
+        VelocityImitation(),
+        expert,
+        _with_steps(AMP, 4 * STEPS),
+        restore=AMPRestore(step=step, params=params, learner=judged),
+        checkpoint_fn=lambda *args: released.append(args),
+    )
+    assert _adam_count(released[0][2]["disc_optimizer"]) == 2 * 3
+    assert _adam_count(released[0][2]["ppo_optimizer"]) == 2 * 4
 
 
 def test_resume_refuses_a_learner_of_other_sizes(saved, expert):
@@ -208,6 +220,34 @@ def test_a_step_missing_some_learner_items_is_refused(tmp_path, saved):
     shutil.rmtree(run / "checkpoints" / str(step) / "disc_optimizer")
     with pytest.raises(CheckpointError, match=r"lacks the AMP learner items \['disc_optimizer'\]"):
         checkpoint.restore_learner(run, step)
+    # Both optimisers gone, as a release leaves the step: what judges style comes back.
+    shutil.rmtree(run / "checkpoints" / str(step) / "ppo_optimizer")
+    back = checkpoint.restore_learner(run, step)
+    assert set(back) == set(DISCRIMINATOR_ITEMS)
+    assert _same(back["disc_params"], learner["disc_params"])
+
+
+def test_a_kneel_release_keeps_the_policy_and_discriminator_not_the_optimisers(tmp_path, saved):
+    result, calls = saved
+    step, params, learner = calls[0]
+    run = _toy_run(tmp_path / "run")
+    checkpoint.save(run, step, params, learner)
+    to = tmp_path / "ckpts" / "compact" / "kneel"
+    release.release(run, to)
+    kept = to / "checkpoints" / str(step)
+    assert not any((kept / name).exists() for name in OPTIMIZER_ITEMS)
+    assert all((run / "checkpoints" / str(step) / name).is_dir() for name in LEARNER_ITEMS)
+    meta = json.loads((kept / release.ORBAX_METADATA).read_text())
+    assert set(meta["item_handlers"]) == {"params", "normalizer", *DISCRIMINATOR_ITEMS}
+    back = checkpoint.restore_learner(to, step)
+    assert set(back) == set(DISCRIMINATOR_ITEMS) and _same(
+        back["disc_params"], learner["disc_params"]
+    )
+    policy = checkpoint.load_policy(to, skill="kneel")
+    expected, _ = result.make_policy(result.params, deterministic=True)(
+        jnp.ones((1, 2)), jax.random.PRNGKey(0)
+    )
+    np.testing.assert_allclose(policy(jnp.ones((1, 2))), expected, rtol=1e-5, atol=1e-6)
 
 
 # --- domain randomisation ------------------------------------------------------------------------
