@@ -132,3 +132,37 @@ def test_evaluation_never_ends_an_episode_on_the_kneels_place_or_heading():
     qpos = qpos.at[3:7].set(geo.yaw_quat(jnp.asarray(1.0)))
     carry = env._initial_carry(jax.random.PRNGKey(0))
     assert not bool(env._terminated(data.replace(qpos=qpos), SimpleNamespace(skill=carry)))
+
+
+KNEELERS = sorted(p.parent.parent.name for p in CKPTS.glob("*/kneel/manifest.json"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", KNEELERS)
+def test_released_controller_kneels_from_a_stand_and_stands_back_up(robot):
+    """The path a task takes: the controller built from ``ckpts/<robot>`` hands a standing robot
+    to the released kneel and back to the released stand (MJX, one robot; 170 s on 2 cores)."""
+    from hexjax.wbc.controller import MODES, WholeBodyController
+    from hexjax.wbc.skills.command import make_command
+
+    controller = WholeBodyController.from_release(CKPTS / robot, robot)
+    env = controller.envs[0]
+    data = env.reset(jax.random.PRNGKey(0)).pipeline_state
+    stand = make_command(env.embodiment, "stand")
+    second = int(round(1 / env.embodiment.ctrl_dt))
+    kneel, up = MODES.index("kneel"), MODES.index("stand")
+    modes = jnp.asarray([up] * second + [kneel] * 6 * second + [up] * 6 * second)
+
+    def run(carry, mode):
+        data, state = carry
+        data, state = controller.step(state, data, stand.replace(mode=mode))
+        return (data, state), (data.qpos[2], state.active)
+
+    state = controller.init(stand, jax.random.PRNGKey(1))
+    _, (z, active) = jax.jit(lambda c: jax.lax.scan(run, c, modes))((data, state))
+    z, active = np.asarray(z), np.asarray(active)  # z: the floating base's height
+    start = z[second - 1]
+    assert len(set(active.tolist())) == 2  # the stand's policy, the kneel's, the stand's again
+    assert z[6 * second : 7 * second].max() < 0.8 * start  # down (G1: 0.75 m -> 0.50 m)
+    assert z.min() > 0.4 * start  # never on the floor
+    assert abs(z[-second:].mean() - start) < 0.05  # up again at the stand's height
