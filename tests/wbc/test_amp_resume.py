@@ -124,41 +124,29 @@ def test_resume_restores_params_and_learner_and_continues_the_step(saved, expert
     # The optimisers continued from the saved moments and counts, not from zero.
     assert _adam_count(later[0][2]["ppo_optimizer"]) == 4 * 4
     assert _adam_count(later[0][2]["disc_optimizer"]) == 4 * 3
+
+    def resumed_learner(learner_items):  # the learner saved first after resuming on these
+        saved = []
+        train_amp(
+            VelocityImitation(),
+            expert,
+            _with_steps(AMP, 4 * STEPS),
+            restore=AMPRestore(step=step, params=params, learner=learner_items),
+            checkpoint_fn=lambda *args: saved.append(args),
+        )
+        return saved[0][2]
+
     # Without the learner only the policy comes back: the optimisers restart.
-    restart = []
-    train_amp(
-        VelocityImitation(),
-        expert,
-        _with_steps(AMP, 4 * STEPS),
-        restore=AMPRestore(step=step, params=params),
-        checkpoint_fn=lambda *args: restart.append(args),
-    )
-    assert _adam_count(restart[0][2]["ppo_optimizer"]) == 2 * 4
+    assert _adam_count(resumed_learner(None)["ppo_optimizer"]) == 2 * 4
     # A new run started from this one (another kneel run): the discriminator goes on, the PPO
     # optimiser (of networks that may read other inputs) starts afresh.
-    taken = {k: v for k, v in learner.items() if k != "ppo_optimizer"}
-    started = []
-    train_amp(
-        VelocityImitation(),
-        expert,
-        _with_steps(AMP, 4 * STEPS),
-        restore=AMPRestore(step=step, params=params, learner=taken),
-        checkpoint_fn=lambda *args: started.append(args),
-    )
-    assert _adam_count(started[0][2]["ppo_optimizer"]) == 2 * 4
-    assert _adam_count(started[0][2]["disc_optimizer"]) == 4 * 3
+    started = resumed_learner({k: v for k, v in learner.items() if k != "ppo_optimizer"})
+    assert _adam_count(started["ppo_optimizer"]) == 2 * 4
+    assert _adam_count(started["disc_optimizer"]) == 4 * 3
     # From a release (no optimiser states): the discriminator's params go on, both Adams restart.
-    judged = {k: learner[k] for k in DISCRIMINATOR_ITEMS}
-    released = []
-    train_amp(
-        VelocityImitation(),
-        expert,
-        _with_steps(AMP, 4 * STEPS),
-        restore=AMPRestore(step=step, params=params, learner=judged),
-        checkpoint_fn=lambda *args: released.append(args),
-    )
-    assert _adam_count(released[0][2]["disc_optimizer"]) == 2 * 3
-    assert _adam_count(released[0][2]["ppo_optimizer"]) == 2 * 4
+    released = resumed_learner({k: learner[k] for k in DISCRIMINATOR_ITEMS})
+    assert _adam_count(released["disc_optimizer"]) == 2 * 3
+    assert _adam_count(released["ppo_optimizer"]) == 2 * 4
 
 
 def test_resume_refuses_a_learner_of_other_sizes(saved, expert):
