@@ -8,7 +8,8 @@ A run folder written by ``python -m hexjax.train_wbc`` holds::
                           and ``normalizer`` (the observation statistics) saved separately; AMP
                           runs add the learner items ``disc_params``, ``disc_optimizer``,
                           ``ppo_optimizer`` and ``feature_stats`` (``hexjax.wbc.amp_state``),
-                          which a resumed kneel run restores and ``load_policy`` ignores
+                          which a resumed kneel run restores and ``load_policy`` ignores (a
+                          release keeps ``disc_params`` and ``feature_stats`` only)
     motions/              the reference motions the env was built from (.npz)
     metrics.json, curves.png, eval.json
 
