@@ -410,6 +410,18 @@ def test_kneel_trains_then_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     assert _same(
         restore.learner["disc_params"], checkpoint.restore_learner(out, 128)["disc_params"]
     )
+    # Started from a release of it (no optimiser states): the same discriminator, both Adams new.
+    released = tmp_path / "ckpts" / "compact" / "kneel"
+    release.release(out, released)
+    assert (
+        train_wbc.main(
+            _kneel_args(tmp_path / "again", motions, 64) + ["--init-from", str(released)]
+        )
+        == 0
+    )
+    restore, _ = calls[3]
+    assert restore.step == 0 and set(restore.learner) == set(DISCRIMINATOR_ITEMS)
+    assert _same(restore.learner["disc_params"], calls[2][0].learner["disc_params"])
 
 
 def test_train_amp_refuses_the_brax_only_ppo_options():
