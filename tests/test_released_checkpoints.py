@@ -141,7 +141,8 @@ KNEELERS = sorted(p.parent.parent.name for p in CKPTS.glob("*/kneel/manifest.jso
 @pytest.mark.parametrize("robot", KNEELERS)
 def test_released_controller_kneels_from_a_stand_and_stands_back_up(robot):
     """The path a task takes: the controller built from ``ckpts/<robot>`` hands a standing robot
-    to the released kneel and back to the released stand (MJX, one robot; 170 s on 2 cores)."""
+    to the released kneel and back to the released stand (MJX, one robot; 2 min a robot on 2
+    cores)."""
     from hexjax.wbc.controller import MODES, WholeBodyController
     from hexjax.wbc.skills.command import make_command
 
