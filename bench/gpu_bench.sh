@@ -32,7 +32,7 @@
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
 #            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
-# each: STAGES=experts (six tasks left), STAGES=joint (JOINT_S=200, JOINT_PAPER_S=200), and
+# each: STAGES=experts (box_convey left), STAGES=joint (JOINT_S=200, JOINT_PAPER_S=200), and
 # STAGES=ab with BASELINE holding the tree of ae27740^ (before the time conditioning was hoisted
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S, PAPER_S, LATENCY_S per config,
