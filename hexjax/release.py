@@ -74,6 +74,24 @@ def _copy_step(src: Path, dst: Path) -> None:
         meta.write_text(json.dumps(data))
 
 
+def _check_evals(run: Path, step: int) -> None:
+    """Refuse a run whose evaluation files are of another step than the one released: a resumed
+    run keeps the last call's ``eval.json`` until the newest checkpoint is evaluated, and its
+    numbers would go into the manifest as this step's."""
+    for name in EVALS:
+        path = run / name
+        if not path.is_file():
+            continue
+        evaluated = _read_json(path).get("step")
+        if evaluated is not None and int(evaluated) != step:
+            backend = " --backend mujoco" if name == "eval_mujoco.json" else ""
+            raise CheckpointError(
+                f"{path} evaluates step {int(evaluated)}, but the newest checkpoint of {run} is "
+                f"step {step}: evaluate it first (`python -m hexjax.eval_wbc --ckpt {run}"
+                f"{backend}` rewrites {name}), or delete {name} to release without it"
+            )
+
+
 def manifest(run: Path, sidecar: dict, step: int) -> dict:
     """The manifest of a release of ``run`` at ``step`` (see the module docstring)."""
     kind = "wbc" if "skill" in sidecar else "vla"
@@ -113,13 +131,14 @@ def release(run: Path, to: Path, overwrite: bool = False) -> dict:
     steps = _steps(run) if (run / CHECKPOINTS).is_dir() else []
     if not steps:
         raise CheckpointError(f"{run} has no checkpoint yet; train it (or --resume) first")
+    step = steps[-1]
+    _check_evals(run, step)
     if to.exists() and not to.is_dir():
         raise ConfigError(f"--to {to} is a file; pass a folder such as ckpts/ROBOT/SKILL")
     if to.exists() and any(to.iterdir()):
         if not overwrite:
             raise ConfigError(f"{to} already holds a release; pass --overwrite to replace it")
         shutil.rmtree(to)
-    step = steps[-1]
     to.mkdir(parents=True, exist_ok=True)
     for item in run.iterdir():
         if item.name == CHECKPOINTS:

@@ -47,7 +47,8 @@ def test_manifest_names_what_trained_the_release(release):
     assert manifest["config"]["robot"] == manifest["robot"]
     # One checkpoint, the manifest's step, and the evaluations it reports.
     assert checkpoint.saved_steps(release) == [manifest["step"]]
-    assert manifest["metrics"]["eval"]["step"] == manifest["step"]
+    evals = {k: v["step"] for k, v in manifest["metrics"].items() if k != "training"}
+    assert "eval" in evals and set(evals.values()) == {manifest["step"]}, evals
     # A kneel keeps the discriminator that ``--init-from`` it takes over, not the optimisers.
     learner = checkpoint.restore_learner(release, manifest["step"])
     if manifest["skill"] == "kneel":

@@ -58,6 +58,22 @@ def test_release_refuses_an_existing_release_and_runs_without_checkpoints(tmp_pa
     assert "not a run folder" in capsys.readouterr().err
 
 
+def test_an_evaluation_of_an_older_step_is_refused_and_the_old_release_kept(tmp_path):
+    run = _trained_run(tmp_path)
+    to = tmp_path / "rel"
+    release.release(run, to)
+    (run / "eval_mujoco.json").write_text(json.dumps({"step": 7, "fall_rate": 0.5}))
+    with pytest.raises(
+        CheckpointError, match=r"evaluates step 7, but .* is step 9.*--backend mujoco"
+    ):
+        release.release(run, to, overwrite=True)
+    assert sorted(p.name for p in (to / "checkpoints").iterdir()) == ["9"]  # still there
+    assert "eval_mujoco" not in json.loads((to / release.MANIFEST).read_text())["metrics"]
+    (run / "eval_mujoco.json").write_text(json.dumps({"step": 9, "fall_rate": 0.0}))
+    entry = release.release(run, to, overwrite=True)
+    assert entry["metrics"]["eval_mujoco"] == {"step": 9, "fall_rate": 0.0}
+
+
 def test_a_chosen_step_loads_and_an_unsaved_one_is_refused_with_the_saved_list(tmp_path):
     run = _trained_run(tmp_path)
     assert checkpoint.saved_steps(run) == [7, 9]

@@ -19,7 +19,10 @@ previous one), so an evaluation can report the success rate of every stage:
 3. ``squat_place``: the box rests on the table top, released.
 
 ``stage`` is the first stage not yet done (4: ``done``); success is all four. Variants:
-``default`` and ``far`` (the table 1.8-2.4 m away, anywhere within 0.5 m to either side).
+``default`` (18 s) and ``far`` (the table 1.8-2.4 m away, anywhere within 0.5 m to either side;
+21 s). The lengths come from the trained compact controllers, the slowest legs that run the task:
+their turn to the table takes about 4.3 s and their walk 4.5-6 s, and in 15 s episodes the near
+table was done 0.3-1.6 s before the end and no far one was.
 """
 
 from __future__ import annotations
@@ -54,6 +57,7 @@ class Params:
     stop_speed: float = 0.15  # m/s: slower than this counts as stopped
     rest_speed: float = 0.05  # m/s: a box slower than this is resting
     margin: float = 0.03  # m the box centre must stay inside the table's edges
+    episode_s: float = 18.0
 
 
 @struct.dataclass
@@ -81,11 +85,14 @@ class BoxConvey(Task):
     Params = Params
     variants = {
         "default": Params(),
-        "far": Params(table_dist=(1.8, 2.4), table_side=0.5),
+        "far": Params(table_dist=(1.8, 2.4), table_side=0.5, episode_s=21.0),
     }
-    episode_s = 15.0
     head_pitch = 0.5
     grasp_objects = ("box",)
+
+    @property
+    def episode_s(self) -> float:
+        return self.params.episode_s
 
     @property
     def two_hand_objects(self) -> dict[str, float]:
