@@ -90,7 +90,9 @@ class KneelPick(Task):
             shape="sphere", size=0.03, colours=((0.95, 0.8, 0.1, 1.0), (0.2, 0.75, 0.3, 1.0))
         ),
     }
-    episode_s = 14.0
+    # The trained compact kneel takes 3 s down its clip and about 3 s back up and into the stand;
+    # on it the expert stood up again 16-17 s in (14 s fits only the kinematic legs).
+    episode_s = 20.0
     head_pitch = 0.7
     grasp_objects = tuple(f"block_{i}" for i in range(N_BLOCKS))
 

@@ -1,6 +1,7 @@
 """Every task of the suite solved by its scripted expert in MJX (compact, 2 envs, one jitted
-rollout each; box_convey also on h1_2 and on the released G1 controllers). Slow: each task
-compiles its own program (several minutes on a 2-core CPU).
+rollout each; box_convey also on h1_2 and on the released G1 controllers; kneel_pick and the far
+box_convey on the released compact controllers). Slow: each task compiles its own program
+(several minutes on a 2-core CPU).
 
 Mirror pose and pour have their expert tests in ``test_experts.py`` (with the camera on).
 """
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 from hexjax.sim.tasks import experts, registry
+from hexjax.sim.tasks.base import TaskConfig
 
 N_ENVS = 2
 
@@ -76,3 +78,19 @@ def test_box_convey_beyond_compact(robot, controllers):
     final, _ = jax.device_get(run(jax.random.PRNGKey(0)))
     assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
     assert _every_stage_latched(final.info["task"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task, variant", [("kneel_pick", "default"), ("box_convey", "far")])
+def test_the_slowest_tasks_on_the_released_compact_controllers(task, variant):
+    """The two tasks the compact controllers took longest over: kneel_pick, whose kneel turned the
+    base away from the left block while the robot leant on the way down, and the far box_convey,
+    whose turn and walk outlasted a 15 s episode. Only success is asserted: on kneel_pick the
+    compact kneel's turn as it gets up makes the stand that takes over fall in some episodes
+    after they have succeeded (2 of 4 in BENCHMARKS.md, twenty-ninth session)."""
+    env = registry.make_env(
+        task, "compact", TaskConfig(variant=variant), controllers=CKPTS / "compact"
+    )
+    run = jax.jit(lambda k: experts.rollout(env, experts.make(env), k, N_ENVS))
+    final, _ = jax.device_get(run(jax.random.PRNGKey(0)))
+    assert np.all(np.asarray(final.info["task"].success)), "the expert failed an episode"

@@ -1,5 +1,10 @@
-"""Kneel-pick expert: kneel and lean, then per block (right hand first, then left): from behind
+"""Kneel-pick expert: kneel, then lean; per block (right hand first, then left): from behind
 the block, in to it, close, lift, over the box, open, back; finally stand up.
+
+The robot goes down upright and looking ahead, and leans and looks down only once it is down: on
+the compact kneel trained from its stand (60 M steps), leaning 0.4 rad and looking down 0.7 rad on
+the way down turned the base 0.7 rad left within 2 s, which took the left block out of the left
+hand's reach (0 of 4 episodes); going down upright it turned about 0.2 rad.
 
 The fingers stay at the stand pose on the way down and open only for the first pregrasp: a
 trained kneel observes its fingers with the rest of the body, and on the released compact kneel
@@ -36,7 +41,7 @@ def program(env) -> tuple[Step, ...]:
     rest = grasp.grip_fraction(env.grasp_spec, env._default_ctrl)  # fingers at the stand pose
 
     def down(v: View, **kw):
-        return v.goal(height=low, lean=LEAN, mode=KNEEL, **kw)
+        return v.goal(**{"height": low, "lean": LEAN, "mode": KNEEL} | kw)
 
     def one(v: View, hand: int, goal, **kw):
         on = jnp.arange(2) == hand
@@ -47,7 +52,8 @@ def program(env) -> tuple[Step, ...]:
 
     def kneel(v: View):
         torso = v.d.site_xpos[env._torso, 2]
-        return down(v, grip=rest, done=(torso < down_to + 0.02) & (v.carry.t_phase > 0.5))
+        done = (torso < down_to + 0.02) & (v.carry.t_phase > 0.5)
+        return down(v, grip=rest, lean=0.0, head_pitch=0.0, done=done)
 
     def pick(i: int) -> tuple[Step, ...]:
         hand = 1 - i  # block 0 lies on the right
