@@ -31,9 +31,8 @@
 #   camera   head-camera images/s at batch 1, 64, 1024
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
 #            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
-# Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure, one call
-# each: STAGES=experts (box_convey left), STAGES=joint (JOINT_S=200, JOINT_PAPER_S=200), and
-# STAGES=ab with BASELINE holding the tree of ae27740^ (before the time conditioning was hoisted
+# Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure: STAGES=ab
+# with BASELINE holding the tree of ae27740^ (before the time conditioning was hoisted
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S, PAPER_S, LATENCY_S per config,
 # AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S, JOINT_PAPER_S, XLA_S per flag
