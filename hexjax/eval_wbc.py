@@ -23,7 +23,9 @@ a 1 s settling time, against the command); reference tracking error (RMS joint e
 foot error to the reference); kneel success (reached the kneel height in the first half, back at
 stand height at the end, never fell), drift (the base's distance from the clip's base path as
 the hold ends) and turn (how far, in rad, its heading is then from the clip's; signed per clip,
-the clip's heading minus the base's, in ``kneel_turn_signed_rad/<clip>``).
+the clip's heading minus the base's, in ``kneel_turn_signed_rad/<clip>``), and how far the
+heading swings from there to the episode's end as the robot gets up (``kneel_rise_turn_rad``,
+episodes still up at the end).
 """
 
 from __future__ import annotations
@@ -136,6 +138,7 @@ def _measure(env, kneel: bool, data, info) -> dict:
             "position_error": err["position"],
             "heading_error": err["heading"],
             "heading_offset": env.heading_offset(data, info.skill),  # signed: which way it turns
+            "yaw": env.base_pose(data)[2],  # the base's heading (world), for the turn getting up
             "clip": info.skill.clip,
             "mode": command.mode,
         }
@@ -310,6 +313,12 @@ def summarize(
         for name, key in (("kneel_drift_m", "position_error"), ("kneel_turn_rad", "heading_error")):
             value = trace[key][:, half - 1][up]
             out[name] = float(np.mean(value)) if value.size else float("nan")
+        if "yaw" in trace:  # how far the heading swings from the hold's end to the episode's
+            last = alive[:, -1]
+            swing = np.angle(np.exp(1j * (trace["yaw"][:, -1] - trace["yaw"][:, half - 1])))
+            out["kneel_rise_turn_rad"] = (
+                float(np.mean(np.abs(swing[last]))) if last.any() else float("nan")
+            )
         if "heading_offset" in trace:  # the turn's sign per clip (clip's heading - base's)
             clip, offset = trace["clip"][:, half - 1], trace["heading_offset"][:, half - 1]
             for i in range(int(clip.max()) + 1):

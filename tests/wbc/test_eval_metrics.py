@@ -116,3 +116,21 @@ def test_velocity_errors_of_too_short_episodes_are_nan_and_the_table_says_why(ca
     assert long["forward_velocity_error"] == 0.0
     print_metrics(long, "long")
     assert "--eval.seconds" not in capsys.readouterr().out
+
+
+def test_kneel_rise_turn_is_the_heading_swing_from_the_hold_to_the_end_wrapped():
+    steps, episodes = 10, 3
+    trace = {
+        "done": np.zeros((episodes, steps), bool),
+        "height_error": np.zeros((episodes, steps)),
+        "position_error": np.zeros((episodes, steps)),
+        "heading_error": np.zeros((episodes, steps)),
+        "mode": np.zeros((episodes, steps), int),
+        "yaw": np.zeros((episodes, steps)),
+    }
+    trace["yaw"][0, 4:] = [0.2] + [-0.4] * 5  # swings 0.6 rad to the right getting up
+    trace["yaw"][1, 4:] = [3.0] + [-3.0] * 5  # across +-pi: 0.28 rad, not 6.0
+    trace["yaw"][2, 5:] = 2.0  # ...
+    trace["done"][2, 7:] = True  # ... but fell: not counted
+    out = summarize(trace, kneel=True, dt=0.1)
+    assert out["kneel_rise_turn_rad"] == pytest.approx((0.6 + 2 * np.pi - 6.0) / 2)

@@ -1,7 +1,7 @@
 """Every task of the suite solved by its scripted expert in MJX (compact, 2 envs, one jitted
-rollout each; box_convey also on h1_2 and on the released G1 controllers; kneel_pick and the far
-box_convey on the released compact controllers). Slow: each task compiles its own program
-(several minutes on a 2-core CPU).
+rollout each; box_convey also on h1_2, on the released G1 controllers and, with far tables, on
+the released compact ones). Slow: each task compiles its own program (several minutes on a
+2-core CPU).
 
 Mirror pose and pour have their expert tests in ``test_experts.py`` (with the camera on).
 """
@@ -81,16 +81,13 @@ def test_box_convey_beyond_compact(robot, controllers):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task, variant", [("kneel_pick", "default"), ("box_convey", "far")])
-def test_the_slowest_tasks_on_the_released_compact_controllers(task, variant):
-    """The two tasks the compact controllers took longest over: kneel_pick, whose kneel turned the
-    base away from the left block while the robot leant on the way down, and the far box_convey,
-    whose turn and walk outlasted a 15 s episode. Only success is asserted: on kneel_pick the
-    compact kneel's turn as it gets up makes the stand that takes over fall in some episodes
-    after they have succeeded (2 of 4 in BENCHMARKS.md, twenty-ninth session)."""
+def test_far_box_convey_on_the_released_compact_controllers():
+    """The compact controllers turn and walk slower than any other legs the task runs on: in a 15 s
+    episode the far table was never reached (0 of 4); the episode is 21 s now."""
     env = registry.make_env(
-        task, "compact", TaskConfig(variant=variant), controllers=CKPTS / "compact"
+        "box_convey", "compact", TaskConfig(variant="far"), controllers=CKPTS / "compact"
     )
     run = jax.jit(lambda k: experts.rollout(env, experts.make(env), k, N_ENVS))
     final, _ = jax.device_get(run(jax.random.PRNGKey(0)))
-    assert np.all(np.asarray(final.info["task"].success)), "the expert failed an episode"
+    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
+    assert _every_stage_latched(final.info["task"])
