@@ -85,17 +85,21 @@ def test_kneel_metrics_reach_return_and_drift_at_the_end_of_the_hold():
     assert not any(k.startswith("kneel_turn_signed") for k in out)  # no signed trace given
 
 
+def _still_kneel_trace(episodes: int, steps: int = 10, **extra) -> dict:
+    """A kneel trace of ``episodes`` that never fall and never err, plus ``extra`` arrays."""
+    zeros = np.zeros((episodes, steps))
+    trace = {"done": zeros.astype(bool), "mode": zeros.astype(int)}
+    trace |= {k: zeros.copy() for k in ("height_error", "position_error", "heading_error")}
+    return trace | extra
+
+
 def test_kneel_turn_sign_is_averaged_per_clip_over_episodes_still_up():
     steps, episodes = 10, 4
-    trace = {
-        "done": np.zeros((episodes, steps), bool),
-        "height_error": np.zeros((episodes, steps)),
-        "position_error": np.zeros((episodes, steps)),
-        "heading_error": np.zeros((episodes, steps)),
-        "mode": np.zeros((episodes, steps), int),
-        "heading_offset": np.zeros((episodes, steps)),
-        "clip": np.array([[0], [0], [1], [1]]).repeat(steps, axis=1),
-    }
+    trace = _still_kneel_trace(
+        episodes,
+        heading_offset=np.zeros((episodes, steps)),
+        clip=np.array([[0], [0], [1], [1]]).repeat(steps, axis=1),
+    )
     trace["heading_offset"][:, 4] = [0.4, 0.8, -1.0, 2.0]  # the hold's last step
     trace["done"][3, 2:] = True  # episode 3 (clip 1) fell before it
     out = summarize(trace, kneel=True, dt=0.1, clip_names=("kneel_left", "kneel_right"))
@@ -119,15 +123,7 @@ def test_velocity_errors_of_too_short_episodes_are_nan_and_the_table_says_why(ca
 
 
 def test_kneel_rise_turn_is_the_heading_swing_from_the_hold_to_the_end_wrapped():
-    steps, episodes = 10, 3
-    trace = {
-        "done": np.zeros((episodes, steps), bool),
-        "height_error": np.zeros((episodes, steps)),
-        "position_error": np.zeros((episodes, steps)),
-        "heading_error": np.zeros((episodes, steps)),
-        "mode": np.zeros((episodes, steps), int),
-        "yaw": np.zeros((episodes, steps)),
-    }
+    trace = _still_kneel_trace(3, yaw=np.zeros((3, 10)))
     trace["yaw"][0, 4:] = [0.2] + [-0.4] * 5  # swings 0.6 rad to the right getting up
     trace["yaw"][1, 4:] = [3.0] + [-3.0] * 5  # across +-pi: 0.28 rad, not 6.0
     trace["yaw"][2, 5:] = 2.0  # ...
