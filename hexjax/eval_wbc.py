@@ -314,8 +314,10 @@ def summarize(
             value = trace[key][:, half - 1][up]
             out[name] = float(np.mean(value)) if value.size else float("nan")
         if "yaw" in trace:  # how far the heading swings from the hold's end to the episode's
+            from hexjax.sim.tasks.geometry import wrap_angle
+
             last = alive[:, -1]
-            swing = np.angle(np.exp(1j * (trace["yaw"][:, -1] - trace["yaw"][:, half - 1])))
+            swing = np.asarray(wrap_angle(trace["yaw"][:, -1] - trace["yaw"][:, half - 1]))
             out["kneel_rise_turn_rad"] = (
                 float(np.mean(np.abs(swing[last]))) if last.any() else float("nan")
             )
