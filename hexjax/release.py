@@ -74,31 +74,31 @@ def _copy_step(src: Path, dst: Path) -> None:
         meta.write_text(json.dumps(data))
 
 
-def _check_evals(run: Path, step: int) -> None:
-    """Refuse a run whose evaluation files are of another step than the one released: a resumed
-    run keeps the last call's ``eval.json`` until the newest checkpoint is evaluated, and its
-    numbers would go into the manifest as this step's."""
-    for name in EVALS:
-        path = run / name
-        if not path.is_file():
-            continue
-        evaluated = _read_json(path).get("step")
-        if evaluated is not None and int(evaluated) != step:
-            backend = " --backend mujoco" if name == "eval_mujoco.json" else ""
-            raise CheckpointError(
-                f"{path} evaluates step {int(evaluated)}, but the newest checkpoint of {run} is "
-                f"step {step}: evaluate it first (`python -m hexjax.eval_wbc --ckpt {run}"
-                f"{backend}` rewrites {name}), or delete {name} to release without it"
-            )
+def _evaluation(run: Path, name: str, step: int) -> dict:
+    """``run``'s evaluation file ``name``, refused if it is of another step than ``step``: a
+    resumed run keeps the last call's ``eval.json`` until the newest checkpoint is evaluated, and
+    its numbers would go into the manifest as this step's."""
+    path = run / name
+    evaluation = _read_json(path)
+    evaluated = evaluation.get("step")
+    if evaluated is not None and int(evaluated) != step:
+        backend = " --backend mujoco" if name == "eval_mujoco.json" else ""
+        raise CheckpointError(
+            f"{path} evaluates step {int(evaluated)}, but the newest checkpoint of {run} is "
+            f"step {step}: evaluate it first (`python -m hexjax.eval_wbc --ckpt {run}"
+            f"{backend}` rewrites {name}), or delete {name} to release without it"
+        )
+    return evaluation
 
 
 def manifest(run: Path, sidecar: dict, step: int) -> dict:
-    """The manifest of a release of ``run`` at ``step`` (see the module docstring)."""
+    """The manifest of a release of ``run`` at ``step`` (see the module docstring); raises if an
+    evaluation in ``run`` is of another step."""
     kind = "wbc" if "skill" in sidecar else "vla"
     metrics: dict[str, Any] = {"training": sidecar.get("metrics", {})}
     for name in EVALS:
         if (run / name).is_file():
-            metrics[name.removesuffix(".json")] = _read_json(run / name)
+            metrics[name.removesuffix(".json")] = _evaluation(run, name, step)
     entry = {
         "kind": kind,
         "step": step,
@@ -132,7 +132,7 @@ def release(run: Path, to: Path, overwrite: bool = False) -> dict:
     if not steps:
         raise CheckpointError(f"{run} has no checkpoint yet; train it (or --resume) first")
     step = steps[-1]
-    _check_evals(run, step)
+    entry = manifest(run, sidecar, step)  # before anything is touched: it may refuse the run
     if to.exists() and not to.is_dir():
         raise ConfigError(f"--to {to} is a file; pass a folder such as ckpts/ROBOT/SKILL")
     if to.exists() and any(to.iterdir()):
@@ -147,7 +147,6 @@ def release(run: Path, to: Path, overwrite: bool = False) -> dict:
             shutil.copytree(item, to / item.name)
         else:
             shutil.copy2(item, to / item.name)
-    entry = manifest(run, sidecar, step)
     (to / MANIFEST).write_text(json.dumps(entry, indent=2) + "\n")
     return entry
 
