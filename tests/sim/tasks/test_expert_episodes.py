@@ -65,27 +65,22 @@ CKPTS = Path(__file__).resolve().parents[3] / "ckpts"
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "robot, controllers",
-    [("h1_2", None), ("g1", CKPTS / "g1")],
-    ids=["h1_2-kinematic", "g1-released-controllers"],
+    "robot, controllers, variant",
+    [
+        ("h1_2", None, "default"),
+        ("g1", CKPTS / "g1", "default"),
+        ("compact", CKPTS / "compact", "far"),
+    ],
+    ids=["h1_2-kinematic", "g1-released-controllers", "compact-released-controllers-far"],
 )
-def test_box_convey_beyond_compact(robot, controllers):
-    """The box convey's two failures seen off compact: on h1_2's kinematic base the hands let
-    the box go as the robot rose, and on the released G1 controllers the squat before the put-down
-    took the box off the table's edge."""
-    env = registry.make_env("box_convey", robot, controllers=controllers)
-    run = jax.jit(lambda k: experts.rollout(env, experts.make(env), k, N_ENVS))
-    final, _ = jax.device_get(run(jax.random.PRNGKey(0)))
-    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
-    assert _every_stage_latched(final.info["task"])
-
-
-@pytest.mark.slow
-def test_far_box_convey_on_the_released_compact_controllers():
-    """The compact controllers turn and walk slower than any other legs the task runs on: in a 15 s
-    episode the far table was never reached (0 of 4); the episode is 21 s now."""
+def test_box_convey_on_other_legs(robot, controllers, variant):
+    """The box convey's failures seen off compact's kinematic base: on h1_2's kinematic base the
+    hands let the box go as the robot rose; on the released G1 controllers the squat before the
+    put-down took the box off the table's edge; the released compact controllers, which turn and
+    walk slower than any other legs, never reached a far table in a 15 s episode (0 of 4; it is 21
+    s now)."""
     env = registry.make_env(
-        "box_convey", "compact", TaskConfig(variant="far"), controllers=CKPTS / "compact"
+        "box_convey", robot, TaskConfig(variant=variant), controllers=controllers
     )
     run = jax.jit(lambda k: experts.rollout(env, experts.make(env), k, N_ENVS))
     final, _ = jax.device_get(run(jax.random.PRNGKey(0)))
