@@ -2,7 +2,8 @@
 # Short walk trainings in one GPU call, each differing from the recipe in its own flags, to find
 # what makes walking learn faster: each variant trains train/wbc_walk.py for STEPS env steps
 # (default 10 M) with no evaluation at all, and the call returns sweep.json (per variant: every
-# point's step, run wall time, training-episode length and reward, env steps/s) and log.txt.
+# point's step, run wall time, training-episode length and reward, env steps/s, and the share of
+# the ended episodes per cause) and log.txt.
 # No checkpoints come back: rerun the winner with train/gpu_wbc.sh.
 #
 #   OUT=... bash train/gpu_walk_sweep.sh ROBOT "NAME:FLAGS" ["NAME:FLAGS" ...]
@@ -48,9 +49,16 @@ for variant in variants:
     name, flags = variant.split(":", 1)
     metrics = runs / name / "metrics.json"
     points = json.loads(metrics.read_text()) if metrics.is_file() else []
-    result[name] = {"flags": flags, "points": [{k: p.get(k) for k in keys} for p in points]}
+    # what ended the training episodes (share per cause: fall, foot bound, pose bound)
+    ends = lambda p: {k: v for k, v in p.items() if k.startswith("episode/end/")}  # noqa: E731
+    result[name] = {
+        "flags": flags,
+        "points": [{**{k: p.get(k) for k in keys}, **ends(p)} for p in points],
+    }
     for p in result[name]["points"]:
+        why = " ".join(f"{k[12:]} {v:.2f}" for k, v in ends(p).items() if v)
         print(f"{name:>12s} step {p['step'] or 0:>12,.0f}  wall {p['wall_time_s'] or 0:6.0f} s  "
-              f"length {p['episode/length'] or 0:6.1f}  reward {p['episode/sum_reward'] or 0:7.2f}")
+              f"length {p['episode/length'] or 0:6.1f}  reward {p['episode/sum_reward'] or 0:7.2f}"
+              f"  {why}")
 out.write_text(json.dumps(result, indent=2))
 PY
