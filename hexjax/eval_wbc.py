@@ -25,7 +25,8 @@ stand height at the end, never fell), drift (the base's distance from the clip's
 the hold ends) and turn (how far, in rad, its heading is then from the clip's; signed per clip,
 the clip's heading minus the base's, in ``kneel_turn_signed_rad/<clip>``), and how far the
 heading swings from there to the episode's end as the robot gets up (``kneel_rise_turn_rad``,
-episodes still up at the end).
+episodes still up at the end). The file also records what drew the episodes (seed, pushes, the
+finger and head shares), so that two evaluations say whether they are comparable.
 """
 
 from __future__ import annotations
@@ -382,6 +383,11 @@ def evaluate(args: EvalArgs) -> dict[str, float | list[float]]:
         "backend": args.backend,
         "step": policy.step,
         "seconds": eval_cfg.seconds,
+        # what drew the episodes, so that two files say whether they are comparable
+        "seed": eval_cfg.seed,
+        "pushes": eval_cfg.pushes,
+        "hand_fraction": eval_cfg.hand_fraction,  # None: as the run trained
+        "head_fraction": eval_cfg.head_fraction,
         **summarize(trace, kneel, env.dt, getattr(env, "clip_names", ())),
     }
     out = args.out

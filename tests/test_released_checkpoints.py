@@ -63,12 +63,14 @@ def test_released_skill_keeps_the_robot_up_in_c_mujoco(release):
     before = {p: p.read_bytes() for p in release.iterdir() if p.is_file()}
     kneel = manifest["skill"] == "kneel"
     # The kneel is commanded for the first half of an episode: 5 s to go down (3 s) and hold.
-    # Its releases fall in 3-6 % of 20 s episodes (C MuJoCo, 32), so four episodes may hold one
-    # fall (g1/kneel, seed 7: one, 9.9 s in, as it stands up); a broken policy falls in most.
+    # Its releases fall in 3 % (g1) and 19 % (compact) of 20 s episodes (C MuJoCo, 32), so four
+    # episodes may hold one fall (g1/kneel, seed 7: one, 9.9 s in, as it stands up); a broken
+    # policy falls in most.
     seconds, episodes = (10.0, 4) if kneel else (6.0, 2)
     short = EvalConfig(episodes=episodes, seconds=seconds, seed=7, max_cpu_episodes=episodes)
     metrics = evaluate(EvalArgs(ckpt=release, backend="mujoco", eval=short))
     assert metrics["step"] == manifest["step"] and metrics["episodes"] == episodes
+    assert metrics["seed"] == 7 and metrics["hand_fraction"] is None  # the file says what ran
     assert metrics["fall_rate"] <= (0.25 if kneel else 0.0)
     if manifest["skill"] == "walk":
         assert metrics["forward_velocity_error"] < 0.2  # released: 0.081-0.084 over 32 x 20 s

@@ -42,8 +42,18 @@ against 0.41 and drift 0.32 against 0.58 m; with the fingers its own, 0.06 again
 against 0.29 m; in C MuJoCo (32) the two are within a few episodes of each other. Both turn
 about the vertical as they kneel (MJX: 1.04 and 1.31 rad by the end of the hold; 95 deg under
 kneel_pick), which nothing scored: the recipe now weighs a ``heading`` term 0.5 and the policy
-observes its turn (``KneelConfig.observe_heading``). The next call starts from the 30.6 M run with
-early termination on the place and the turn and a narrower position kernel (BUILD.md).
+observes its turn (``KneelConfig.observe_heading``). With early termination on the place and the
+turn as well, that run's successor held its heading but fell more (BUILD.md).
+
+The release now is two stages. First this recipe afresh from the released stand, 60.0 M steps in
+three calls (H100, 2026-12-24, commit 1d91ee6): MJX (64) kneel success 0.72, falls 0.28, turn
+0.30 rad at the hold's end, but it swings 0.47 rad round as it gets up (``kneel_rise_turn_rad``),
+bringing its front foot back. Then 30.1 M more from it (``--init-from`` the 60 M release, which
+keeps its discriminator; ``--kneel.max-heading-error 0.6``: a training episode ends once the
+heading is 0.6 rad off the clip's), 446 s on an H100 (2026-12-25, commit 1cac2a2): over two
+seeds of 64 MJX episodes the same success and falls (0.73 and 0.26 against 0.75 and 0.25), half
+the turn holding (0.16-0.19 rad) and getting up (0.19-0.23 rad); C MuJoCo (32) success 0.78,
+falls 0.19. Under kneel_pick on the controllers it succeeds where the first stage did not.
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
