@@ -3,7 +3,7 @@
 # what makes walking learn faster: each variant trains train/wbc_walk.py for STEPS env steps
 # (default 10 M) with no evaluation at all, and the call returns sweep.json (per variant: every
 # point's step, run wall time, training-episode length and reward, env steps/s, and the share of
-# the ended episodes per cause) and log.txt.
+# the ended episodes per cause; train/sweep_summary.py) and log.txt.
 # No checkpoints come back: rerun the winner with train/gpu_wbc.sh.
 #
 #   OUT=... bash train/gpu_walk_sweep.sh ROBOT "NAME:FLAGS" ["NAME:FLAGS" ...]
@@ -37,28 +37,4 @@ for VARIANT in "$@"; do
   echo "=== $NAME: exit ${PIPESTATUS[0]} ===" | tee -a "$LOG"
 done
 
-python3 - "$RUNS" "$OUT/sweep.json" "$@" <<'PY' | tee -a "$LOG"
-import json
-import sys
-from pathlib import Path
-
-runs, out, variants = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3:]
-keys = ("step", "wall_time_s", "episode/length", "episode/sum_reward", "training/sps")
-result = {}
-for variant in variants:
-    name, flags = variant.split(":", 1)
-    metrics = runs / name / "metrics.json"
-    points = json.loads(metrics.read_text()) if metrics.is_file() else []
-    # what ended the training episodes (share per cause: fall, foot bound, pose bound)
-    ends = lambda p: {k: v for k, v in p.items() if k.startswith("episode/end/")}  # noqa: E731
-    result[name] = {
-        "flags": flags,
-        "points": [{**{k: p.get(k) for k in keys}, **ends(p)} for p in points],
-    }
-    for p in result[name]["points"]:
-        why = " ".join(f"{k[12:]} {v:.2f}" for k, v in ends(p).items() if v)
-        print(f"{name:>12s} step {p['step'] or 0:>12,.0f}  wall {p['wall_time_s'] or 0:6.0f} s  "
-              f"length {p['episode/length'] or 0:6.1f}  reward {p['episode/sum_reward'] or 0:7.2f}"
-              f"  {why}")
-out.write_text(json.dumps(result, indent=2))
-PY
+python3 train/sweep_summary.py "$RUNS" "$OUT/sweep.json" "$@" | tee -a "$LOG"

@@ -1,4 +1,4 @@
-"""Recipe: the half-kneel skill (AMP), sized for one GPU call; the release is two of them.
+"""Recipe: the half-kneel skill (AMP), sized for one GPU call; the release took four.
 
 PPO on a mix of the AMP style reward (discriminator on (s, s') pairs of the kneel clip, forwards
 and backwards) and the posture task reward (kneel when commanded, stand back up when the command
@@ -53,7 +53,7 @@ keeps its discriminator; ``--kneel.max-heading-error 0.6``: a training episode e
 heading is 0.6 rad off the clip's), 446 s on an H100 (2026-12-25, commit 1cac2a2): over two
 seeds of 64 MJX episodes the same success and falls (0.73 and 0.26 against 0.75 and 0.25), half
 the turn holding (0.16-0.19 rad) and getting up (0.19-0.23 rad); C MuJoCo (32) success 0.78,
-falls 0.19. Under kneel_pick on the controllers it succeeds where the first stage did not.
+falls 0.19. Under kneel_pick on the controllers it solves 12 of 12 episodes, the first stage 9.
 
 The policy starts from the released stand (``ckpts/{robot}/stand``; release that first, or pass
 ``--init-from RUN`` or ``--init-from None``): it keeps its balance while it learns to kneel. On
