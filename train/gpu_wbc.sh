@@ -36,6 +36,11 @@ for robots in "$PWD/shared/robots" "$PWD/../shared/robots" "$PWD/.robots"; do
   if [ -z "${HEXJAX_ROBOTS:-}" ] && [ -d "$robots" ]; then export HEXJAX_ROBOTS=$robots; fi
 done
 export HEXJAX_MOTIONS=${HEXJAX_MOTIONS:-/tmp/hexjax_motions}  # generate the motions once per call
+# JAX's persistent compilation cache in an ignored folder of the tree, which a warm machine keeps
+# between calls: a RESUME=1 call then loads the training programs the first call compiled
+# instead of compiling them again (compiling took about 75 s of a walk call's set-up on an H100;
+# what the cache saves is still to be measured).
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-$PWD/.jax_cache}
 python3 -c "import jax; print('jax', jax.__version__, jax.devices())"
 
 MODE=--overwrite DEFAULT_RUNS=""
