@@ -26,7 +26,10 @@ the hold ends) and turn (how far, in rad, its heading is then from the clip's; s
 the clip's heading minus the base's, in ``kneel_turn_signed_rad/<clip>``), and how far the
 heading swings from there to the episode's end as the robot gets up (``kneel_rise_turn_rad``,
 episodes still up at the end). The file also records what drew the episodes (seed, pushes, the
-finger and head shares), so that two evaluations say whether they are comparable.
+finger and head shares, rise starts), so that two evaluations say whether they are comparable.
+
+``--eval.rise-starts`` (a stand): every episode starts from a frame of a kneel clip's rise, where
+the ``WholeBodyController`` hands a kneel over to the stand: the stand's fall rate after a kneel.
 """
 
 from __future__ import annotations
@@ -96,7 +99,23 @@ def _eval_env(sidecar: dict, run: Path, eval_cfg: EvalConfig):
     if not eval_cfg.pushes:
         cfg = _per_skill(cfg, lambda c: dataclasses.replace(c, env=_no_pushes(c.env)))
     emb = embodiment.load(sidecar["robot"])
-    env = registry.make_env(emb, cfg, registry.load_run_motions(run, emb, sidecar["skill"]))
+    motions = registry.load_run_motions(run, emb, sidecar["skill"])
+    if eval_cfg.rise_starts:
+        if sidecar["skill"] != "stand":
+            raise ConfigError(
+                f"--eval.rise-starts is for a stand (a kneel hands over to it); {run} is a "
+                f"{sidecar['skill']}"
+            )
+        tracking = dataclasses.replace(cfg.tracking, stand_start_prob=0.0, rise_start_prob=1.0)
+        cfg = dataclasses.replace(cfg, tracking=tracking)
+        if not isinstance(motions, registry.StandMotions):  # trained without them
+            from hexjax.wbc import motions as motion_lib
+
+            generated = motion_lib.load_or_generate(emb, seed=cfg.motion_seed)
+            motions = registry.StandMotions(
+                motions, tuple(registry.pick_motions(generated, "kneel"))
+            )
+    env = registry.make_env(emb, cfg, motions)
     return env, cfg, isinstance(env, KneelEnv)
 
 
@@ -388,6 +407,7 @@ def evaluate(args: EvalArgs) -> dict[str, float | list[float]]:
         "pushes": eval_cfg.pushes,
         "hand_fraction": eval_cfg.hand_fraction,  # None: as the run trained
         "head_fraction": eval_cfg.head_fraction,
+        "rise_starts": eval_cfg.rise_starts,
         **summarize(trace, kneel, env.dt, getattr(env, "clip_names", ())),
     }
     out = args.out

@@ -77,6 +77,10 @@ class EvalConfig:
     # Share of episodes whose head targets the env draws in their ranges, as a task's high level
     # drives them (``CommandConfig.head_fraction``). None: as the run trained.
     head_fraction: float | None = None
+    # Stand only: every episode starts from a kneel clip's rise, where WholeBodyController hands
+    # a kneel over to the stand (TrackingConfig.rise_start_prob); the run's own kneel clips if it
+    # trained with them, else the robot's generated ones.
+    rise_starts: bool = False
 
     def __post_init__(self):
         if self.episodes <= 0 or self.seconds <= 0:
@@ -138,9 +142,18 @@ def default_config(skill: str) -> TrainConfig:
     return TrainConfig(skill=skill, ppo=ppo, tracking=tracking)
 
 
+@dataclass(frozen=True)
+class StandMotions:
+    """A stand's motions when it trains rise starts: its library and the kneel clips whose rise
+    frames start those episodes (``TrackingConfig.rise_start_prob``)."""
+
+    library: object  # MotionLibrary
+    rise_clips: tuple  # MotionClip, ...
+
+
 def make_env(emb: Embodiment, cfg: TrainConfig, motions) -> SkillEnv:
-    """The skill's env on ``emb``. ``motions``: a ``MotionLibrary`` (stand/walk), or for kneel a
-    library or a sequence of clips."""
+    """The skill's env on ``emb``. ``motions``: a ``MotionLibrary`` (stand/walk; a stand with
+    rise starts: :class:`StandMotions`), or for kneel a library or a sequence of clips."""
     spec = get(cfg.skill)
     if spec.trainer == "amp":
         if hasattr(motions, "clip"):  # a library of kneel clips
@@ -150,9 +163,12 @@ def make_env(emb: Embodiment, cfg: TrainConfig, motions) -> SkillEnv:
         else:
             clips = list(motions)
         return KneelEnv(emb, clips, cfg.kneel)
+    rise_clips = ()
+    if isinstance(motions, StandMotions):
+        motions, rise_clips = motions.library, motions.rise_clips
     if not hasattr(motions, "commands"):
         raise ConfigError(f"the {cfg.skill} skill needs a MotionLibrary, got {type(motions)}")
-    return TrackingEnv(emb, motions, cfg.tracking, spec.mode)
+    return TrackingEnv(emb, motions, cfg.tracking, spec.mode, rise_clips=rise_clips)
 
 
 def load_motions(emb: Embodiment, cfg: TrainConfig):
@@ -167,8 +183,16 @@ def load_motions(emb: Embodiment, cfg: TrainConfig):
             raise ConfigError(
                 f"{cfg.motions} holds {loaded.kind} motions; the {cfg.skill} skill needs {kind}"
             )
+        if cfg.tracking.rise_start_prob > 0 and kind == "stand":
+            raise ConfigError(
+                f"--tracking.rise-start-prob needs the robot's kneel clips besides {cfg.motions}: "
+                "drop --motions (the generated motions hold them) or set it to 0"
+            )
         return loaded
-    return pick_motions(motion_lib.load_or_generate(emb, seed=cfg.motion_seed), kind)
+    generated = motion_lib.load_or_generate(emb, seed=cfg.motion_seed)
+    if kind == "stand" and cfg.tracking.rise_start_prob > 0:
+        return StandMotions(generated["stand"], tuple(pick_motions(generated, "kneel")))
+    return pick_motions(generated, kind)
 
 
 def pick_motions(generated, kind: str):
@@ -189,18 +213,23 @@ MOTIONS_DIR = "motions"
 
 
 def save_motions(run: Path, motions) -> None:
-    """Keep the exact motions a run was trained on (the env is rebuilt from them)."""
+    """Keep the exact motions a run was trained on (the env is rebuilt from them): a stand's
+    rise-start clips follow its library (``motion_1.npz`` on)."""
     from hexjax.wbc.motions import clip as motion_clip
 
     folder = Path(run) / MOTIONS_DIR
     folder.mkdir(parents=True, exist_ok=True)
-    items = [motions] if hasattr(motions, "qpos") else list(motions)
+    if isinstance(motions, StandMotions):
+        items = [motions.library, *motions.rise_clips]
+    else:
+        items = [motions] if hasattr(motions, "qpos") else list(motions)
     for i, item in enumerate(items):
         motion_clip.save(item, folder / f"motion_{i}.npz")
 
 
 def load_run_motions(run: Path, emb: Embodiment, skill: str):
-    """The motions saved by :func:`save_motions` (a library, or kneel clips)."""
+    """The motions saved by :func:`save_motions` (a library, a stand's :class:`StandMotions`,
+    or kneel clips)."""
     from hexjax.errors import CheckpointError
     from hexjax.wbc.motions import clip as motion_clip
 
@@ -213,6 +242,8 @@ def load_run_motions(run: Path, emb: Embodiment, skill: str):
     items = [motion_clip.load(f, robot=emb.name) for f in files]
     if get(skill).trainer == "amp":
         return items
+    if len(items) > 1:
+        return StandMotions(items[0], tuple(items[1:]))
     return items[0]
 
 
@@ -220,6 +251,7 @@ __all__ = [
     "SKILLS",
     "EvalConfig",
     "SkillSpec",
+    "StandMotions",
     "TrainConfig",
     "default_config",
     "get",

@@ -24,7 +24,11 @@ current phase:
   orientation (weights in the config).
 
 Episodes start from a random phase of the reference with its velocities (reference-state
-initialisation) and end early on a fall or when the tracking error grows past a bound.
+initialisation) and end early on a fall or when the tracking error grows past a bound. A stand may
+also start some episodes where a kneel hands over to it (``rise_start_prob``): from a frame of a
+kneel clip's rise whose torso is within ``rise_window`` of standing height (the
+``WholeBodyController`` hands a kneel over to the stand there), one foot still ahead of the
+other, with the stand's reference at its first frame as the controller starts it.
 
 Besides the phase, the policy observes the reference it is scored against
 (``observe_reference``): the gap from its tracked joints to the reference's next frame, and the
@@ -102,6 +106,11 @@ class TrackingConfig:
     max_ee_error: float = 0.3  # mean foot position error (m) ending an episode
     # Share of episodes that start at the stand pose instead of a random phase of the reference.
     stand_start_prob: float = 0.1
+    # Stand only: share of episodes that start from a kneel clip's rise (frames with the torso
+    # within rise_window of standing height), as WholeBodyController hands a kneel over to the
+    # stand; the registry adds the robot's kneel clips to the stand's motions for them.
+    rise_start_prob: float = 0.0
+    rise_window: float = 0.05  # m below standing height (the controller's stand_tolerance)
     observe_base_velocity: bool = True  # heading-frame base velocity in the obs (a state estimate)
     contact_height: float = 0.02  # a foot site below this height (m) counts as in contact
     reference_feedforward: bool = True  # tracked-joint actions: residuals around the reference
@@ -110,8 +119,14 @@ class TrackingConfig:
     def __post_init__(self):
         if self.max_pose_error <= 0 or self.max_ee_error <= 0:
             raise ConfigError("TrackingConfig.max_pose_error and max_ee_error must be > 0")
-        if not 0.0 <= self.stand_start_prob <= 1.0:
-            raise ConfigError("TrackingConfig.stand_start_prob must be in [0, 1]")
+        starts = (self.stand_start_prob, self.rise_start_prob)
+        if min(starts) < 0.0 or sum(starts) > 1.0:
+            raise ConfigError(
+                "TrackingConfig.stand_start_prob and rise_start_prob must be >= 0 and sum to at "
+                f"most 1 (shares of the episodes), got {starts}"
+            )
+        if self.rise_window <= 0:
+            raise ConfigError(f"TrackingConfig.rise_window must be > 0 m, got {self.rise_window}")
 
 
 @struct.dataclass
@@ -219,15 +234,66 @@ def played_clip(carry: SkillCarry) -> Int[Array, ""]:
     return jnp.where(carry.phase < 0, carry.from_clip, carry.clip)
 
 
+def rise_frames(
+    clips, emb: Embodiment, stand_height: float, window: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos, qvel) of the frames of kneel clips where the rise back to standing has brought the
+    torso within ``window`` of ``stand_height``, up to the last frame that still moves: the states
+    in which a kneel hands over to the stand."""
+    qpos, qvel = [], []
+    for clip in clips:
+        torso = np.asarray(clip.site_pos)[:, _site_index(clip, emb, "torso"), 2]  # (T,)
+        held = np.asarray(clip.qpos)
+        moving = np.flatnonzero(np.any(np.abs(held - held[-1:]) > 1e-6, -1))
+        last_move = int(moving[-1]) if moving.size else 0
+        low_end = int(np.flatnonzero(torso <= torso.min() + 1e-3)[-1])  # the kneel's hold ends
+        t = np.arange(torso.size)
+        pick = (t > low_end) & (t <= last_move) & (torso >= stand_height - window)
+        qpos.append(held[pick])
+        qvel.append(np.asarray(clip.qvel)[pick])
+    qpos, qvel = np.concatenate(qpos), np.concatenate(qvel)
+    if not len(qpos):
+        raise ConfigError(
+            f"the kneel clips have no rise frame within {window} m of standing height "
+            f"({stand_height:.3f} m): raise TrackingConfig.rise_window"
+        )
+    return qpos, qvel
+
+
 class TrackingEnv(SkillEnv):
-    """Stand or walk by tracking clips of a ``MotionLibrary`` (one env class, two skills)."""
+    """Stand or walk by tracking clips of a ``MotionLibrary`` (one env class, two skills).
+
+    ``rise_clips``: kneel clips, for a stand's ``rise_start_prob`` (they give start states only;
+    the reference is always the library's)."""
 
     def __init__(
-        self, embodiment: Embodiment, library, config: TrackingConfig = TrackingConfig(), mode=WALK
+        self,
+        embodiment: Embodiment,
+        library,
+        config: TrackingConfig = TrackingConfig(),
+        mode=WALK,
+        rise_clips=(),
     ):
         super().__init__(embodiment, config.env, config.command, mode)
         self.tracking = config
         self.ref = make_reference(library, embodiment, self.root_qadr)
+        self._rise = None
+        if config.rise_start_prob > 0:
+            if self.ref.cyclic:
+                raise ConfigError(
+                    "TrackingConfig.rise_start_prob is for the stand skill (a kneel hands over "
+                    "to the stand); set it to 0 for the walk"
+                )
+            if not rise_clips:
+                raise ConfigError(
+                    "TrackingConfig.rise_start_prob > 0 needs the robot's kneel clips: train "
+                    "without --motions (the generated motions hold them) or set "
+                    "--tracking.rise-start-prob 0"
+                )
+            rise_qpos, rise_qvel = rise_frames(
+                rise_clips, embodiment, self.stand_height, config.rise_window
+            )
+            self._rise = (jnp.asarray(rise_qpos, jnp.float32), jnp.asarray(rise_qvel, jnp.float32))
         tracked = self.lower_names
         self.tracked_joints = tracked
         self._track_qadr = jnp.asarray(embodiment.qpos_adr(tracked))
@@ -286,26 +352,38 @@ class TrackingEnv(SkillEnv):
         return jnp.mod(phase, 1.0) if self.ref.cyclic else jnp.minimum(phase, 1.0 - 1e-6)
 
     def _initial_carry(self, key: jax.Array) -> SkillCarry:
-        """A random phase of the commanded clip; a stand episode starts at the stand pose (its
-        clips' first frame) with probability ``stand_start_prob``."""
+        """A random phase of the commanded clip; a stand episode starts at its clip's first frame
+        (the stand pose) with probability ``stand_start_prob + rise_start_prob``, and
+        :meth:`_initial_state` makes ``rise_start_prob`` of all episodes rise starts."""
         key_carry, key_phase = jax.random.split(key)
         carry = super()._initial_carry(key_carry)
         phase = jax.random.uniform(key_phase, ())
         if not self.ref.cyclic:
             key_stand = jax.random.fold_in(key_phase, 1)
-            from_stand = jax.random.uniform(key_stand) < self.tracking.stand_start_prob
-            phase = jnp.where(from_stand, 0.0, phase)
+            first = self.tracking.stand_start_prob + self.tracking.rise_start_prob
+            phase = jnp.where(jax.random.uniform(key_stand) < first, 0.0, phase)
         return carry.replace(phase=phase)
 
     def _initial_state(self, key: jax.Array, carry: SkillCarry) -> tuple[jax.Array, jax.Array]:
         """Reference-state initialisation: the clip's pose and velocities at the carry's phase
-        (walk: the stand keyframe instead with probability ``stand_start_prob``)."""
+        (walk: the stand keyframe instead with probability ``stand_start_prob``; stand: a rise
+        frame of a kneel clip for ``rise_start_prob`` of the episodes, drawn among those that
+        start at the first frame)."""
         key_stand, key_noise = jax.random.split(key)
         k = frame_index(self.ref, carry.phase)
         qpos = self.ref.qpos[carry.clip, k]
+        qvel = self.ref.qvel[carry.clip, k]
+        if self._rise is not None:  # own streams: the other draws stay as without rise starts
+            key_rise, key_frame = jax.random.split(jax.random.fold_in(key, 2))
+            first = self.tracking.stand_start_prob + self.tracking.rise_start_prob
+            share = self.tracking.rise_start_prob / first
+            rise = (carry.phase == 0.0) & (jax.random.uniform(key_rise) < share)
+            f = jax.random.randint(key_frame, (), 0, self._rise[0].shape[0])
+            qpos = jnp.where(rise, self._rise[0][f], qpos)
+            qvel = jnp.where(rise, self._rise[1][f], qvel)
         qpos = qpos.at[self.root_qadr : self.root_qadr + 2].set(0.0)  # start over the origin
         qpos = qpos.at[self._upper_qadr].set(carry.command.upper)  # arms follow the command
-        qvel = self.ref.qvel[carry.clip, k].at[self._upper_dadr].set(0.0)
+        qvel = qvel.at[self._upper_dadr].set(0.0)
         stand_qpos, stand_qvel = super()._initial_state(key_noise, carry)
         noise = stand_qpos - self._default_qpos
         if not self.ref.cyclic:  # the phase decided (see _initial_carry)
@@ -447,8 +525,11 @@ class TrackingEnv(SkillEnv):
 
 
 def with_eval_termination(config: TrackingConfig) -> TrackingConfig:
-    """The config for evaluation: only falls end an episode (tracking errors are measured)."""
-    return dataclasses.replace(config, max_pose_error=float("inf"), max_ee_error=float("inf"))
+    """The config for evaluation: only falls end an episode (tracking errors are measured), and
+    every episode starts as the stand and walk were always evaluated (no rise starts)."""
+    return dataclasses.replace(
+        config, max_pose_error=float("inf"), max_ee_error=float("inf"), rise_start_prob=0.0
+    )
 
 
 __all__ = [
@@ -461,6 +542,7 @@ __all__ = [
     "frame_index",
     "make_reference",
     "played_clip",
+    "rise_frames",
     "root_gravity",
     "root_relative",
     "nearest",

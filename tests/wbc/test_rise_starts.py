@@ -1,0 +1,170 @@
+"""Stand episodes that start where a kneel hands over to the stand (``rise_start_prob``): which
+kneel-clip frames they start from, how often, what the registry feeds them, and the evaluation
+that starts every episode there (``--eval.rise-starts``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+from test_skills import kneel_clip, make_clip, stand_library
+
+from hexjax import embodiment, eval_wbc
+from hexjax.errors import ConfigError
+from hexjax.wbc import checkpoint
+from hexjax.wbc.motions.clip import MotionLibrary
+from hexjax.wbc.skills import registry
+from hexjax.wbc.skills.command import STAND, WALK
+from hexjax.wbc.skills.registry import EvalConfig, StandMotions
+from hexjax.wbc.skills.tracking import (
+    TrackingConfig,
+    TrackingEnv,
+    rise_frames,
+    with_eval_termination,
+)
+
+WINDOW = 0.05
+
+
+@pytest.fixture(scope="module")
+def emb():
+    return embodiment.load("compact")
+
+
+@pytest.fixture(scope="module")
+def kneel_and_rise(emb):
+    """Down a crouch in 15 frames, a hold of 5, back up in 15, then 3 frames held standing."""
+    down = kneel_clip(emb).qpos
+    qpos = np.concatenate([down, np.repeat(down[-1:], 5, 0), down[::-1], np.repeat(down[:1], 3, 0)])
+    return make_clip(emb, "kneel", qpos, "kneel_left", cyclic=False)
+
+
+def _torso(emb, qpos) -> np.ndarray:
+    m, d = emb.mj_model, mujoco.MjData(emb.mj_model)
+    out = []
+    for q in qpos:
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        out.append(d.site_xpos[emb.site_id("torso"), 2])
+    return np.asarray(out)
+
+
+def test_rise_frames_are_the_moving_frames_of_the_way_up_near_standing_height(emb, kneel_and_rise):
+    torso = _torso(emb, kneel_and_rise.qpos)
+    stand = torso[0]
+    qpos, qvel = rise_frames([kneel_and_rise], emb, stand, WINDOW)
+    # the way up is frames 20..34 (34 is the stand pose again, where the clip stops moving)
+    expected = [t for t in range(20, 34) if torso[t] >= stand - WINDOW]
+    assert 0 < len(expected) < 14  # the window takes the top of the rise only
+    np.testing.assert_array_equal(qpos, kneel_and_rise.qpos[expected])
+    np.testing.assert_array_equal(qvel, kneel_and_rise.qvel[expected])
+    assert np.all(torso[expected] < stand)  # rising still: none is the held stand pose
+    assert np.all(qvel[:, 2] > 0)  # the root rises: the way down's same poses are not taken
+    with pytest.raises(ConfigError, match="rise_window"):
+        rise_frames([kneel_and_rise], emb, stand + 1.0, WINDOW)
+
+
+def test_a_stand_starts_its_share_of_episodes_from_rise_frames_at_its_first_frame(
+    emb, kneel_and_rise
+):
+    cfg = TrackingConfig(rise_start_prob=0.5, rise_window=WINDOW)
+    env = TrackingEnv(emb, stand_library(emb), cfg, STAND, rise_clips=[kneel_and_rise])
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 256))
+    qvel = np.asarray(states.pipeline_state.qvel)
+    # the stand library holds still (zero velocities); the rise frames move
+    rise = np.abs(qvel).max(axis=1) > 1e-6
+    assert 0.4 < rise.mean() < 0.6
+    phase = np.asarray(states.info["env"].skill.phase)
+    assert np.all(phase[rise] == 0.0)  # the reference starts as the controller starts it
+    assert 0.02 < np.mean(phase[~rise] == 0.0) < 0.25  # stand starts: 0.1 of all, 0.2 of these
+    torso = np.asarray(jax.vmap(env.torso_height)(states.pipeline_state))
+    assert np.all(torso[rise] < env.stand_height)
+    assert np.all(torso[rise] > env.stand_height - WINDOW - 0.02)  # the reset noise moves it
+    qpos = np.asarray(states.pipeline_state.qpos)
+    np.testing.assert_allclose(qpos[rise, env.root_qadr : env.root_qadr + 2], 0.0)
+    assert not np.asarray(states.done).any()
+    # off, no episode starts from a rise frame however many clips the env holds
+    off = TrackingEnv(emb, stand_library(emb), TrackingConfig(), STAND, rise_clips=[kneel_and_rise])
+    assert off._rise is None
+
+
+def test_rise_starts_refuse_a_walk_missing_clips_and_shares_over_one(emb, kneel_and_rise):
+    cfg = TrackingConfig(rise_start_prob=0.2)
+    with pytest.raises(ConfigError, match="stand skill"):
+        walk = MotionLibrary.stack([make_clip(emb, "walk", np.tile(emb.default_qpos, (4, 1)), "w")])
+        TrackingEnv(emb, walk, cfg, WALK, rise_clips=[kneel_and_rise])
+    with pytest.raises(ConfigError, match="kneel clips"):
+        TrackingEnv(emb, stand_library(emb), cfg, STAND)
+    with pytest.raises(ConfigError, match="sum to at most 1"):
+        TrackingConfig(stand_start_prob=0.6, rise_start_prob=0.5)
+    with pytest.raises(ConfigError, match="rise_window"):
+        TrackingConfig(rise_window=0.0)
+
+
+def test_registry_feeds_saves_and_reloads_a_stands_rise_clips(emb, kneel_and_rise, tmp_path):
+    library = stand_library(emb)
+    generated = {"stand": library, "kneel_left": kneel_and_rise, "walk": None}
+    base = registry.default_config("stand")
+    cfg = dataclasses.replace(
+        base, tracking=dataclasses.replace(base.tracking, rise_start_prob=0.2)
+    )
+    motions = _patched_load(cfg, emb, generated)
+    assert isinstance(motions, StandMotions) and motions.rise_clips == (kneel_and_rise,)
+    assert _patched_load(base, emb, generated) is library  # without rise starts: the library
+    registry.save_motions(tmp_path, motions)
+    loaded = registry.load_run_motions(tmp_path, emb, "stand")
+    assert isinstance(loaded, StandMotions) and len(loaded.rise_clips) == 1
+    np.testing.assert_array_equal(loaded.rise_clips[0].qpos, kneel_and_rise.qpos)
+    np.testing.assert_array_equal(loaded.library.qpos, library.qpos)
+    assert registry.make_env(emb, cfg, loaded)._rise is not None
+    # a motion file of the stand's alone cannot feed them
+    path = tmp_path / "stand.npz"
+    from hexjax.wbc.motions import clip as motion_clip
+
+    motion_clip.save(library, path)
+    with pytest.raises(ConfigError, match="drop --motions"):
+        registry.load_motions(emb, dataclasses.replace(cfg, motions=path))
+
+
+def _patched_load(cfg, emb, generated):
+    from hexjax.wbc import motions as motion_lib
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(motion_lib, "load_or_generate", lambda emb, seed: generated)
+        return registry.load_motions(emb, cfg)
+
+
+def _stand_run(folder, emb, motions, skill="stand"):
+    cfg = registry.default_config(skill)
+    registry.save_motions(folder, motions)
+    return {"config": checkpoint.to_jsonable(cfg), "robot": emb.name, "skill": skill}
+
+
+def test_eval_starts_every_episode_from_the_rise_only_when_asked(emb, kneel_and_rise, tmp_path):
+    sidecar = _stand_run(tmp_path, emb, StandMotions(stand_library(emb), (kneel_and_rise,)))
+    keys = jax.random.split(jax.random.PRNGKey(0), 16)
+
+    def starts(eval_cfg):
+        env, _, _ = eval_wbc._eval_env(sidecar, tmp_path, eval_cfg)
+        qvel = jax.jit(jax.vmap(env.reset))(keys).pipeline_state.qvel
+        return np.abs(np.asarray(qvel)).max(axis=1) > 1e-6
+
+    assert starts(EvalConfig(rise_starts=True)).all()
+    assert not starts(EvalConfig()).any()  # the evaluation stands and walks always had
+    assert with_eval_termination(TrackingConfig(rise_start_prob=0.3)).rise_start_prob == 0.0
+    # a stand trained without them takes the robot's generated kneel clips
+    plain = tmp_path / "plain"
+    sidecar_plain = _stand_run(plain, emb, stand_library(emb))
+    from hexjax.wbc import motions as motion_lib
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(motion_lib, "load_or_generate", lambda emb, seed: {"kneel_r": kneel_and_rise})
+        env, _, _ = eval_wbc._eval_env(sidecar_plain, plain, EvalConfig(rise_starts=True))
+    assert env._rise is not None
+    walk = tmp_path / "walk"
+    sidecar_walk = _stand_run(walk, emb, stand_library(emb), skill="walk")
+    with pytest.raises(ConfigError, match="is for a stand"):
+        eval_wbc._eval_env(sidecar_walk, walk, EvalConfig(rise_starts=True))
