@@ -29,7 +29,9 @@ episodes still up at the end). The file also records what drew the episodes (see
 finger and head shares, rise starts), so that two evaluations say whether they are comparable.
 
 ``--eval.rise-starts`` (a stand): every episode starts from a frame of a kneel clip's rise, where
-the ``WholeBodyController`` hands a kneel over to the stand: the stand's fall rate after a kneel.
+the ``WholeBodyController`` hands a kneel over to the stand: the stand's fall rate after a kneel,
+and ``start_turn_rad``, the largest heading change in the first 2 s of the episodes still up then
+(a stand should rise without turning; a walk turns on its yaw-rate commands).
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ from hexjax.wbc.skills.registry import EvalConfig
 
 SETTLE_S = 1.0
 PUSH_WINDOW_S = 3.0  # a fall this soon after a push counts towards fall_rate_after_push
+START_TURN_S = 2.0  # start_turn_rad: the heading's largest change over an episode's first 2 s
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,7 @@ def _measure(env, kneel: bool, data, info) -> dict:
             "command": command.velocity,
             "pose_error": err["pose"],
             "ee_error": err["ee"],
+            "yaw": env.base_pose(data)[2],  # the base's heading (world), for the start's turn
         }
     return out
 
@@ -365,6 +369,13 @@ def summarize(
     errors = np.asarray(errors).reshape(-1, 3)
     mean = errors.mean(axis=0) if len(errors) else np.full(3, np.nan)
     joints = max(int(trace.get("joints", 1)), 1)
+    if "yaw" in trace:  # the largest heading change in the first START_TURN_S of each episode
+        from hexjax.sim.tasks.geometry import wrap_angle
+
+        first = min(int(round(START_TURN_S / dt)), trace["yaw"].shape[1])
+        up = alive[:, first - 1]
+        turn = np.abs(np.asarray(wrap_angle(trace["yaw"][:, :first] - trace["yaw"][:, :1])))
+        out["start_turn_rad"] = float(np.mean(turn.max(axis=1)[up])) if up.any() else float("nan")
     out |= {
         "forward_velocity_error": float(mean[0]),
         "planar_velocity_error": float(mean[1]),

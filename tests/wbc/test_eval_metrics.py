@@ -130,3 +130,18 @@ def test_kneel_rise_turn_is_the_heading_swing_from_the_hold_to_the_end_wrapped()
     trace["done"][2, 7:] = True  # ... but fell: not counted
     out = summarize(trace, kneel=True, dt=0.1)
     assert out["kneel_rise_turn_rad"] == pytest.approx((0.6 + 2 * np.pi - 6.0) / 2)
+
+
+def test_start_turn_is_the_largest_heading_change_of_the_first_two_seconds_wrapped():
+    trace = _tracking_trace(steps=30, episodes=3)
+    trace["done"][:] = False
+    trace["yaw"] = np.zeros((3, 30))
+    trace["yaw"][0, :20] = np.linspace(0.0, 0.5, 20)  # turns 0.5 rad within the 2 s
+    trace["yaw"][0, 20:] = 1.5  # later turns do not count
+    trace["yaw"][1, :] = 3.0
+    trace["yaw"][1, 5:20] = -3.0  # across +-pi: 0.28 rad, not 6.0
+    out = summarize(trace, kneel=False, dt=0.1)
+    assert out["start_turn_rad"] == pytest.approx((0.5 + 2 * np.pi - 6.0 + 0.0) / 3)
+    trace["done"][2, 10] = True  # fell within the 2 s: not counted
+    out = summarize(trace, kneel=False, dt=0.1)
+    assert out["start_turn_rad"] == pytest.approx((0.5 + 2 * np.pi - 6.0) / 2)
