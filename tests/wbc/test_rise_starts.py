@@ -1,19 +1,23 @@
 """Stand episodes that start where a kneel hands over to the stand (``rise_start_prob``): which
 kneel-clip frames they start from, how often, what the registry feeds them, and the evaluation
-that starts every episode there (``--eval.rise-starts``)."""
+that starts every episode there (``--eval.rise-starts``); and the heading a stand may be asked to
+hold from where it starts or takes over (the ``heading`` term, ``observe_heading``)."""
 
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from test_skills import kneel_clip, make_clip, stand_library
+from test_skills import _extra_block, _mj_data, _root_qadr, kneel_clip, make_clip, stand_library
 
 from hexjax import embodiment, eval_wbc
 from hexjax.errors import ConfigError
+from hexjax.sim.tasks import geometry as geo
 from hexjax.wbc import checkpoint
 from hexjax.wbc.motions.clip import MotionLibrary
 from hexjax.wbc.skills import registry
@@ -168,3 +172,28 @@ def test_eval_starts_every_episode_from_the_rise_only_when_asked(emb, kneel_and_
     sidecar_walk = _stand_run(walk, emb, stand_library(emb), skill="walk")
     with pytest.raises(ConfigError, match="is for a stand"):
         eval_wbc._eval_env(sidecar_walk, walk, EvalConfig(rise_starts=True))
+
+
+def test_a_stand_observes_and_scores_its_turn_from_the_heading_it_took_over_with(emb):
+    root = _root_qadr(emb)
+    reward = dataclasses.replace(TrackingConfig().reward, heading=0.4)
+    cfg = TrackingConfig(reward=reward, observe_heading=True)
+    env = TrackingEnv(emb, stand_library(emb), cfg, STAND)
+    carry = env._initial_carry(jax.random.PRNGKey(0))
+    carry = carry.replace(origin=jnp.array([0.3, -0.2, np.pi / 2]))  # took over facing +y
+    info = SimpleNamespace(skill=carry)
+    for yaw, offset in ((np.pi / 2 + 0.3, -0.3), (np.pi / 2 - 0.7, 0.7), (-np.pi + 0.2, -1.77)):
+        here = np.array(emb.default_qpos)
+        here[root + 3 : root + 7] = geo.yaw_quat(yaw)
+        data = _mj_data(emb, here)
+        seen = _extra_block(env, env._extra_obs(data, info), "heading_offset")
+        np.testing.assert_allclose(seen, [offset], atol=1e-2)
+        terms = env._reward_terms(data, data, jnp.zeros(env.action_size), info)
+        want = 0.4 * np.exp(-(seen[0] ** 2) / reward.heading_sigma)
+        assert float(terms["heading"]) == pytest.approx(want, rel=1e-4)
+    plain = TrackingEnv(emb, stand_library(emb), TrackingConfig(), STAND)
+    assert plain.observation_size == env.observation_size - 1  # the releases' inputs
+    assert float(plain._reward_terms(data, data, jnp.zeros(env.action_size), info)["heading"]) == 0
+    walk = MotionLibrary.stack([make_clip(emb, "walk", np.tile(emb.default_qpos, (4, 1)), "w")])
+    with pytest.raises(ConfigError, match="yaw-rate commands"):
+        TrackingEnv(emb, walk, cfg, WALK)

@@ -22,6 +22,10 @@ current phase:
   they carry) out.
 * Regularisers that make the policy deployable: action rate, torque, joint limits, foot slip,
   orientation (weights in the config).
+* A stand may also be scored on holding the heading it started or took over with (the
+  ``heading`` weight, 0 by default, with ``observe_heading``): feet relative to the root are
+  cheapest to put back by turning the root, so a stand left with one foot ahead twists instead of
+  stepping unless the turn costs something.
 
 Episodes start from a random phase of the reference with its velocities (reference-state
 initialisation) and end early on a fall or when the tracking error grows past a bound. A stand may
@@ -61,6 +65,7 @@ from mujoco import mjx
 from hexjax.embodiment.robot import Embodiment
 from hexjax.errors import ConfigError
 from hexjax.sim.env import EnvConfig, PushConfig
+from hexjax.sim.tasks import geometry as geo
 from hexjax.wbc import rewards
 from hexjax.wbc.skills.command import (
     WALK,
@@ -74,10 +79,9 @@ from hexjax.wbc.skills.command import (
 )
 
 TRACKED_SITES: tuple[str, ...] = ("left_foot", "right_foot")
-# every term, in the rewards module order, but the half-kneel's in-place position and heading
-TRACKING_TERMS: tuple[str, ...] = tuple(
-    n for n in rewards.TERM_NAMES if n not in ("position", "heading")
-)
+# every term, in the rewards module order, but the half-kneel's in-place position (the heading
+# term holds a stand's heading; its weight is 0 unless set)
+TRACKING_TERMS: tuple[str, ...] = tuple(n for n in rewards.TERM_NAMES if n != "position")
 
 # The paper's DeepMimic weights and scales (RewardConfig's defaults), plus command tracking and
 # the regularisers a deployable policy needs.
@@ -115,6 +119,11 @@ class TrackingConfig:
     contact_height: float = 0.02  # a foot site below this height (m) counts as in contact
     reference_feedforward: bool = True  # tracked-joint actions: residuals around the reference
     observe_reference: bool = True  # the reference's next joint targets and clip command in obs
+    # Stand only: the policy observes how far (rad) its heading has turned from the one it started
+    # or took over with (``SkillCarry.origin``), which the reward's ``heading`` term scores. A
+    # stand that twists to bring a foot left ahead by a kneel back under it cannot see otherwise
+    # what the term asks of it.
+    observe_heading: bool = False
 
     def __post_init__(self):
         if self.max_pose_error <= 0 or self.max_ee_error <= 0:
@@ -277,6 +286,11 @@ class TrackingEnv(SkillEnv):
         super().__init__(embodiment, config.env, config.command, mode)
         self.tracking = config
         self.ref = make_reference(library, embodiment, self.root_qadr)
+        if self.ref.cyclic and (config.reward.heading != 0 or config.observe_heading):
+            raise ConfigError(
+                "the heading term and observe_heading hold a stand's heading; a walk turns on its "
+                "yaw-rate commands: set --tracking.reward.heading 0, --tracking.no-observe-heading"
+            )
         self._rise = None
         if config.rise_start_prob > 0:
             if self.ref.cyclic:
@@ -493,6 +507,9 @@ class TrackingEnv(SkillEnv):
             "feet_slip": rewards.feet_slip_cost(feet_velocity, contact),
             "orientation": rewards.orientation_cost(gravity),
             "base_height": rewards.base_height_cost(self.torso_height(data), carry.command.height),
+            "heading": rewards.heading_reward(
+                self.base_pose(data)[2], carry.origin[2], cfg.heading_sigma
+            ),
         }
         _, metrics = rewards.combine_rewards(terms, cfg)
         return {name: metrics[f"reward/{name}"] for name in TRACKING_TERMS}
@@ -510,6 +527,8 @@ class TrackingEnv(SkillEnv):
             blocks.append(("base_velocity", 3))
         if self.tracking.observe_reference:
             blocks += [("reference_gap", len(self.tracked_joints)), ("reference_command", 3)]
+        if self.tracking.observe_heading:
+            blocks.append(("heading_offset", 1))
         return tuple(blocks)
 
     def _extra_obs(self, data: mjx.Data, info: SkillInfo) -> jax.Array:
@@ -521,7 +540,14 @@ class TrackingEnv(SkillEnv):
         if self.tracking.observe_reference:
             gap = self.next_reference(carry) - data.qpos[self._track_qadr]
             parts += [gap, self.ref.commands[carry.clip]]
+        if self.tracking.observe_heading:
+            parts.append(self.heading_offset(data, carry)[None])
         return jnp.concatenate(parts)
+
+    def heading_offset(self, data, carry: SkillCarry) -> Float[Array, ""]:
+        """How far (rad, wrapped) the base has turned from the heading it started or took over
+        with: the origin's heading minus the base's."""
+        return geo.wrap_angle(carry.origin[2] - self.base_pose(data)[2])
 
 
 def with_eval_termination(config: TrackingConfig) -> TrackingConfig:
