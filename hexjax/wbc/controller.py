@@ -9,7 +9,10 @@ All skills share one carry (:class:`hexjax.wbc.skills.command.SkillInfo`: last a
 phase), so a switch hands the new skill a consistent history. Stand and walk switch at once; the
 kneel skill hands over only after it has brought the robot back up (torso height within
 ``stand_tolerance`` of standing): until then it keeps running with the posture command "stand",
-because the stand and walk policies were never trained to get up from a kneel.
+because the stand and walk policies were never trained to get up from a kneel. The stand then
+takes over with its reference at the robot's torso height (``rise_reference``,
+``TrackingEnv.take_over_low``): it retraces a squat from there to the stand pose rather than
+starting straight-legged above a robot still 5 cm low.
 
 A controller may hold a subset of the skills (a robot without a trained kneel, say): a mode
 without a skill runs the stand skill (or, without one, the first skill held), and
@@ -31,6 +34,7 @@ from mujoco import mjx
 from hexjax.errors import ConfigError, UnknownNameError
 from hexjax.wbc.skills.command import KNEEL, MODES, Command, SkillEnv, SkillInfo
 from hexjax.wbc.skills.kneel import KneelEnv
+from hexjax.wbc.skills.tracking import TrackingEnv
 
 Policy = Callable[[Float[Array, " O"]], Float[Array, " A"]]
 
@@ -49,6 +53,7 @@ class WholeBodyController:
         envs: Mapping[str, SkillEnv],
         policies: Mapping[str, Policy],
         stand_tolerance: float = 0.05,
+        rise_reference: bool = True,
     ):
         unknown = sorted((set(envs) | set(policies)) - set(MODES))
         if unknown:
@@ -65,6 +70,7 @@ class WholeBodyController:
         self.envs = [envs[m] for m in self.modes]
         self.policies = [policies[m] for m in self.modes]
         self.stand_tolerance = stand_tolerance
+        self.rise_reference = rise_reference
         self.physics = self.envs[0]
         fallback = "stand" if "stand" in envs else self.modes[0]
         runs = [m if m in envs else fallback for m in MODES]
@@ -166,7 +172,13 @@ class WholeBodyController:
                 skill = info.skill.replace(command=skill_command)
                 if direct is not None:
                     skill = skill.replace(direct=jnp.asarray(direct, skill.direct.dtype))
-                skill = env.follow_command(skill, fresh=entering)
+                taken = env.follow_command(skill, fresh=entering)
+                if self.rise_reference and isinstance(env, TrackingEnv):
+                    # from a kneel: the stand's reference rises from the robot's height
+                    low = env.take_over_low(skill, env.torso_height(data))
+                    from_kneel = entering & (state.active == KNEEL)
+                    taken = jax.tree.map(lambda a, b: jnp.where(from_kneel, a, b), low, taken)
+                skill = taken
                 # where the skill took over: its base path (the kneel's) is laid from there
                 taking_over = entering | (info.step == 0)
                 skill = skill.replace(

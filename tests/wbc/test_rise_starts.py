@@ -197,3 +197,65 @@ def test_a_stand_observes_and_scores_its_turn_from_the_heading_it_took_over_with
     walk = MotionLibrary.stack([make_clip(emb, "walk", np.tile(emb.default_qpos, (4, 1)), "w")])
     with pytest.raises(ConfigError, match="yaw-rate commands"):
         TrackingEnv(emb, walk, cfg, WALK)
+
+
+def _crouch_library(emb) -> tuple[MotionLibrary, np.ndarray]:
+    """The stand pose held, and a crouch: 15 frames down from the stand pose, then a hold of 5."""
+    crouch = kneel_clip(emb).qpos
+    crouch = np.concatenate([crouch, np.repeat(crouch[-1:], 5, axis=0)])
+    upright = np.tile(emb.default_qpos, (len(crouch), 1))
+    clips = [
+        make_clip(emb, "stand", q, n, cyclic=False) for q, n in ((upright, "up"), (crouch, "low"))
+    ]
+    return MotionLibrary.stack(clips), crouch
+
+
+def test_a_stand_taking_over_low_retraces_the_squat_from_the_robots_height(emb):
+    library, crouch = _crouch_library(emb)
+    env = TrackingEnv(emb, library, TrackingConfig(), STAND)
+    torso = _torso(emb, crouch)
+    carry = env._initial_carry(jax.random.PRNGKey(0))
+    carry = carry.replace(command=carry.command.replace(height=jnp.asarray(torso[0])))
+    low = env.take_over_low(carry, jnp.asarray((torso[6] + torso[7]) / 2))
+    assert (int(low.clip), int(low.from_clip)) == (0, 1)  # the command's clip, after the squat's
+    assert float(low.phase) == pytest.approx(-6 / 20)
+    track = env._track_qadr
+    np.testing.assert_allclose(env.reference_state(low)["q"], crouch[6, track], atol=1e-6)
+    refs = []
+    for _ in range(10):
+        low = env.advance(low, jax.random.PRNGKey(1), sample=False)
+        refs.append(np.asarray(env.reference_state(low)["q"]))
+    knee = [list(np.asarray(track)).index(a) for a in emb.qpos_adr(["left_knee_joint"])][0]
+    bend = np.asarray(refs)[:, knee] - emb.default_qpos[emb.qpos_adr(["left_knee_joint"])[0]]
+    assert np.all(np.diff(bend) <= 1e-6) and bend[0] > 0.1  # straightens frame by frame
+    np.testing.assert_allclose(refs[-1], crouch[0, track], atol=1e-6)  # up: the stand pose
+    standing = env.take_over_low(carry, jnp.asarray(torso[0] + 0.01))
+    assert float(standing.phase) == 0.0 and int(standing.from_clip) == int(standing.clip) == 0
+
+
+def test_the_controller_hands_a_low_kneel_to_a_stand_whose_reference_starts_there(emb):
+    from hexjax.wbc.controller import WholeBodyController
+    from hexjax.wbc.skills.command import KNEEL, make_command
+    from hexjax.wbc.skills.kneel import KneelEnv
+
+    library, _ = _crouch_library(emb)
+    stand = TrackingEnv(emb, library, TrackingConfig(), STAND)
+    envs = {"stand": stand, "kneel": KneelEnv(emb, [kneel_clip(emb)])}
+    policy = lambda obs: jnp.zeros(stand.action_size) + 0.0 * jnp.sum(obs)  # noqa: E731
+    data = jax.jit(stand.reset)(jax.random.PRNGKey(0)).pipeline_state
+    data = data.replace(site_xpos=data.site_xpos.at[:, 2].add(-0.04))  # 4 cm low: handed over
+
+    def take_over(rise_reference: bool):
+        controller = WholeBodyController(
+            envs, {"stand": policy, "kneel": policy}, rise_reference=rise_reference
+        )
+        state = controller.init(make_command(emb, "kneel"), jax.random.PRNGKey(0))
+        assert int(state.active) == KNEEL
+        _, state = controller.act(state, data, make_command(emb, "stand"))
+        return state
+
+    low = take_over(True)
+    assert int(low.active) == STAND
+    assert float(low.info.skill.phase) < 0 and int(low.info.skill.from_clip) == 1
+    plain = take_over(False)
+    assert int(plain.active) == STAND and float(plain.info.skill.phase) > 0

@@ -151,6 +151,7 @@ class Reference:
     # torso height (m) of each clip: the mean over a cycle, or the height a non-cyclic clip ends
     # at (the posture it holds); how stands are selected
     heights: Float[Array, " K"]
+    torso: Float[Array, "K T"]  # torso height (m) of every frame
     period: Float[Array, " K"]  # clip duration (s)
     settle: Float[Array, " K"]  # phase from which the clip holds still (1 for cyclic clips)
     cyclic: bool = struct.field(pytree_node=False)
@@ -209,6 +210,7 @@ def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
         gravity=root_gravity(root_quat),
         commands=jnp.asarray(library.commands, jnp.float32).reshape(qpos.shape[0], 3),
         heights=jnp.asarray(torso.mean(axis=1) if cyclic else torso[:, -1], jnp.float32),
+        torso=jnp.asarray(torso, jnp.float32),
         period=jnp.full((qpos.shape[0],), frames * float(library.dt), jnp.float32),
         settle=jnp.asarray(settle, jnp.float32),
         cyclic=cyclic,
@@ -316,6 +318,11 @@ class TrackingEnv(SkillEnv):
             self._set_feedforward(tracked)  # every joint is actuated
         self._sites = jnp.asarray([embodiment.site_id(s) for s in TRACKED_SITES])
         self.by_velocity = mode == WALK
+        # the deepest upright stand posture (no pitch, no waist turn): what take_over_low retraces
+        postures = np.asarray(getattr(library, "postures", np.zeros((self.ref.qpos.shape[0], 3))))
+        upright = np.all(np.abs(postures[:, 1:]) < 1e-6, axis=1)
+        depth = np.where(upright, np.asarray(self.ref.heights), np.inf)
+        self._squat_clip = int(np.argmin(depth)) if upright.any() else 0
         self._cmd_lo = jnp.min(self.ref.commands, axis=0)
         self._cmd_hi = jnp.max(self.ref.commands, axis=0)
 
@@ -359,6 +366,25 @@ class TrackingEnv(SkillEnv):
             clip=clip,
             phase=jnp.where(fresh, 0.0, phase),
             from_clip=jnp.where(fresh, clip, from_clip),
+        )
+
+    def take_over_low(self, carry: SkillCarry, height: jax.Array) -> SkillCarry:
+        """The carry of a stand taking over a robot whose torso is ``height`` high, below
+        standing (a kneel getting up): the clip its command selects, reached by retracing the
+        deepest upright posture clip from its frame at that height back to the stand pose, at that
+        clip's pace, so that the reference rises with the robot instead of starting straight-legged
+        above it. At or above standing height it is :meth:`follow_command`'s fresh start."""
+        carry = self.follow_command(carry, fresh=True)
+        if self.ref.cyclic:
+            return carry
+        squat = self._squat_clip
+        torso, frames = self.ref.torso[squat], self.ref.torso.shape[1]
+        index = jnp.arange(frames)
+        ramp = index < self.ref.settle[squat] * frames  # the clip's way down, before its hold
+        frame = jnp.max(jnp.where(ramp & (torso >= height), index, 0))
+        return carry.replace(
+            phase=jnp.where(frame > 0, -frame / frames, carry.phase),
+            from_clip=jnp.where(frame > 0, squat, carry.from_clip),
         )
 
     def _advance_phase(self, carry: SkillCarry) -> jax.Array:
