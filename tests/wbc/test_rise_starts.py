@@ -141,23 +141,25 @@ def _patched_load(cfg, emb, generated):
         return registry.load_motions(emb, cfg)
 
 
-def _stand_run(folder, emb, motions, skill="stand"):
+def _stand_run(folder, emb, motions, skill="stand", rise_start_prob=0.0):
     cfg = registry.default_config(skill)
+    tracking = dataclasses.replace(cfg.tracking, rise_start_prob=rise_start_prob)
+    cfg = dataclasses.replace(cfg, tracking=tracking)
     registry.save_motions(folder, motions)
     return {"config": checkpoint.to_jsonable(cfg), "robot": emb.name, "skill": skill}
 
 
 def test_eval_starts_every_episode_from_the_rise_only_when_asked(emb, kneel_and_rise, tmp_path):
-    sidecar = _stand_run(tmp_path, emb, StandMotions(stand_library(emb), (kneel_and_rise,)))
-    keys = jax.random.split(jax.random.PRNGKey(0), 16)
-
-    def starts(eval_cfg):
-        env, _, _ = eval_wbc._eval_env(sidecar, tmp_path, eval_cfg)
-        qvel = jax.jit(jax.vmap(env.reset))(keys).pipeline_state.qvel
-        return np.abs(np.asarray(qvel)).max(axis=1) > 1e-6
-
-    assert starts(EvalConfig(rise_starts=True)).all()
-    assert not starts(EvalConfig()).any()  # the evaluation stands and walks always had
+    # a stand trained with a fifth of its episodes from the rise
+    motions = StandMotions(stand_library(emb), (kneel_and_rise,))
+    sidecar = _stand_run(tmp_path, emb, motions, rise_start_prob=0.2)
+    env, _, _ = eval_wbc._eval_env(sidecar, tmp_path, EvalConfig(rise_starts=True))
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+    qvel = np.asarray(jax.jit(jax.vmap(env.reset))(keys).pipeline_state.qvel)
+    assert (np.abs(qvel).max(axis=1) > 1e-6).all()  # every start moves: a rise frame
+    # by default its evaluation starts as the stands' always did
+    env, _, _ = eval_wbc._eval_env(sidecar, tmp_path, EvalConfig())
+    assert env.tracking.rise_start_prob == 0.0 and env._rise is None
     assert with_eval_termination(TrackingConfig(rise_start_prob=0.3)).rise_start_prob == 0.0
     # a stand trained without them takes the robot's generated kneel clips
     plain = tmp_path / "plain"
