@@ -1,7 +1,8 @@
 """Stand episodes that start where a kneel hands over to the stand (``rise_start_prob``): which
 kneel-clip frames they start from, how often, what the registry feeds them, and the evaluation
-that starts every episode there (``--eval.rise-starts``); and the heading a stand may be asked to
-hold from where it starts or takes over (the ``heading`` term, ``observe_heading``)."""
+that starts every episode there (``--eval.rise-starts``); the heading a stand may be asked to
+hold from where it starts or takes over (the ``heading`` term, ``observe_heading``); and the
+stand's reference when the controller hands it a robot still low (``take_over_low``)."""
 
 from __future__ import annotations
 
