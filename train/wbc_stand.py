@@ -20,11 +20,14 @@ Measured on an H100 80GB HBM3 (2026-12-13, ``TRAIN_S=360``, commit 0f19248): 18.
 289 s of wall time (set-up and compile about 110 s, then 95-100k env steps/s), training episodes
 of 141 control steps at 5.2 M and 462 at 18.4 M, 2.3-2.4 times the from-scratch run's below.
 A second call (``--resume``, commit 134b9af) took it to 41.9 M steps in 354 s more (102k env
-steps/s once compiled; training episodes of 736 steps at the end): that is
-``ckpts/compact/stand``, 642 s of wall time in all, falling in 12.5 % of 64 MJX and 9.4 % of 32
-C MuJoCo evaluation episodes of 20 s. Its curve reads 159 steps 1.5 M steps after the resume: the
-resume resets every env, and 1.5 M steps are 180 control steps of each of the 8192, so no longer
-episode can have ended yet (313 after 360 control steps, 520 after 720, past the 462 before).
+steps/s once compiled; training episodes of 736 steps at the end), 642 s of wall time in all,
+falling in 12.5 % of 64 MJX and 9.4 % of 32 C MuJoCo evaluation episodes of 20 s. Its curve
+reads 159 steps 1.5 M steps after the resume: the resume resets every env, and 1.5 M steps are
+180 control steps of each of the 8192, so no longer episode can have ended yet (313 after 360
+control steps, 520 after 720, past the 462 before).
+A third call, on an H200 (2026-12-25, commit 7d62fcc), went on from that run for 27.5 M steps in
+443 s (``--init-from``, ``--tracking.max-ee-error 0.5``): that is ``ckpts/compact/stand``,
+falling in 6.3 % of 64 MJX and 3.1 % of 32 C MuJoCo episodes.
 From scratch (``--init-from None``), one call reached 35.6 M steps in 462 s of wall time on an
 H100 80GB HBM3 (set-up and compile about 110 s, then 104k env steps/s), with training episodes of
 62 control steps (of 1000) at 5 M, 191 at 20 M, 502 at 30 M and 711 at 36 M; that checkpoint
