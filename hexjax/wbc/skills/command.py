@@ -394,6 +394,15 @@ class SkillEnv(HumanoidEnv):
         root = data.qpos[self.root_qadr : self.root_qadr + 7]
         return jnp.concatenate([root[:2], geo.quat_yaw(root[3:])[None]])
 
+    def reference_heading(self, carry: SkillCarry) -> Float[Array, ""]:
+        """Which way the base should face (world yaw): the heading the skill started or took
+        over with (``carry.origin``); a skill whose clip turns adds the clip's turn."""
+        return carry.origin[2]
+
+    def heading_offset(self, data, carry: SkillCarry) -> Float[Array, ""]:
+        """:meth:`reference_heading` from the base's heading, wrapped to [-pi, pi) (rad)."""
+        return geo.wrap_angle(self.reference_heading(carry) - self.base_pose(data)[2])
+
     def advance(self, carry: SkillCarry, key: jax.Array, sample: bool = True) -> SkillCarry:
         """One control step of the carry: time, phase, and (if ``sample``) the command schedule.
 

@@ -259,10 +259,6 @@ class KneelEnv(SkillEnv):
         turn = geo.quat_yaw(quat[self._frame(carry, carry.phase)]) - geo.quat_yaw(quat[0])
         return carry.origin[2] + turn
 
-    def heading_offset(self, data, carry: SkillCarry) -> Float[Array, ""]:
-        """:meth:`reference_heading` from the base's heading, wrapped to [-pi, pi) (rad)."""
-        return geo.wrap_angle(self.reference_heading(carry) - self.base_pose(data)[2])
-
     def _frame(self, carry: SkillCarry, phase: jax.Array) -> jax.Array:
         """The clip frame of a posture phase (0: the first frame, 1: the lowest)."""
         return jnp.round(phase * self._lowest[carry.clip]).astype(jnp.int32)

@@ -65,7 +65,6 @@ from mujoco import mjx
 from hexjax.embodiment.robot import Embodiment
 from hexjax.errors import ConfigError
 from hexjax.sim.env import EnvConfig, PushConfig
-from hexjax.sim.tasks import geometry as geo
 from hexjax.wbc import rewards
 from hexjax.wbc.skills.command import (
     WALK,
@@ -157,6 +156,13 @@ class Reference:
     cyclic: bool = struct.field(pytree_node=False)
 
 
+def last_moving_frame(qpos: Float[np.ndarray, "T nq"]) -> int:
+    """The last frame of a clip that differs from its final one (0 if none does): the clip holds
+    still after it."""
+    moving = np.flatnonzero(np.any(np.abs(qpos - qpos[-1:]) > 1e-6, -1))
+    return int(moving[-1]) if moving.size else 0
+
+
 def root_relative(
     points: Float[Array, "... N 3"],
     root_pos: Float[Array, "... 3"],
@@ -198,9 +204,7 @@ def make_reference(library, emb: Embodiment, root_qadr: int) -> Reference:
     frames = qpos.shape[1]
     settle = np.ones(qpos.shape[0])
     if not cyclic:  # the phase after the last frame that differs from the held final one
-        held = np.asarray(library.qpos)
-        moving = np.any(np.abs(held - held[:, -1:]) > 1e-6, -1)  # (K, T)
-        last_move = np.where(moving.any(1), frames - 1 - np.argmax(moving[:, ::-1], axis=1), 0)
+        last_move = np.asarray([last_moving_frame(clip) for clip in np.asarray(library.qpos)])
         settle = (last_move + 1) / frames
     return Reference(
         qpos=qpos,
@@ -255,8 +259,7 @@ def rise_frames(
     for clip in clips:
         torso = np.asarray(clip.site_pos)[:, _site_index(clip, emb, "torso"), 2]  # (T,)
         held = np.asarray(clip.qpos)
-        moving = np.flatnonzero(np.any(np.abs(held - held[-1:]) > 1e-6, -1))
-        last_move = int(moving[-1]) if moving.size else 0
+        last_move = last_moving_frame(held)
         low_end = int(np.flatnonzero(torso <= torso.min() + 1e-3)[-1])  # the kneel's hold ends
         t = np.arange(torso.size)
         pick = (t > low_end) & (t <= last_move) & (torso >= stand_height - window)
@@ -319,7 +322,7 @@ class TrackingEnv(SkillEnv):
         self._sites = jnp.asarray([embodiment.site_id(s) for s in TRACKED_SITES])
         self.by_velocity = mode == WALK
         # the deepest upright stand posture (no pitch, no waist turn): what take_over_low retraces
-        postures = np.asarray(getattr(library, "postures", np.zeros((self.ref.qpos.shape[0], 3))))
+        postures = np.asarray(library.postures)
         upright = np.all(np.abs(postures[:, 1:]) < 1e-6, axis=1)
         depth = np.where(upright, np.asarray(self.ref.heights), np.inf)
         self._squat_clip = int(np.argmin(depth)) if upright.any() else 0
@@ -534,7 +537,7 @@ class TrackingEnv(SkillEnv):
             "orientation": rewards.orientation_cost(gravity),
             "base_height": rewards.base_height_cost(self.torso_height(data), carry.command.height),
             "heading": rewards.heading_reward(
-                self.base_pose(data)[2], carry.origin[2], cfg.heading_sigma
+                self.base_pose(data)[2], self.reference_heading(carry), cfg.heading_sigma
             ),
         }
         _, metrics = rewards.combine_rewards(terms, cfg)
@@ -569,11 +572,6 @@ class TrackingEnv(SkillEnv):
         if self.tracking.observe_heading:
             parts.append(self.heading_offset(data, carry)[None])
         return jnp.concatenate(parts)
-
-    def heading_offset(self, data, carry: SkillCarry) -> Float[Array, ""]:
-        """How far (rad, wrapped) the base has turned from the heading it started or took over
-        with: the origin's heading minus the base's."""
-        return geo.wrap_angle(carry.origin[2] - self.base_pose(data)[2])
 
 
 def with_eval_termination(config: TrackingConfig) -> TrackingConfig:
