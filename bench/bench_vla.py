@@ -10,9 +10,10 @@ For each config:
     written out: ``action.unroll_flow`` and the ``unroll_layers`` switches) and each
     ``--attention`` (XLA's attention or cuDNN's fused kernel, bfloat16 only) and each
     ``--joint`` (the DiT's two cross-attentions as two attentions or one masked attention over
-    both memories: ``action.joint_cross_attention``), the history
-    cache carried from call to call as in a rollout, with ``host_ms``: what the same arguments
-    cost a compiled program that does nothing with them (flattening them, dispatch, a new key);
+    both memories: ``action.joint_cross_attention``), the history cache carried from call to
+    call as in a rollout (``--carry``: returned in new buffers, or donated with the key so that
+    no argument moves between calls), with ``host_ms``: what the same arguments cost a compiled
+    program that does nothing with them (flattening them, dispatch, a new key);
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
     counted analytically, top-1 MoE, over the card's dense bf16 peak);
@@ -120,6 +121,31 @@ def _rollout(compiled, params, obs, cache):
     return call
 
 
+def _donating_step(policy: HexPolicy):
+    """The sampler as a control loop's step that hands its cache and key over: ``(params, obs,
+    cache, key) -> (out, key)``, with the cache and the key donated, so each comes back in the
+    buffer it went in with (a new key is split off inside)."""
+
+    def step(params, obs, cache, key, *, num_steps):
+        key, sub = jax.random.split(key)
+        return policy.sample_actions(params, obs, cache, sub, num_steps=num_steps), key
+
+    return jax.jit(step, static_argnames="num_steps", donate_argnames=("cache", "key"))
+
+
+def _donated_rollout(compiled, params, obs, cache):
+    """``_rollout`` for ``_donating_step``: every argument of every call sits where it sat in the
+    call before, which lets XLA launch its CUDA graph of the program without updating it."""
+    state = {"cache": cache, "key": jax.random.key(0)}
+
+    def call():
+        out, state["key"] = compiled(params, obs, state["cache"], state["key"])
+        state["cache"] = out.cache
+        return out.actions
+
+    return call
+
+
 def _host_call(params, obs, cache):
     """What a call costs before and after the device's work: a program that takes the sampler's
     arguments (a new key each call, as ``_rollout`` makes) and does nothing with them."""
@@ -138,12 +164,13 @@ def bench_inference(
     unroll=(False,),
     attention=("xla",),
     joint=(False,),
+    carry=("new",),
 ):
-    """One row per (attention, unroll, joint, flow steps), yielded as each is measured."""
+    """One row per (attention, unroll, joint, carry, flow steps), yielded as each is measured."""
     p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
     obs = cfg.fake_obs(1)
     host_ms = 1e3 * statistics.median(timed(_host_call(p, obs, HexPolicy(cfg).init_cache(1)), 50))
-    for impl, unrolled, joined in itertools.product(attention, unroll, joint):
+    for impl, unrolled, joined, carried in itertools.product(attention, unroll, joint, carry):
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
         action = dataclasses.replace(
@@ -159,7 +186,11 @@ def bench_inference(
             cfg, compute_dtype=dtype, remat=False, action=action, vlm=vlm, upp=upp
         )
         policy = HexPolicy(variant)
-        sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
+        if carried == "donated":
+            sample, rollout = _donating_step(policy), _donated_rollout
+        else:
+            sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
+            rollout = _rollout
         for steps in flow_steps:
             cache = policy.init_cache(1)
             traced = sample.trace(p, obs, cache, jax.random.key(0), num_steps=steps)
@@ -167,12 +198,13 @@ def bench_inference(
             t0 = time.perf_counter()
             compiled = lowered.compile()
             compile_s = time.perf_counter() - t0
-            call = _rollout(compiled, p, obs, policy.init_cache(1))
+            call = rollout(compiled, p, obs, policy.init_cache(1))
             timed(call, 3)  # warm-up
             t = timed(call, iters)
             if trace:  # three calls under the profiler: bench/trace_summary.py reads them
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
+                folder += "_donated" if carried == "donated" else ""
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(call, 3)
             yield (
@@ -183,6 +215,7 @@ def bench_inference(
                     "unroll_layers": unrolled,
                     "attention": impl,
                     "joint_cross_attention": joined,
+                    "carry": carried,
                     # matrix products (any backend)
                     "dots_per_call": executed_dots(traced.jaxpr.jaxpr),
                     "compile_s": compile_s,
@@ -249,7 +282,7 @@ def run(name, args, save=lambda partial: None):
         for dtype in args.dtypes:
             rows = bench_inference(
                 cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll,
-                args.attention, args.joint,
+                args.attention, args.joint, args.carry,
             )  # fmt: skip
             for row in rows:  # saved one by one: a stage that runs out of time keeps them
                 result["inference"].append(row)
@@ -286,7 +319,8 @@ def print_table(results):
                 f"  sample_actions {row['dtype']:9s} {row['flow_steps']:2d} steps"
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"
                 f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}"
-                f"{' joint' if row.get('joint_cross_attention') else '      '}: "
+                f"{' joint' if row.get('joint_cross_attention') else '      '}"
+                f"{' donated' if row.get('carry') == 'donated' else '        '}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90, "
                 f"host {row.get('host_ms_median', float('nan')):.2f}), "
                 f"{row['dots_per_call']} matmuls, program {_gib(row['program_bytes'])} GiB, "
@@ -324,6 +358,10 @@ class Args:
     attention: tuple[Literal["xla", "cudnn"], ...] = ("xla",)
     # the DiT's cross-attentions as two attentions (False) and/or one joint one (True)
     joint: tuple[bool, ...] = (False,)
+    # how the cache and key go from call to call: "new" (the cache returned, a new key made
+    # each call, so their buffers move) and/or "donated" (a step that donates both and returns
+    # them in the same buffers: nothing the program reads moves between calls)
+    carry: tuple[Literal["new", "donated"], ...] = ("new",)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

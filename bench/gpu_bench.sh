@@ -6,6 +6,10 @@
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
 #   latency  `sample_actions` latency only, bf16, `small` and `paper`, with the Euler loop and the
 #            layer stacks as scans and all written out (the unroll switches)
+#   donate   `small`'s latency (bf16, 4 flow steps, scans and written out) and `paper`'s (scans)
+#            with the cache and key carried as a rollout returns them (new buffers each call)
+#            and donated (`bench_vla.py --carry new donated`: every argument stays where it was,
+#            so XLA need not update its CUDA graph of the program before launching it)
 #   ab       `small`'s latency (bf16, 4 flow steps, scans and written out) of this tree and of
 #            the tree in $BASELINE (another commit: `git archive C | tar -x -C .baseline`, carried),
 #            alternately, twice each, in one process per side and round (4 runs of 2 programs)
@@ -36,11 +40,11 @@
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S, PAPER_S, LATENCY_S per config,
 # AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S, JOINT_PAPER_S, XLA_S per flag
-# set, TRACE_S, CAMERA_S, EXPERTS_S; 0 skips a stage) and writes JSON as rows finish, so a
-# stage that runs out of time still returns what it measured. On an H100 each MJX or VLA program
-# takes 10-70 s to compile: a stage with N programs needs N x 40 s or so. $OUT receives log.txt
-# (versions, card, every printed table) and one JSON per stage or run; at most 8 files come back
-# from a call, so pick the stages of one call accordingly.
+# set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S, EXPERTS_S; 0 skips a stage) and writes
+# JSON as rows finish, so a stage that runs out of time still returns what it measured. On an
+# H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs needs N x 40 s
+# or so. $OUT receives log.txt (versions, card, every printed table) and one JSON per stage or
+# run; at most 8 files come back from a call, so pick the stages of one call accordingly.
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
 #     .whl        bash ../shared/gpu/fetch_wheels.sh
@@ -99,6 +103,14 @@ if wanted latency; then
     stage "${LATENCY_S:-150}" python3 bench/bench_vla.py --config "$CONFIG" --dtypes bfloat16 \
       --skip-training --iters 20 --unroll False True --json "$OUT/bench_latency_$CONFIG.json"
   done
+fi
+if wanted donate; then
+  stage "${DONATE_S:-200}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
+    --skip-training --iters 30 --flow-steps 4 --unroll False True --carry new donated \
+    --json "$OUT/bench_donate_small.json"
+  stage "${DONATE_PAPER_S:-200}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
+    --skip-training --iters 30 --flow-steps 4 --carry new donated \
+    --json "$OUT/bench_donate_paper.json"
 fi
 if wanted ab; then
   BASE_DIR=$PWD/${BASELINE:?STAGES=ab needs BASELINE=a folder holding the other tree}
