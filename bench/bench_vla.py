@@ -12,8 +12,9 @@ For each config:
     ``--joint`` (the DiT's two cross-attentions as two attentions or one masked attention over
     both memories: ``action.joint_cross_attention``), the history cache carried from call to
     call as in a rollout (``--carry``: returned in new buffers, or donated with the key so that
-    no argument moves between calls), with ``host_ms``: what the same arguments cost a compiled
-    program that does nothing with them (flattening them, dispatch, a new key);
+    no argument moves between calls, or ``LoadedPolicy.act``), with ``host_ms``: what the same
+    arguments cost a compiled program that does nothing with them (flattening them, dispatch, a
+    new key);
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
     counted analytically, top-1 MoE, over the card's dense bf16 peak);
@@ -39,6 +40,7 @@ import numpy as np
 import tyro
 
 from hexjax.vla import HexConfig, HexPolicy, cast_params, get_config, param_breakdown, param_count
+from hexjax.vla.checkpoint import bind_params
 from hexjax.vla.optim import OptimConfig, init_train_state, make_train_step
 from hexjax.vla.program import executed_dots
 
@@ -186,25 +188,31 @@ def bench_inference(
             cfg, compute_dtype=dtype, remat=False, action=action, vlm=vlm, upp=upp
         )
         policy = HexPolicy(variant)
-        if carried == "donated":
-            sample, rollout = _donating_step(policy), _donated_rollout
-        else:
-            sample = jax.jit(policy.sample_actions, static_argnames="num_steps")
-            rollout = _rollout
+        args, rollout = p, _donated_rollout if carried != "new" else _rollout
         for steps in flow_steps:
-            cache = policy.init_cache(1)
-            traced = sample.trace(p, obs, cache, jax.random.key(0), num_steps=steps)
+            if carried == "act":  # LoadedPolicy.act: flat leaves in, cache and key donated
+                args, _, sample = bind_params(policy, p, steps)
+                traced = sample.trace(args, obs, policy.init_cache(1), jax.random.key(0))
+            else:
+                sample = (
+                    _donating_step(policy)
+                    if carried == "donated"
+                    else jax.jit(policy.sample_actions, static_argnames="num_steps")
+                )
+                traced = sample.trace(
+                    p, obs, policy.init_cache(1), jax.random.key(0), num_steps=steps
+                )
             lowered = traced.lower()  # one trace serves the count and the compile
             t0 = time.perf_counter()
             compiled = lowered.compile()
             compile_s = time.perf_counter() - t0
-            call = rollout(compiled, p, obs, policy.init_cache(1))
+            call = rollout(compiled, args, obs, policy.init_cache(1))
             timed(call, 3)  # warm-up
             t = timed(call, iters)
             if trace:  # three calls under the profiler: bench/trace_summary.py reads them
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
-                folder += "_donated" if carried == "donated" else ""
+                folder += "" if carried == "new" else f"_{carried}"
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(call, 3)
             yield (
@@ -320,7 +328,7 @@ def print_table(results):
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"
                 f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}"
                 f"{' joint' if row.get('joint_cross_attention') else '      '}"
-                f"{' donated' if row.get('carry') == 'donated' else '        '}: "
+                f" {row.get('carry', 'new'):7s}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90, "
                 f"host {row.get('host_ms_median', float('nan')):.2f}), "
                 f"{row['dots_per_call']} matmuls, program {_gib(row['program_bytes'])} GiB, "
@@ -359,9 +367,10 @@ class Args:
     # the DiT's cross-attentions as two attentions (False) and/or one joint one (True)
     joint: tuple[bool, ...] = (False,)
     # how the cache and key go from call to call: "new" (the cache returned, a new key made
-    # each call, so their buffers move) and/or "donated" (a step that donates both and returns
-    # them in the same buffers: nothing the program reads moves between calls)
-    carry: tuple[Literal["new", "donated"], ...] = ("new",)
+    # each call, so their buffers move), "donated" (a step that donates both and returns them
+    # in the same buffers: nothing the program reads moves between calls) and "act" (that, as
+    # `LoadedPolicy.act` does it: the parameters as a flat list, not flattened every call)
+    carry: tuple[Literal["new", "donated", "act"], ...] = ("new",)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

@@ -76,7 +76,8 @@ wanted() { [[ " $STAGES " == *" $1 "* ]]; }
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$LOG"
 python3 -c "import jax, flax, optax, mujoco, brax; print('jax', jax.__version__, 'flax', \
 flax.__version__, 'optax', optax.__version__, 'mujoco', mujoco.__version__, 'brax', \
-brax.__version__, jax.devices())" 2>&1 | grep -v -i warp | tee -a "$LOG"
+brax.__version__, jax.devices(), 'matmul precision', jax.config.jax_default_matmul_precision)" \
+  2>&1 | grep -v -i warp | tee -a "$LOG"
 
 if wanted env; then
   # 7 programs (a reset; bare MJX and env per batch), compiled on a thread pool: one after

@@ -261,6 +261,18 @@ class LoadedPolicy:
     ``obs.action_dim_mask``; ``stats.unnormalize_actions`` maps them to robot commands (and
     ``stats.normalize_state`` the proprioception in). ``obs.embodiment_id`` indexes
     ``embodiments``.
+
+    ``act(obs, cache, key) -> (PolicyOutput, key)`` is the same sampler for a control loop: it
+    splits its noise off ``key`` and *donates* the cache and the key, which come back in the
+    buffers they went in with (``out.cache``, the new key); the ones passed in are spent. With no
+    argument moving between calls, XLA launches its CUDA graph of the program as recorded instead
+    of updating it first: donating them took `small`'s call (written out) from 6.8 to 5.3 ms on an
+    H100 (BENCHMARKS.md, thirty-second session)::
+
+        cache, key = policy.init_cache(1), jax.random.key(0)
+        while running:
+            out, key = policy.act(obs, cache, key)
+            cache = out.cache
     """
 
     run: Path
@@ -272,6 +284,7 @@ class LoadedPolicy:
     embodiments: tuple[str, ...]
     sidecar: dict
     sample_actions: Callable[[Observation, HistoryCache, jax.Array], PolicyOutput]
+    act: Callable[[Observation, HistoryCache, jax.Array], tuple[PolicyOutput, jax.Array]]
 
     def __call__(self, obs: Observation, cache: HistoryCache, rng: jax.Array) -> PolicyOutput:
         return self.sample_actions(obs, cache, rng)
@@ -309,6 +322,25 @@ def load_policy(
             f"{tuple(sidecar['embodiments'])}; the run folder was edited: retrain"
         )
 
+    leaves, sample, act = bind_params(policy, params, num_steps)
+    return LoadedPolicy(
+        run=run,
+        step=step,
+        config=config,
+        policy=policy,
+        params=params,
+        stats=stats,
+        embodiments=tuple(sidecar["embodiments"]),
+        sidecar=sidecar,
+        sample_actions=functools.partial(sample, leaves),
+        act=functools.partial(act, leaves),
+    )
+
+
+def bind_params(policy: HexPolicy, params, num_steps: int | None = None):
+    """``(leaves, sample, act)``: ``params`` as a flat list and the two jitted samplers of
+    ``LoadedPolicy`` that take it first, ``sample(leaves, obs, cache, rng)`` and ``act(leaves,
+    obs, cache, key)`` (the cache and key donated)."""
     # The parameters are an argument of the compiled sampler, bound here: closed over, every
     # weight would be compiled into the program as a constant (hexjax.vla.program.baked_bytes).
     # They go in as a flat list: flattening the nnx.State on every call costs the host more than
@@ -320,14 +352,9 @@ def load_policy(
         bound = jax.tree.unflatten(treedef, leaves)
         return policy.sample_actions(bound, obs, cache, rng, num_steps=num_steps)
 
-    return LoadedPolicy(
-        run=run,
-        step=step,
-        config=config,
-        policy=policy,
-        params=params,
-        stats=stats,
-        embodiments=tuple(sidecar["embodiments"]),
-        sidecar=sidecar,
-        sample_actions=functools.partial(sample, leaves),
-    )
+    @functools.partial(jax.jit, donate_argnames=("cache", "key"))
+    def act(leaves, obs: Observation, cache: HistoryCache, key: jax.Array):
+        key, noise = jax.random.split(key)
+        return sample(leaves, obs, cache, noise), key
+
+    return leaves, sample, act

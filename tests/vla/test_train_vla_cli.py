@@ -163,6 +163,27 @@ def test_load_policy_samples_actions_of_the_documented_shape(runs):
     np.testing.assert_allclose(again.actions, out.actions, rtol=1e-5, atol=1e-5)
 
 
+def test_act_donates_the_cache_and_key_and_samples_as_the_sampler_does(runs):
+    from hexjax.data import Dataset
+    from hexjax.vla.from_data import dataset_config, to_batch, tokenizer_for
+
+    policy = load_policy(runs["resumed"])
+    ds = Dataset(
+        runs["data"], dataset_config(policy.config, 2), tokenizer=tokenizer_for(policy.config)
+    )
+    obs = jax.tree.map(jax.numpy.asarray, to_batch(ds.sample(0), policy.config).obs)
+    cache, key = policy.init_cache(2), jax.random.key(7)
+    next_key, noise = jax.random.split(key)
+    expected = policy(obs, policy.init_cache(2), noise)
+    out, key_out = policy.act(obs, cache, key)
+    np.testing.assert_array_equal(out.actions, expected.actions)
+    np.testing.assert_array_equal(jax.random.key_data(key_out), jax.random.key_data(next_key))
+    # spent: their buffers now hold the returned cache and key
+    assert key.is_deleted() and all(x.is_deleted() for x in jax.tree.leaves(cache))
+    again, _ = policy.act(obs, out.cache, key_out)
+    assert again.cache.valid[:, -2:].all() and not np.allclose(again.actions, out.actions)
+
+
 def test_a_corrupt_checkpoint_is_a_checkpoint_error_naming_the_fix(runs, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(runs["first"], run)
