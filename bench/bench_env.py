@@ -11,6 +11,7 @@ programs), and on the GPU host it is unmeasured.
     python bench/bench_env.py --robots g1 compact --batches 1 1024 4096 --json out.json
     python bench/bench_env.py --batches 1 8 --steps 20          # a quick CPU check
     python bench/bench_env.py --robots compact --skill walk --motions RUN/motions
+    python bench/bench_env.py --matmul-precision default     # TF32 physics on an A100 / H100
 
 ``--skill`` adds two rows per robot and batch: the skill's training env (reference tracking,
 rewards, command sampling) alone, and wrapped as brax PPO trains it (episode wrapper, auto-reset
@@ -23,6 +24,7 @@ import json
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -46,6 +48,8 @@ class Args:
     skill: str | None = None  # also time this WBC skill's training env (stand, walk, kneel)
     motions: str | None = None  # the skill's motion library (default: generate it with mink)
     sim_dt: float | None = None  # physics step override (EnvConfig.sim_dt); None: the model's
+    # EnvConfig.matmul_precision of every env, bare MJX's too: "default" lets a GPU use TF32
+    matmul_precision: Literal["highest", "default"] = "highest"
     compile_workers: int = 8  # programs compiled at once (each robot: a reset, 2 per batch)
 
 
@@ -72,16 +76,19 @@ class RobotPrograms:
     runs: dict  # (batch, "bare" | "env") -> (jitted function, argument shapes)
 
 
-def robot_programs(name: str, batches, steps: int, sim_dt=None) -> RobotPrograms:
+def robot_programs(
+    name: str, batches, steps: int, sim_dt=None, precision="highest"
+) -> RobotPrograms:
     emb = embodiment.load(name)
-    env = HumanoidEnv(emb, EnvConfig(sim_dt=sim_dt))
+    env = HumanoidEnv(emb, EnvConfig(sim_dt=sim_dt, matmul_precision=precision))
     sys = env.sys
     n_sub = env._n_substeps
     ctrl = jnp.asarray(emb.default_ctrl)
 
     def bare_step(d):
         d = d.replace(ctrl=ctrl)
-        return jax.lax.fori_loop(0, n_sub, lambda _, x: mjx.step(sys, x), d)
+        with jax.default_matmul_precision(precision):  # as the env's physics
+            return jax.lax.fori_loop(0, n_sub, lambda _, x: mjx.step(sys, x), d)
 
     @jax.jit
     def bare(d):
@@ -133,6 +140,7 @@ def bench_robot(
         "env_steps_per_s": batch * steps / t_env,
         "ratio": t_bare / t_env,
         "sim_dt": float(p.env.sys.opt.timestep),
+        "matmul_precision": p.env.config.matmul_precision,
         "device": jax.devices()[0].device_kind,
     }
 
@@ -148,11 +156,12 @@ def bench_skill(name: str, batch: int, args: Args) -> list[dict]:
 
     emb = embodiment.load(name)
     cfg = dataclasses.replace(registry.default_config(args.skill), motions=args.motions)
+    part = "kneel" if args.skill == "kneel" else "tracking"
+    sub = getattr(cfg, part)
+    env_cfg = dataclasses.replace(sub.env, matmul_precision=args.matmul_precision)
     if args.sim_dt is not None:
-        part = "kneel" if args.skill == "kneel" else "tracking"
-        sub = getattr(cfg, part)
-        env_cfg = dataclasses.replace(sub.env, sim_dt=args.sim_dt)
-        cfg = dataclasses.replace(cfg, **{part: dataclasses.replace(sub, env=env_cfg)})
+        env_cfg = dataclasses.replace(env_cfg, sim_dt=args.sim_dt)
+    cfg = dataclasses.replace(cfg, **{part: dataclasses.replace(sub, env=env_cfg)})
     env = registry.make_env(emb, cfg, registry.load_motions(emb, cfg))
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     rows = []
@@ -172,12 +181,16 @@ def bench_skill(name: str, batch: int, args: Args) -> list[dict]:
         t = _time(run, jax.jit(reset)(keys), repeats=args.repeats)
         rows.append({"robot": name, "batch": batch, "what": label,
                      "env_steps_per_s": batch * args.steps / t,
+                     "matmul_precision": args.matmul_precision,
                      "device": jax.devices()[0].device_kind})  # fmt: skip
     return rows
 
 
 def main(args: Args) -> list[dict]:
-    programs = [robot_programs(r, args.batches, args.steps, args.sim_dt) for r in args.robots]
+    programs = [
+        robot_programs(r, args.batches, args.steps, args.sim_dt, args.matmul_precision)
+        for r in args.robots
+    ]
     start = time.perf_counter()
     compiled = compile_all(programs, args.compile_workers)
     print(f"compiled {len(compiled)} programs in {time.perf_counter() - start:.0f} s", flush=True)

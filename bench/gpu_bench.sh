@@ -3,13 +3,17 @@
 #   env      env vs bare MJX: compact, batch 1, 1024, 4096 (the foundation's table; 7 programs,
 #            compiled at once)
 #   skill    the walk skill env and its DR wrappers (compact, 8192 envs) at sim_dt 0.002, 0.004
+#   precision  the same at sim_dt 0.004 (the recipes'), with every env's matrix products float32
+#            (EnvConfig.matmul_precision "highest", the default since 2026-12-25) and at JAX's
+#            default ("default": TF32 on an H100, what every release so far trained under)
 #   vla      HEX policy latency / training throughput / MFU / memory, `small` and `paper`
 #   latency  `sample_actions` latency only, bf16, `small` and `paper`, with the Euler loop and the
 #            layer stacks as scans and all written out (the unroll switches)
 #   donate   `small`'s latency (bf16, 4 flow steps, scans and written out) and `paper`'s (scans)
-#            with the cache and key carried as a rollout returns them (new buffers each call)
-#            and donated (`bench_vla.py --carry new donated`: every argument stays where it was,
-#            so XLA need not update its CUDA graph of the program before launching it)
+#            with the cache and key carried as a rollout returns them (new buffers each call),
+#            donated (every argument stays where it was, so XLA need not update its CUDA graph
+#            of the program before launching it) and as `LoadedPolicy.act` (donated, the
+#            parameters a flat list): `bench_vla.py --carry new donated act`
 #   ab       `small`'s latency (bf16, 4 flow steps, scans and written out) of this tree and of
 #            the tree in $BASELINE (another commit: `git archive C | tar -x -C .baseline`, carried),
 #            alternately, twice each, in one process per side and round (4 runs of 2 programs)
@@ -38,10 +42,10 @@
 # Default: STAGES=env, which may need most of a 600 s call by itself. Still to measure: STAGES=ab
 # with BASELINE holding the tree of ae27740^ (before the time conditioning was hoisted
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
-# Each stage has a time limit (seconds; ENV_S, SKILL_S, SMALL_S, PAPER_S, LATENCY_S per config,
-# AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S, JOINT_PAPER_S, XLA_S per flag
-# set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S, EXPERTS_S; 0 skips a stage) and writes
-# JSON as rows finish, so a stage that runs out of time still returns what it measured. On an
+# Each stage has a time limit (seconds; ENV_S, SKILL_S, PRECISION_S per precision, SMALL_S,
+# PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S,
+# JOINT_PAPER_S, XLA_S per flag set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S, EXPERTS_S; 0
+# skips a stage) and writes JSON as rows finish, so a stage that runs out of time still returns what it measured. On an
 # H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs needs N x 40 s
 # or so. $OUT receives log.txt (versions, card, every printed table) and one JSON per stage or
 # run; at most 8 files come back from a call, so pick the stages of one call accordingly.
@@ -85,12 +89,18 @@ if wanted env; then
   stage "${ENV_S:-540}" python3 bench/bench_env.py --robots compact --batches 1 1024 4096 \
     --steps 50 --json "$OUT/bench_env.json"
 fi
+WALK=(--robots compact --batches 8192 --steps 20 --skill walk
+  --motions "$HEXJAX_MOTIONS/compact/walk.npz")
 if wanted skill; then
-  WALK=(--robots compact --batches 8192 --steps 20 --skill walk
-    --motions "$HEXJAX_MOTIONS/compact/walk.npz")
   for DT in 0.002 0.004; do
     stage "${SKILL_S:-200}" python3 bench/bench_env.py "${WALK[@]}" --sim-dt "$DT" \
       --json "$OUT/bench_skill_dt$DT.json"
+  done
+fi
+if wanted precision; then
+  for PRECISION in highest default; do
+    stage "${PRECISION_S:-200}" python3 bench/bench_env.py "${WALK[@]}" --sim-dt 0.004 \
+      --matmul-precision "$PRECISION" --json "$OUT/bench_precision_$PRECISION.json"
   done
 fi
 if wanted vla; then
@@ -106,11 +116,12 @@ if wanted latency; then
   done
 fi
 if wanted donate; then
-  stage "${DONATE_S:-200}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
-    --skip-training --iters 30 --flow-steps 4 --unroll False True --carry new donated \
+  # 6 programs for small (2026-12-25, H100: model 48 s, 4 programs in 166 s)
+  stage "${DONATE_S:-250}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
+    --skip-training --iters 30 --flow-steps 4 --unroll False True --carry new donated act \
     --json "$OUT/bench_donate_small.json"
-  stage "${DONATE_PAPER_S:-200}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
-    --skip-training --iters 30 --flow-steps 4 --carry new donated \
+  stage "${DONATE_PAPER_S:-240}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
+    --skip-training --iters 30 --flow-steps 4 --carry new act \
     --json "$OUT/bench_donate_paper.json"
 fi
 if wanted ab; then

@@ -20,7 +20,9 @@ Domain randomisation of the model itself (friction, masses, gains) is a brax ``r
 from __future__ import annotations
 
 import copy
+import functools
 from dataclasses import dataclass
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -55,6 +57,13 @@ class EnvConfig:
     # control step: 0.004 halves the physics cost of an env step (robots stand stably at 0.004
     # and 0.005 in C MuJoCo). Must divide the embodiment's ctrl_dt.
     sim_dt: float | None = None
+    # Precision of the matrix products in everything the env computes (physics, observations,
+    # rewards, and what runs inside its step, such as a task's whole-body controllers):
+    # "highest" keeps float32 products float32 on every device; "default" is JAX's default,
+    # which on A100 and H100 GPUs rounds their operands to TF32 (10-bit mantissa). The CPU
+    # computes float32 either way. Under TF32 the released compact controllers solved 66 % of
+    # 256 kneel_pick episodes on an H100 against 99.6 % at "highest" and 100 % on the CPU.
+    matmul_precision: Literal["highest", "default"] = "highest"
 
     def __post_init__(self):
         if self.sim_dt is not None and self.sim_dt <= 0:
@@ -67,6 +76,23 @@ class EnvConfig:
             )
         if self.max_latency_steps < 0:
             raise ConfigError(f"max_latency_steps must be >= 0, got {self.max_latency_steps}")
+        if self.matmul_precision not in ("highest", "default"):
+            raise ConfigError(
+                f"matmul_precision must be 'highest' or 'default', got {self.matmul_precision!r}"
+            )
+
+
+def with_env_precision(method):
+    """Run an env method (``self.config`` an ``EnvConfig``) with its matrix products at the
+    env's ``matmul_precision``: it is read when the method is traced, so it holds inside any
+    jit, scan or training loop the method ends up in, and for nothing outside it."""
+
+    @functools.wraps(method)
+    def wrapped(self, *args, **kwargs):
+        with jax.default_matmul_precision(self.config.matmul_precision):
+            return method(self, *args, **kwargs)
+
+    return wrapped
 
 
 @struct.dataclass
@@ -155,6 +181,7 @@ class HumanoidEnv(Env):
     def dt(self) -> float:
         return self.embodiment.ctrl_dt
 
+    @with_env_precision
     def reset(self, rng: jax.Array) -> State:
         key_noise, key_latency, key_push, key_next = jax.random.split(rng, 4)
         del rng
@@ -174,6 +201,7 @@ class HumanoidEnv(Env):
             info={"env": info},
         )
 
+    @with_env_precision
     def step(self, state: State, action: jax.Array) -> State:
         info: EnvInfo = state.info["env"]
         key_kick, key_wait, key_next = jax.random.split(info.rng, 3)
@@ -247,6 +275,7 @@ class HumanoidEnv(Env):
         target = self._default_ctrl + self.config.action_scale * action
         return jnp.clip(target, self._ctrl_lo, self._ctrl_hi)
 
+    @with_env_precision  # also called on its own (WholeBodyController.step)
     def _physics(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         data = data.replace(ctrl=ctrl)
         return jax.lax.fori_loop(0, self._n_substeps, lambda _, d: mjx.step(self.sys, d), data)

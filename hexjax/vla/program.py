@@ -10,6 +10,7 @@ jitted closure over a model's parameters copies every weight into its HLO (204 M
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterator
 
 import jax.extend.core as jex
@@ -36,6 +37,23 @@ def executed_dots(jaxpr: jex.Jaxpr, shapes: set | None = None, times: int = 1) -
         inner = times * eqn.params["length"] if eqn.primitive.name == "scan" else times
         n += sum(executed_dots(sub, shapes, inner) for sub in _subjaxprs(eqn.params))
     return n
+
+
+def dot_precisions(jaxpr: jex.Jaxpr) -> Counter:
+    """The ``dot_general``s written in ``jaxpr`` (each once, loop bodies included), counted by
+    the precision they carry: ``"default"`` where none or DEFAULT was asked for (which lets XLA
+    use TF32 for float32 operands on A100 and H100 GPUs), else its name, e.g. ``"HIGHEST"``."""
+    counts: Counter = Counter()
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            precision = eqn.params.get("precision")
+            if isinstance(precision, tuple):
+                precision = precision[0]
+            name = "DEFAULT" if precision is None else precision.name
+            counts["default" if name == "DEFAULT" else name] += 1
+        for sub in _subjaxprs(eqn.params):
+            counts.update(dot_precisions(sub))
+    return counts
 
 
 def baked_bytes(traced) -> int:

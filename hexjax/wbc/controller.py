@@ -152,7 +152,14 @@ class WholeBodyController:
         ``direct``: targets of the hands' and head's joints (``physics.direct_names``), which the
         high level drives; a skill trained with randomised targets for them
         (``CommandConfig.hand_fraction``, ``head_fraction``) sees these as it saw those, the others
-        ignore them (the caller puts its own targets for these joints in place of the returned)."""
+        ignore them (the caller puts its own targets for these joints in place of the returned).
+
+        Its matrix products run at the physics env's ``EnvConfig.matmul_precision``, as the
+        skill envs' own steps do."""
+        with jax.default_matmul_precision(self.physics.config.matmul_precision):
+            return self._act(state, data, command, direct)
+
+    def _act(self, state: ControllerState, data, command: Command, direct):
         active = self._next_active(state.active, command.mode, data)
         entering = active != state.active
         info = state.info

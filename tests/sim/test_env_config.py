@@ -1,11 +1,14 @@
 """EnvConfig choices that need no MJX compile."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from hexjax import embodiment
 from hexjax.errors import ConfigError
 from hexjax.sim.env import EnvConfig, HumanoidEnv
+from hexjax.vla.program import dot_precisions
 
 
 def test_sim_dt_override_sets_the_physics_step_and_the_substeps():
@@ -23,3 +26,24 @@ def test_sim_dt_override_sets_the_physics_step_and_the_substeps():
 def test_a_sim_dt_that_does_not_divide_ctrl_dt_is_refused(dt):
     with pytest.raises(ConfigError, match="sim_dt"):
         HumanoidEnv(embodiment.load("compact"), EnvConfig(sim_dt=dt))
+
+
+def test_every_matrix_product_of_reset_and_step_runs_at_the_configured_precision():
+    """Traced, not compiled: the physics' products carry HIGHEST by default (float32 on a TF32
+    GPU too), and none do at "default"; products outside the env keep JAX's default."""
+    emb = embodiment.load("compact")
+    for precision, expected in (("highest", "HIGHEST"), ("default", "default")):
+        env = HumanoidEnv(emb, EnvConfig(matmul_precision=precision))
+        state = jax.eval_shape(env.reset, jax.random.key(0))
+        step = jax.make_jaxpr(env.step)(state, jnp.zeros(env.action_size))
+        reset = jax.make_jaxpr(env.reset)(jax.random.key(0))
+        for jaxpr in (step.jaxpr, reset.jaxpr):
+            counts = dot_precisions(jaxpr)
+            assert counts[expected] > 0 and set(counts) == {expected}, counts
+    outside = jax.make_jaxpr(lambda a: a @ a)(jnp.ones((2, 2)))
+    assert set(dot_precisions(outside.jaxpr)) == {"default"}
+
+
+def test_an_unknown_matmul_precision_is_refused():
+    with pytest.raises(ConfigError, match="matmul_precision.*'highest' or 'default'"):
+        EnvConfig(matmul_precision="tf32")

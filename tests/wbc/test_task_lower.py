@@ -19,6 +19,7 @@ from hexjax.sim.tasks import locomotion, registry
 from hexjax.sim.tasks.base import TaskAction, TaskConfig
 from hexjax.sim.tasks.experts.program import base_tolerance
 from hexjax.sim.tasks.lower import ControllerLegs, _check_robot_first
+from hexjax.vla.program import dot_precisions
 from hexjax.wbc.controller import WholeBodyController
 from hexjax.wbc.skills.command import make_command
 
@@ -55,6 +56,17 @@ def test_experts_end_base_moves_looser_on_trained_controllers():
     rigid = registry.make_env("human_assistant", "compact")
     assert base_tolerance(stepping, 0.03, 0.06) == 0.06
     assert base_tolerance(rigid, 0.03, 0.06) == 0.03
+
+
+def test_a_task_step_on_a_controller_runs_every_product_at_highest_precision():
+    """The controller's observations and policies run inside the task env's step, and its
+    physics through the stand env's: all of it float32 on a TF32 GPU too (traced only)."""
+    controller, _ = _controller()
+    env = registry.make_env("mirror_pose", "compact", FREE_LEGS, lower=controller)
+    state = jax.eval_shape(env.reset, jax.random.key(0))
+    act = TaskAction(jnp.zeros(env.sys.nu), env.stand_command)
+    counts = dot_precisions(jax.make_jaxpr(env.step_targets)(state, act).jaxpr)
+    assert counts["HIGHEST"] > 0 and set(counts) == {"HIGHEST"}, counts
 
 
 def _frame(m, qpos, qvel):

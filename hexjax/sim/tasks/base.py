@@ -39,7 +39,7 @@ from mujoco import mjx
 
 from hexjax.errors import ConfigError
 from hexjax.sim import camera
-from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv
+from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv, with_env_precision
 from hexjax.sim.tasks import actions, grasp, locomotion
 from hexjax.sim.tasks.locomotion import BasePose, LegCommand
 from hexjax.sim.tasks.scene import Scene
@@ -241,6 +241,7 @@ class TaskEnv(HumanoidEnv):
         return 2.0 * (targets - self._ctrl_lo) / (self._ctrl_hi - self._ctrl_lo) - 1.0
 
     # --- brax interface --------------------------------------------------------------------------
+    @with_env_precision
     def reset(self, rng: jax.Array) -> State:
         key_task, key_latency, key_noise, key_next, key_lower = jax.random.split(rng, 5)
         del rng
@@ -281,6 +282,7 @@ class TaskEnv(HumanoidEnv):
         targets = self._ctrl(jnp.clip(action, -1.0, 1.0))
         return self.step_targets(state, TaskAction(targets, self.stand_command))
 
+    @with_env_precision
     def step_targets(self, state: State, act: TaskAction) -> State:
         info: TaskInfo = state.info["task"]
         t = state.info["env"].step.astype(jnp.float32) * self.dt

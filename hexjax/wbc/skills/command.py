@@ -41,7 +41,7 @@ from mujoco import mjx
 
 from hexjax.embodiment.robot import Embodiment
 from hexjax.errors import ConfigError, UnknownNameError
-from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv
+from hexjax.sim.env import EnvConfig, EnvInfo, HumanoidEnv, with_env_precision
 from hexjax.sim.tasks import geometry as geo
 
 MODES: tuple[str, ...] = ("stand", "walk", "kneel")
@@ -522,6 +522,7 @@ class SkillEnv(HumanoidEnv):
         """Hook after each step (after the auto-reset restore of the carry)."""
         return state
 
+    @with_env_precision
     def reset(self, rng: jax.Array) -> State:
         key_carry, key_state, key_latency, key_push, key_next = jax.random.split(rng, 5)
         del rng
@@ -544,6 +545,7 @@ class SkillEnv(HumanoidEnv):
         )
         return self._post_step(state)
 
+    @with_env_precision
     def step(self, state: State, action: jax.Array) -> State:
         info: SkillInfo = state.info["env"]
         applied = self.compose_action(action, info.skill)
