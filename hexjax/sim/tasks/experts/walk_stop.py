@@ -2,6 +2,13 @@
 stop line kept ``MARGIN`` outside the danger radius of the crossing line, wait there until the
 crosser has left the path on its far side, then walk on to the goal and stand.
 
+It waits stepping in place (walk mode, no velocity), not standing. On the trained compact
+controllers a wait in the stand made the walk hand the robot to the stand with its momentum and
+take it back a moment later: 2 of 48 CPU episodes (seed 0) fell just after walking on, and 18 of
+256 on an H100 fell 4-7 s in; a wait of at least a second in the stand, and a gentler walk on,
+made 6 of 48 fall. Stepping in place, all 48 succeeded and none fell. On the kinematic base and
+wheels the walk mode with no velocity stands still.
+
 It reads the crosser's line, side and position (privileged); it never tries to beat the crosser
 through the crossing, which is what a cautious walker does.
 """
@@ -12,7 +19,7 @@ import jax.numpy as jnp
 
 from hexjax.sim.tasks import geometry as geo
 from hexjax.sim.tasks import walk_stop
-from hexjax.sim.tasks.experts.program import Step, View
+from hexjax.sim.tasks.experts.program import WALK, Step, View
 
 CRUISE = 0.7  # m/s
 MARGIN = 0.15  # m the stop line keeps outside the danger radius
@@ -49,7 +56,7 @@ def program(env) -> tuple[Step, ...]:
         return v.goal(velocity=drive(v, limit), done=at_line | ~blocked(v))
 
     def wait(v: View):
-        return v.goal(done=~blocked(v))
+        return v.goal(mode=WALK, done=~blocked(v))
 
     def walk_on(v: View):
         at_goal = jnp.linalg.norm(v.info.carry.goal - v.base_xy) < 0.08
