@@ -62,7 +62,8 @@ class EnvConfig:
     # "highest" keeps float32 products float32 on every device; "default" is JAX's default,
     # which on A100 and H100 GPUs rounds their operands to TF32 (10-bit mantissa). The CPU
     # computes float32 either way. Under TF32 the released compact controllers solved 66 % of
-    # 256 kneel_pick episodes on an H100 against 99.6 % at "highest" and 100 % on the CPU.
+    # 256 kneel_pick episodes on an H100, against 99.6 % with every product float32 and 100 %
+    # on the CPU (BENCHMARKS.md, thirty-second session).
     matmul_precision: Literal["highest", "default"] = "highest"
 
     def __post_init__(self):
