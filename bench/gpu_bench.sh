@@ -32,6 +32,13 @@
 #            both were far slower than the 5.3 ms the defaults gave on 2026-12-15: 12.1-12.95 ms
 #            with graphs off (the host then spends about 10 us launching each of the 1,238
 #            kernels) and 10.96 ms with Triton GEMMs
+#   update   `small`'s latency (bf16, 4 flow steps, written out) as a rollout and as
+#            `LoadedPolicy.act` (`--carry new act`) under each of XLA's command-buffer update
+#            modes in UPDATE_SETS (';'-separated, one process each): ALWAYS_UPDATE, the default
+#            (XLA re-points the graph's kernels whenever one of its buffers moves), SKIP_TEMP (the
+#            program's temporary buffers get fixed virtual addresses through CUDA's virtual memory
+#            management) and SKIP_PROFILED (also the arguments and results that stayed where
+#            they were over the first calls); UPDATE_CONFIG=paper times `paper` (scans) instead
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
@@ -44,7 +51,7 @@
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, PRECISION_S per precision, SMALL_S,
 # PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S,
-# JOINT_PAPER_S, XLA_S per flag set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S, EXPERTS_S; 0
+# JOINT_PAPER_S, XLA_S per flag set, UPDATE_S per mode, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S, EXPERTS_S; 0
 # skips a stage) and writes JSON as rows finish, so a stage that runs out of time still returns what it measured. On an
 # H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs needs N x 40 s
 # or so. $OUT receives log.txt (versions, card, every printed table) and one JSON per stage or
@@ -167,6 +174,18 @@ if wanted xla; then
     XLA_FLAGS="${XLA_FLAGS:-} ${SETS[$I]}" stage "${XLA_S:-180}" python3 bench/bench_vla.py \
       --config small --dtypes bfloat16 --skip-training --iters 30 --flow-steps 4 --unroll True \
       --joint False True --json "$OUT/bench_xla_$I.json"
+  done
+fi
+if wanted update; then
+  IFS=';' read -r -a SETS <<< "${UPDATE_SETS-;SKIP_TEMP;SKIP_PROFILED}"
+  UNROLL=True
+  if [ "${UPDATE_CONFIG:-small}" = paper ]; then UNROLL=False; fi
+  for I in "${!SETS[@]}"; do
+    MODE=${SETS[$I]:+--xla_gpu_command_buffer_update_mode=${SETS[$I]}}
+    XLA_FLAGS="${XLA_FLAGS:-} $MODE" stage "${UPDATE_S:-160}" python3 bench/bench_vla.py \
+      --config "${UPDATE_CONFIG:-small}" --dtypes bfloat16 --skip-training --iters 30 \
+      --flow-steps 4 --unroll "$UNROLL" --carry new act \
+      --json "$OUT/bench_update_${UPDATE_CONFIG:-small}_$I.json"
   done
 fi
 if wanted trace; then
