@@ -38,7 +38,8 @@
 #            (XLA re-points the graph's kernels whenever one of its buffers moves), SKIP_TEMP (the
 #            program's temporary buffers get fixed virtual addresses through CUDA's virtual memory
 #            management) and SKIP_PROFILED (also the arguments and results that stayed where
-#            they were over the first calls); UPDATE_CONFIG=paper times `paper` (scans) instead
+#            they were over the first calls); UPDATE_CONFIG=paper times `paper` (scans, or written out
+#            with UPDATE_UNROLL=True) instead
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
@@ -178,10 +179,12 @@ if wanted xla; then
 fi
 if wanted update; then
   IFS=';' read -r -a SETS <<< "${UPDATE_SETS-;SKIP_TEMP;SKIP_PROFILED}"
-  UNROLL=True
+  UNROLL=True  # UPDATE_UNROLL overrides; paper's default is scans (written out it is untimed)
   if [ "${UPDATE_CONFIG:-small}" = paper ]; then UNROLL=False; fi
+  UNROLL=${UPDATE_UNROLL:-$UNROLL}
   for I in "${!SETS[@]}"; do
-    MODE=${SETS[$I]:+--xla_gpu_command_buffer_update_mode=${SETS[$I]}}
+    SET=${SETS[$I]// /}  # "" (or ";" alone in UPDATE_SETS): XLA's default mode
+    MODE=${SET:+--xla_gpu_command_buffer_update_mode=$SET}
     XLA_FLAGS="${XLA_FLAGS:-} $MODE" stage "${UPDATE_S:-160}" python3 bench/bench_vla.py \
       --config "${UPDATE_CONFIG:-small}" --dtypes bfloat16 --skip-training --iters 30 \
       --flow-steps 4 --unroll "$UNROLL" --carry new act \
