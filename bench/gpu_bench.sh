@@ -32,14 +32,15 @@
 #            both were far slower than the 5.3 ms the defaults gave on 2026-12-15: 12.1-12.95 ms
 #            with graphs off (the host then spends about 10 us launching each of the 1,238
 #            kernels) and 10.96 ms with Triton GEMMs
-#   update   `small`'s latency (bf16, 4 flow steps, written out) as a rollout and as
-#            `LoadedPolicy.act` (`--carry new act`) under each of XLA's command-buffer update
-#            modes in UPDATE_SETS (';'-separated, one process each): ALWAYS_UPDATE, the default
-#            (XLA re-points the graph's kernels whenever one of its buffers moves), SKIP_TEMP (the
-#            program's temporary buffers get fixed virtual addresses through CUDA's virtual memory
-#            management) and SKIP_PROFILED (also the arguments and results that stayed where
-#            they were over the first calls); UPDATE_CONFIG=paper times `paper` (scans, or written out
-#            with UPDATE_UNROLL=True) instead
+#   graphs   `small`'s latency through `LoadedPolicy.act` (bf16, 4 flow steps, written out) under
+#            each of the XLA flag sets for its CUDA graphs in GRAPH_SETS (';'-separated, one process
+#            each, about 90 s): XLA's defaults; the command-buffer update mode SKIP_PROFILED, which
+#            gives the temporary buffers, and the arguments and results that stayed put over the
+#            first calls, fixed virtual addresses (CUDA's virtual memory management), so that the
+#            graph need not be re-pointed before its launch (SKIP_TEMP: the temporaries only);
+#            CONCURRENT scheduling, which lets independent kernels of a graph run side by side
+#            where the default (LHS) runs them one after the other; and both. GRAPH_CONFIG=paper
+#            times `paper` (scans; GRAPH_UNROLL=True writes it out) instead
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
@@ -52,10 +53,10 @@
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, PRECISION_S per precision, SMALL_S,
 # PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S,
-# JOINT_PAPER_S, XLA_S per flag set, UPDATE_S per mode, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S, EXPERTS_S; 0
-# skips a stage) and writes JSON as rows finish, so a stage that runs out of time still returns what it measured. On an
-# H100 each MJX or VLA program takes 10-70 s to compile: a stage with N programs needs N x 40 s
-# or so. $OUT receives log.txt (versions, card, every printed table) and one JSON per stage or
+# JOINT_PAPER_S, XLA_S and GRAPH_S per flag set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S,
+# EXPERTS_S; 0 skips a stage) and writes JSON as rows finish, so a stage that runs out of time
+# still returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a
+# stage with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed table) and one JSON per stage or
 # run; at most 8 files come back from a call, so pick the stages of one call accordingly.
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
@@ -177,18 +178,17 @@ if wanted xla; then
       --joint False True --json "$OUT/bench_xla_$I.json"
   done
 fi
-if wanted update; then
-  IFS=';' read -r -a SETS <<< "${UPDATE_SETS-;SKIP_TEMP;SKIP_PROFILED}"
-  UNROLL=True  # UPDATE_UNROLL overrides; paper's default is scans (written out it is untimed)
-  if [ "${UPDATE_CONFIG:-small}" = paper ]; then UNROLL=False; fi
-  UNROLL=${UPDATE_UNROLL:-$UNROLL}
+if wanted graphs; then
+  U=--xla_gpu_command_buffer_update_mode C=--xla_gpu_command_buffer_scheduling_mode
+  IFS=';' read -r -a SETS <<< \
+    "${GRAPH_SETS-;$U=SKIP_PROFILED;$C=CONCURRENT;$C=CONCURRENT $U=SKIP_PROFILED}"
+  UNROLL=True  # paper's default is scans (written out, its compile has not been timed)
+  if [ "${GRAPH_CONFIG:-small}" = paper ]; then UNROLL=False; fi
   for I in "${!SETS[@]}"; do
-    SET=${SETS[$I]// /}  # "" (or ";" alone in UPDATE_SETS): XLA's default mode
-    MODE=${SET:+--xla_gpu_command_buffer_update_mode=$SET}
-    XLA_FLAGS="${XLA_FLAGS:-} $MODE" stage "${UPDATE_S:-160}" python3 bench/bench_vla.py \
-      --config "${UPDATE_CONFIG:-small}" --dtypes bfloat16 --skip-training --iters 30 \
-      --flow-steps 4 --unroll "$UNROLL" --carry new act \
-      --json "$OUT/bench_update_${UPDATE_CONFIG:-small}_$I.json"
+    XLA_FLAGS="${XLA_FLAGS:-} ${SETS[$I]}" stage "${GRAPH_S:-110}" python3 bench/bench_vla.py \
+      --config "${GRAPH_CONFIG:-small}" --dtypes bfloat16 --skip-training --iters 30 \
+      --flow-steps 4 --unroll "${GRAPH_UNROLL:-$UNROLL}" --carry act \
+      --json "$OUT/bench_graphs_${GRAPH_CONFIG:-small}_$I.json"
   done
 fi
 if wanted trace; then
