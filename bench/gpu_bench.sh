@@ -56,8 +56,9 @@
 # JOINT_PAPER_S, XLA_S and GRAPH_S per flag set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S,
 # EXPERTS_S; 0 skips a stage) and writes JSON as rows finish, so a stage that runs out of time
 # still returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a
-# stage with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every printed table) and one JSON per stage or
-# run; at most 8 files come back from a call, so pick the stages of one call accordingly.
+# stage with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every
+# printed table) and one JSON per stage or run; at most 8 files come back from a call, so pick the
+# stages of one call accordingly.
 #
 #   OUT=... bash bench/gpu_bench.sh     carry .whl, .whl_pins, .robots and .motions:
 #     .whl        bash ../shared/gpu/fetch_wheels.sh
