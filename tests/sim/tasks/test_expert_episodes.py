@@ -86,3 +86,16 @@ def test_box_convey_on_other_legs(robot, controllers, variant):
     final, _ = jax.device_get(run(jax.random.PRNGKey(0)))
     assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
     assert _every_stage_latched(final.info["task"])
+
+
+@pytest.mark.slow
+def test_bring_pack_on_the_released_compact_controllers():
+    """The packing expert on the trained compact legs: under the expert's turn (the base held at
+    its start) the compact walk turned clockwise at a third of its anticlockwise rate, and a turn
+    back the short (clockwise) way with the box ran out of time and ended in a fall as the box
+    was set down (0 of 128 solved)."""
+    env = registry.make_env("bring_pack", "compact", controllers=CKPTS / "compact")
+    run = jax.jit(lambda k: experts.rollout(env, experts.make(env), k, N_ENVS))
+    final, _ = jax.device_get(run(jax.random.PRNGKey(0)))
+    assert not np.any(np.asarray(final.done)), "the robot fell or physics failed"
+    assert np.all(np.asarray(final.info["task"].success)), "the expert failed an episode"

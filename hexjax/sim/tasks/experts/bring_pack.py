@@ -1,7 +1,7 @@
 """Bring-and-pack expert: turn around, take the box by its side walls with both hands, lift it,
-turn back, set it on the work table in front, let go by moving the hands apart, then pack each
-object with the hand on its side (``pick_place``) into that side of the box, while the other
-hand waits over the box.
+turn back the same way round, set it on the work table in front, let go by moving the hands
+apart, then pack each object with the hand on its side (``pick_place``) into that side of the
+box, while the other hand waits over the box.
 
 While the robot turns the arms hold their joint targets, so a held box turns with the torso.
 The box moves by moving both hands by the box's own position error (the grasp keeps it rigid
@@ -22,6 +22,15 @@ from hexjax.sim.tasks.experts.program import Step, View, base_tolerance, settle
 
 IK = IKConfig()
 YAW_RATE = 1.2  # rad/s, the fastest turn commanded
+# Both turns go anticlockwise (a full circle in all) while more than LONG_WAY rad is left; an
+# overshoot is undone the short way. Under this program's turn, which also steers the base back
+# to its start, the released compact walk turned clockwise at about a third of its anticlockwise
+# rate (0.36 rad/s against 0.7-1.0, CPU; asked for a turn alone it turns 1.0 rad/s either way):
+# when the robot came out of the first turn a little short of pi, the shorter way back was
+# clockwise, and holding the box it ran out of time and fell forward as it set the box down
+# (43 of 128 episodes fell, none solved).
+TURN_WAY = +1
+LONG_WAY = 2.0  # rad
 # m the box is carried above its resting height: high enough for its floor to clear the upright
 # can (0.072 m tall) on the work table while the robot turns back (at 0.07 it hung 8 mm lower)
 LIFT = 0.1
@@ -64,11 +73,14 @@ def program(env) -> tuple[Step, ...]:
         return jnp.where(lateral[0] >= lateral[1], pts, pts[::-1])
 
     def turn(yaw_goal: float):
-        """Turn on the spot: a walking controller drifts while it turns, so the base is also
-        steered back to where the episode started (the kinematic base never drifts)."""
+        """Turn on the spot, ``TURN_WAY`` round: a walking controller drifts while it turns, so
+        the base is also steered back to where the episode started (the kinematic base never
+        drifts)."""
 
         def fn(v: View):
             err = geo.wrap_angle(yaw_goal - v.base_yaw)
+            long_way = (jnp.abs(err) > LONG_WAY) & (err * TURN_WAY < 0)
+            err = jnp.where(long_way, err + TURN_WAY * 2 * jnp.pi, err)
             rate = jnp.clip(2.5 * err, -YAW_RATE, YAW_RATE)
             drift = geo.to_heading(v.base_yaw, v.carry.home - v.root_xy)
             step = jnp.clip(HOLD_GAIN * drift, -HOLD_SPEED, HOLD_SPEED)
