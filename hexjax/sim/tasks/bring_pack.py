@@ -74,8 +74,9 @@ class BringPack(Task):
     stages = ("fetch", "place_box", "pack", "done")
     Params = Params
     variants = {"default": Params()}
-    # The expert is done in 18-19 s on the kinematic base and in 21-31 s on the released compact
-    # controllers, whose torso sways as the arms reach (8 CPU episodes each), past the 24 s it had.
+    # The expert is done in 18-19 s on the kinematic base and in 21-30 s or more on the released
+    # compact controllers, whose torso sways as the arms reach (8 CPU episodes each), past the 24 s
+    # the episode had.
     episode_s = 36.0
     grasp_objects = ("box", *(n for n, *_ in OBJECTS))
     head_pitch = 0.5
