@@ -29,7 +29,6 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 import tyro
-from mujoco import mjx
 from rich.console import Console
 from rich.table import Table
 
@@ -81,14 +80,10 @@ def robot_programs(
 ) -> RobotPrograms:
     emb = embodiment.load(name)
     env = HumanoidEnv(emb, EnvConfig(sim_dt=sim_dt, matmul_precision=precision))
-    sys = env.sys
-    n_sub = env._n_substeps
     ctrl = jnp.asarray(emb.default_ctrl)
 
-    def bare_step(d):
-        d = d.replace(ctrl=ctrl)
-        with jax.default_matmul_precision(precision):  # as the env's physics
-            return jax.lax.fori_loop(0, n_sub, lambda _, x: mjx.step(sys, x), d)
+    def bare_step(d):  # the env's physics alone: its substeps of mjx.step, at its precision
+        return env._physics(d, ctrl)
 
     @jax.jit
     def bare(d):
