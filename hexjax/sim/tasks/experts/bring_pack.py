@@ -3,9 +3,10 @@ turn back the same way round, set it on the work table in front, let go by movin
 apart, then pack each object with the hand on its side (``pick_place``) into that side of the
 box, while the other hand waits over the box.
 
-While the robot turns the arms hold their joint targets, so a held box turns with the torso.
-The box moves by moving both hands by the box's own position error (the grasp keeps it rigid
-between the hands).
+From the grasp until the box is let go, both hands are driven a little inside its side walls
+(``SQUEEZE``), so a held box turns with the torso and the hold survives the sway of a walk's last
+steps. The box moves by moving both hands by the box's own position error (the grasp keeps it
+rigid between the hands).
 """
 
 from __future__ import annotations
@@ -35,6 +36,19 @@ LONG_WAY = 2.0  # rad
 # can (0.072 m tall) on the work table while the robot turns back (at 0.07 it hung 8 mm lower)
 LIFT = 0.1
 OUTSIDE = 0.07  # m beside a side wall before the hands close in
+# m inside each side wall that the hands are driven to while they carry the box, turn with it
+# and stop. A box hold ends when the hands part by more than the grasp's release gap (0.06 m);
+# with the arms left on their joint targets, the compact controllers' walk-to-stand hand-over
+# at the end of the turn swung them apart by that much: each of the 6 failures among 24 CPU
+# episodes (and one that was solved) dropped the box there, 11-16 cm onto the table, and two of
+# them fell as the hands then chased it. Hand sites pass through the (visual) walls, so the
+# squeeze costs no force; the held width stays 2 SQUEEZE under the box's.
+SQUEEZE = 0.02
+# rad of waist pitch (forward) while the box is held. Upright, the compact stand let the pelvis
+# pitch forward by 0.1-0.25 rad in the 2-3 s after the turn, with the box at chest height, and
+# went over as the box moved out over the table: 5 of 128 CPU episodes fell that way. Leaning
+# back 0.1 rad, 5 of 5 of those episodes were solved.
+CARRY_LEAN = -0.1
 # m the hands part beyond the grasp's release gap to let go: enough to release the box, short of
 # the objects 0.07 m beside its walls (a 0.1 m sweep pushed a can that had tipped over against the
 # wall, and it rolled off the table)
@@ -46,8 +60,14 @@ BOTH = jnp.ones(2, bool)
 # holding the box, kept drifting 0.1 m off and turn_back always ran out of time)
 HOLD_GAIN = 5.0
 HOLD_SPEED = 0.3  # m/s, the fastest correction
-# m above the box centre the idle hand waits at while the other one packs: a hand left by a wall
-# let the two-hand grasp (which needs only both hands near the walls) take the box again
+# m above the box centre under which the idle hand is raised while the other one packs: a hand
+# left by a wall let the two-hand grasp (which needs only both hands near the walls) take the box
+# again. Above it the idle arm keeps its joint targets. A goal that followed the hand across the
+# table let the IK's pull to its rest pose swing the arm down and back along the torso; in 3 of 3
+# CPU episodes traced on the compact controllers that happened while the other hand carried the
+# can 0.11-0.19 m past its slot, where it was dropped beside the box. With the arm left on its
+# targets (and an object kept by the hand that holds it, ``arm``), 6 of 7 failed episodes rerun
+# were solved.
 PARK_DZ = 0.1
 # A turn is done this close to its heading and to where it started (program.base_tolerance):
 TURN_TOL = (0.03, 0.05)  # rad, (rigid base, trained controllers)
@@ -72,10 +92,16 @@ def program(env) -> tuple[Step, ...]:
         lateral = geo.to_heading(v.base_yaw, pts[:, :2] - v.base_xy[None])[:, 1]
         return jnp.where(lateral[0] >= lateral[1], pts, pts[::-1])
 
-    def turn(yaw_goal: float):
+    def squeeze(v: View, shift=0.0):
+        """Both hands ``SQUEEZE`` inside the walls of the held box (plus ``shift``), wherever the
+        box is. A box that is not held (dropped) is not chased: the arms keep their targets."""
+        held = v.info.grasp.holder[0] == 2
+        return dict(hand=sides(v, -SQUEEZE) + shift, hand_on=BOTH & held, lean=CARRY_LEAN)
+
+    def turn(yaw_goal: float, holding: bool = False):
         """Turn on the spot, ``TURN_WAY`` round: a walking controller drifts while it turns, so
         the base is also steered back to where the episode started (the kinematic base never
-        drifts)."""
+        drifts). ``holding``: the hands squeeze the box as it turns with them."""
 
         def fn(v: View):
             err = geo.wrap_angle(yaw_goal - v.base_yaw)
@@ -85,7 +111,8 @@ def program(env) -> tuple[Step, ...]:
             drift = geo.to_heading(v.base_yaw, v.carry.home - v.root_xy)
             step = jnp.clip(HOLD_GAIN * drift, -HOLD_SPEED, HOLD_SPEED)
             done = (jnp.abs(err) < turn_tol) & (jnp.linalg.norm(drift) < drift_tol)
-            return v.goal(velocity=jnp.concatenate([step, rate[None]]), done=done)
+            hands = squeeze(v) if holding else {}
+            return v.goal(velocity=jnp.concatenate([step, rate[None]]), done=done, **hands)
 
         return fn
 
@@ -102,10 +129,13 @@ def program(env) -> tuple[Step, ...]:
         return v.goal(hand=goal, hand_on=BOTH, done=held & (v.carry.t_phase > 0.2))
 
     def move_box(v, goal, tol):
-        """Both hands by the box's position error: the held box goes to ``goal``."""
+        """Both hands by the box's position error from their squeeze: the held box goes to
+        ``goal``."""
         err = goal - box(v)
-        return v.goal(hand=v.hands + err[None], hand_on=BOTH,
-                      done=jnp.linalg.norm(err) < tol)  # fmt: skip
+        return v.goal(**squeeze(v, err[None]), done=jnp.linalg.norm(err) < tol)
+
+    def hold_still(v):
+        return settle()(v).replace(**squeeze(v))
 
     def lift(v):
         return move_box(v, box(v).at[2].set(lay["box"][2] + LIFT), 0.015)
@@ -134,8 +164,8 @@ def program(env) -> tuple[Step, ...]:
         Step("box_pre", pre, 3.0),
         Step("box_close", close_in, 1.5),
         Step("box_lift", lift, 1.5),
-        Step("turn_back", turn(0.0), 6.0),
-        Step("settle", settle(), 1.0),  # the held box swung with a walk's last steps
+        Step("turn_back", turn(0.0, holding=True), 6.0),
+        Step("settle", hold_still, 1.0),  # the held box swung with a walk's last steps
         Step("box_over", over, 2.5),
         Step("box_lower", lower, 1.5),
         Step("box_release", let_go, 1.5),
@@ -143,14 +173,18 @@ def program(env) -> tuple[Step, ...]:
     ]
 
     def park_idle(fn, arm):
-        """``fn``'s goal, with the hand other than ``arm(v)`` at least ``PARK_DZ`` over the box."""
+        """``fn``'s goal, with the hand other than ``arm(v)`` raised while it is under
+        ``PARK_DZ`` over the box, and left on its joint targets above that."""
 
         def wrapped(v: View):
             g = fn(v)
             idle = jnp.arange(2) != arm(v)
-            lifted = v.hands.at[:, 2].set(jnp.maximum(v.hands[:, 2], box(v)[2] + PARK_DZ))
+            floor = box(v)[2] + PARK_DZ
+            low = idle & (v.hands[:, 2] < floor)
+            lifted = v.hands.at[:, 2].set(floor + 0.02)
             return g.replace(
-                hand=jnp.where(idle[:, None], lifted, g.hand), hand_on=g.hand_on | idle
+                hand=jnp.where(low[:, None], lifted, g.hand),
+                hand_on=jnp.where(idle, low, g.hand_on),
             )
 
         return wrapped
@@ -160,9 +194,12 @@ def program(env) -> tuple[Step, ...]:
         half = float(bp.HALF_HEIGHT[k])
 
         def arm(v: View, index=index):
+            """The hand holding the object, else the one on its side (an object carried across
+            the torso's midline stays with its hand)."""
             obj = v.d.xpos[task._body[index]]
             lateral = geo.to_heading(v.base_yaw, obj[:2] - v.base_xy)[1]
-            return jnp.where(lateral >= 0, 0, 1)  # the hand on the object's side
+            holder = v.info.grasp.holder[index]
+            return jnp.where(holder >= 0, holder, jnp.where(lateral >= 0, 0, 1))
 
         def target(v: View, arm=arm, half=half):
             c = box(v)
