@@ -47,7 +47,7 @@ SQUEEZE = 0.02
 # rad of waist pitch (forward) while the box is held. Upright, the compact stand let the pelvis
 # pitch forward by 0.1-0.25 rad in the 2-3 s after the turn, with the box at chest height, and
 # went over as the box moved out over the table: 5 of 128 CPU episodes fell that way. Leaning
-# back 0.1 rad, 5 of 5 of those episodes were solved.
+# back 0.1 rad, 5 of 5 of those episodes were solved, and 126 of the 128 (one fell).
 CARRY_LEAN = -0.1
 # m the hands part beyond the grasp's release gap to let go: enough to release the box, short of
 # the objects 0.07 m beside its walls (a 0.1 m sweep pushed a can that had tipped over against the
