@@ -92,11 +92,13 @@ def program(env) -> tuple[Step, ...]:
         lateral = geo.to_heading(v.base_yaw, pts[:, :2] - v.base_xy[None])[:, 1]
         return jnp.where(lateral[0] >= lateral[1], pts, pts[::-1])
 
+    def box_held(v: View):
+        return v.info.grasp.holder[0] == 2  # both hands (grasp.GraspState.holder)
+
     def squeeze(v: View, shift=0.0):
         """Both hands ``SQUEEZE`` inside the walls of the held box (plus ``shift``), wherever the
         box is. A box that is not held (dropped) is not chased: the arms keep their targets."""
-        held = v.info.grasp.holder[0] == 2
-        return dict(hand=sides(v, -SQUEEZE) + shift, hand_on=BOTH & held, lean=CARRY_LEAN)
+        return dict(hand=sides(v, -SQUEEZE) + shift, hand_on=BOTH & box_held(v), lean=CARRY_LEAN)
 
     def turn(yaw_goal: float, holding: bool = False):
         """Turn on the spot, ``TURN_WAY`` round: a walking controller drifts while it turns, so
@@ -125,8 +127,7 @@ def program(env) -> tuple[Step, ...]:
 
     def close_in(v):
         goal = sides(v, -0.005)
-        held = v.info.grasp.holder[0] == 2
-        return v.goal(hand=goal, hand_on=BOTH, done=held & (v.carry.t_phase > 0.2))
+        return v.goal(hand=goal, hand_on=BOTH, done=box_held(v) & (v.carry.t_phase > 0.2))
 
     def move_box(v, goal, tol):
         """Both hands by the box's position error from their squeeze: the held box goes to
