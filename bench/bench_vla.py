@@ -10,11 +10,12 @@ For each config:
     written out: ``action.unroll_flow`` and the ``unroll_layers`` switches) and each
     ``--attention`` (XLA's attention or cuDNN's fused kernel, bfloat16 only) and each
     ``--joint`` (the DiT's two cross-attentions as two attentions or one masked attention over
-    both memories: ``action.joint_cross_attention``), the history cache carried from call to
-    call as in a rollout (``--carry``: returned in new buffers, or donated with the key so that
-    no argument moves between calls, or ``LoadedPolicy.act``), with ``host_ms``: what the same
-    arguments cost a compiled program that does nothing with them (flattening them, dispatch, a
-    new key);
+    both memories: ``action.joint_cross_attention``) and each ``--kernel`` (the DiT blocks as
+    XLA's ops or two fused Pallas kernels each: ``action.kernel``), the history cache carried
+    from call to call as in a rollout (``--carry``: returned in new buffers, or donated with the
+    key so that no argument moves between calls, or ``LoadedPolicy.act``), with ``host_ms``: what
+    the same arguments cost a compiled program that does nothing with them (flattening them,
+    dispatch, a new key);
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
     counted analytically, top-1 MoE, over the card's dense bf16 peak);
@@ -39,7 +40,15 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from hexjax.vla import HexConfig, HexPolicy, cast_params, get_config, param_breakdown, param_count
+from hexjax.vla import (
+    HexConfig,
+    HexPolicy,
+    cast_params,
+    fused_dit,
+    get_config,
+    param_breakdown,
+    param_count,
+)
 from hexjax.vla.checkpoint import bind_params
 from hexjax.vla.optim import OptimConfig, init_train_state, make_train_step
 from hexjax.vla.program import executed_dots
@@ -167,20 +176,33 @@ def bench_inference(
     attention=("xla",),
     joint=(False,),
     carry=("new",),
+    kernel=("xla",),
+    fused_warps=(4,),
 ):
-    """One row per (attention, unroll, joint, carry, flow steps), yielded as each is measured."""
+    """One row per (attention, unroll, joint, carry, DiT kernel, flow steps), yielded as each is
+    measured. Each row's ``max_abs_diff`` compares its first call's actions with those of the
+    first variant measured with the same carry and flow steps (same parameters, observation,
+    cache and key)."""
     p = cast_params(params, jnp.bfloat16) if dtype == "bfloat16" else params
     obs = cfg.fake_obs(1)
     host_ms = 1e3 * statistics.median(timed(_host_call(p, obs, HexPolicy(cfg).init_cache(1)), 50))
-    for impl, unrolled, joined, carried in itertools.product(attention, unroll, joint, carry):
+    first = {}  # (carry, flow steps) -> the first variant's actions
+    kernels = [(k, w) for k in kernel for w in (fused_warps if k == "pallas" else (None,))]
+    variants = itertools.product(attention, unroll, joint, carry, kernels)
+    for impl, unrolled, joined, carried, (kern, warps) in variants:
+        if warps is not None:
+            fused_dit.WARPS = warps
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
+        if kern == "pallas" and joined:
+            continue  # the fused blocks run both cross-attentions themselves
         action = dataclasses.replace(
             cfg.action,
             unroll_flow=unrolled,
             unroll_layers=unrolled,
             attention=impl,
             joint_cross_attention=joined,
+            kernel=kern,
         )
         vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled, attention=impl)
         upp = dataclasses.replace(cfg.upp, attention=impl)
@@ -207,12 +229,15 @@ def bench_inference(
             compiled = lowered.compile()
             compile_s = time.perf_counter() - t0
             call = rollout(compiled, args, obs, policy.init_cache(1))
-            timed(call, 3)  # warm-up
+            actions = np.asarray(jax.device_get(call()), np.float32)
+            ref = first.setdefault((carried, steps), actions)
+            timed(call, 2)  # warm-up
             t = timed(call, iters)
             if trace:  # three calls under the profiler: bench/trace_summary.py reads them
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
                 folder += "" if carried == "new" else f"_{carried}"
+                folder += "" if kern == "xla" else f"_{kern}{warps}"
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(call, 3)
             yield (
@@ -224,6 +249,9 @@ def bench_inference(
                     "attention": impl,
                     "joint_cross_attention": joined,
                     "carry": carried,
+                    "kernel": kern,  # the DiT blocks': XLA's ops or the fused Pallas kernels
+                    "fused_warps": warps,  # warps per program of the fused kernels
+                    "max_abs_diff": float(np.abs(actions - ref).max()),
                     # matrix products (any backend)
                     "dots_per_call": executed_dots(traced.jaxpr.jaxpr),
                     "compile_s": compile_s,
@@ -290,7 +318,7 @@ def run(name, args, save=lambda partial: None):
         for dtype in args.dtypes:
             rows = bench_inference(
                 cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll,
-                args.attention, args.joint, args.carry,
+                args.attention, args.joint, args.carry, args.kernel, args.fused_warps,
             )  # fmt: skip
             for row in rows:  # saved one by one: a stage that runs out of time keeps them
                 result["inference"].append(row)
@@ -328,10 +356,12 @@ def print_table(results):
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"
                 f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}"
                 f"{' joint' if row.get('joint_cross_attention') else '      '}"
-                f" {row.get('carry', 'new'):7s}: "
+                f" {row.get('kernel', 'xla'):6s}{row.get('fused_warps') or '':>2} "
+                f"{row.get('carry', 'new'):7s}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90, "
                 f"host {row.get('host_ms_median', float('nan')):.2f}), "
                 f"{row['dots_per_call']} matmuls, program {_gib(row['program_bytes'])} GiB, "
+                f"max |a - a_first| {row.get('max_abs_diff', float('nan')):.1e}, "
                 f"compile {row['compile_s']:.0f} s"
             )
         if r["inference"]:
@@ -371,6 +401,10 @@ class Args:
     # in the same buffers: nothing the program reads moves between calls) and "act" (that, as
     # `LoadedPolicy.act` does it: the parameters as a flat list, not flattened every call)
     carry: tuple[Literal["new", "donated", "act"], ...] = ("new",)
+    # the DiT blocks of sample_actions as XLA's ops and/or as two fused Pallas kernels each
+    # (``action.kernel``; off a GPU the kernels run in Pallas' interpreter)
+    kernel: tuple[Literal["xla", "pallas"], ...] = ("xla",)
+    fused_warps: tuple[int, ...] = (4,)  # warps per program of the fused kernels, per variant
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

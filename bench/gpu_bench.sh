@@ -41,6 +41,11 @@
 #            CONCURRENT scheduling, which lets independent kernels of a graph run side by side
 #            where the default (LHS) runs them one after the other; and both. GRAPH_CONFIG=paper
 #            times `paper` (scans; GRAPH_UNROLL=True writes it out) instead
+#   fused    `small`'s latency (bf16, 4 flow steps, written out, `LoadedPolicy.act`) with the DiT
+#            blocks as XLA's ops and as two fused Pallas (Triton) kernels each (`action.kernel`,
+#            hexjax/vla/fused_dit.py; FUSED_WARPS warps per program, default "4 8"), each row
+#            with its actions' largest difference from XLA's, three calls of each traced and
+#            summarised (kernels per call, GPU busy); FUSED_PAPER_S > 0 adds `paper` (scans)
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
@@ -52,7 +57,8 @@
 # with BASELINE holding the tree of ae27740^ (before the time conditioning was hoisted
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, PRECISION_S per precision, SMALL_S,
-# PAPER_S, LATENCY_S per config, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S, JOINT_S,
+# PAPER_S, LATENCY_S per config, FUSED_S, FUSED_PAPER_S, AB_S per run, KERNELS_S per flag set,
+# KERNELS_PAPER_S, JOINT_S,
 # JOINT_PAPER_S, XLA_S and GRAPH_S per flag set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S,
 # EXPERTS_S; 0 skips a stage) and writes JSON as rows finish, so a stage that runs out of time
 # still returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a
@@ -191,6 +197,22 @@ if wanted graphs; then
       --flow-steps 4 --unroll "${GRAPH_UNROLL:-$UNROLL}" --carry act \
       --json "$OUT/bench_graphs_${GRAPH_CONFIG:-small}_$I.json"
   done
+fi
+if wanted fused; then
+  # small, bf16, written out, as LoadedPolicy.act calls it: the DiT blocks as XLA's ops and as
+  # two fused Pallas kernels each (FUSED_WARPS warps per program), three calls of each traced,
+  # then the kernels and GPU busy time of both from the traces
+  read -r -a WARPS <<< "${FUSED_WARPS:-4 8}"
+  stage "${FUSED_S:-330}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
+    --skip-training --iters 30 --flow-steps 4 --unroll True --carry act --kernel xla pallas \
+    --fused-warps "${WARPS[@]}" --trace /tmp/vla_fused --json "$OUT/bench_fused_small.json"
+  for RUN in 4_unrolled_act "${WARPS[@]/#/4_unrolled_act_pallas}"; do
+    stage 60 python3 bench/trace_summary.py "/tmp/vla_fused/small_bfloat16_$RUN" --calls 3 \
+      --top 30 --json "$OUT/trace_fused_$RUN.json"
+  done
+  stage "${FUSED_PAPER_S:-0}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
+    --skip-training --iters 20 --flow-steps 4 --carry act --kernel xla pallas \
+    --fused-warps "${WARPS[0]}" --json "$OUT/bench_fused_paper.json"
 fi
 if wanted trace; then
   # TRACE_STEPS: the flow steps to trace (default 4; "4 10" needs TRACE_S=300 or so, the

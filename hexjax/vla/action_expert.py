@@ -38,6 +38,7 @@ from flax import nnx, struct
 from jaxtyping import Array, Bool, Float, Int
 
 from hexjax.vla.config import HexConfig
+from hexjax.vla.fused_dit import FusedMemory, fused_block, fused_memory, padded_len
 from hexjax.vla.layers import (
     Attention,
     BankLinear,
@@ -258,17 +259,25 @@ class ActionExpert(nnx.Module):
         vl: Float[Array, "B M D"],
         state: Float[Array, "B N d"] | None,
         vl_mask: Bool[Array, "B M"] | None = None,
-    ) -> BlockMemory | JointMemory:
+    ) -> BlockMemory | JointMemory | FusedMemory:
         """Every block's keys and values of the memories (leaves (L, B, S, heads, head_dim)):
         computed once per observation, they serve all the flow steps of ``sample_actions``.
         Joined (``JointMemory``, which needs ``vl_mask``) under the config's
-        ``joint_cross_attention``."""
+        ``joint_cross_attention``; laid out for the fused kernels (``FusedMemory``) under
+        ``kernel = "pallas"``."""
         vl = vl.astype(self.dtype)
         state = None if state is None else state.astype(self.dtype)
         joint = self.cfg.action.joint_cross_attention
-        return map_blocks(
+        memory = map_blocks(
             self.blocks, lambda block: block.memory_kv(vl, state, vl_mask, joint=joint)
         )
+        if self.cfg.action.kernel != "pallas":
+            return memory
+        state_kv = memory.state
+        return fused_memory(
+            memory.vl.k, memory.vl.v, vl_mask,
+            None if state_kv is None else state_kv.k, None if state_kv is None else state_kv.v,
+        )  # fmt: skip
 
     def time_conditioning(self, lam: Float[Array, " B"]) -> TimeConditioning:
         """Everything a flow step computes from lambda alone. Every block's AdaLN modulation is
@@ -293,7 +302,7 @@ class ActionExpert(nnx.Module):
         state: Float[Array, "B N d"] | None,
         key: jax.Array | None = None,
         *,
-        kv: BlockMemory | JointMemory | None = None,
+        kv: BlockMemory | JointMemory | FusedMemory | None = None,
         time: TimeConditioning | None = None,
     ) -> Float[Array, "B T A"]:
         """Velocity prediction v(x_t, lambda) for the flattened, padded action chunk.
@@ -301,6 +310,8 @@ class ActionExpert(nnx.Module):
         ``kv = memory_kv(vl, state, vl_mask)`` replaces the raw memories (then pass None for them);
         without it each block projects ``vl`` and ``state`` inline (the training path).
         ``time = time_conditioning(lam)`` precomputed replaces lambda's own computation.
+        A ``FusedMemory`` (``kernel = "pallas"``) runs the blocks as fused kernels, written
+        out; they have no dropout, so ``key`` must then be None.
         """
         w, t_len = self.cfg.action.width, x_t.shape[1]
         time = self.time_conditioning(lam) if time is None else time
@@ -316,10 +327,21 @@ class ActionExpert(nnx.Module):
             return block(x, time.temb, vl, vl_mask, state, k, kv=block_kv, mod=mod)
 
         n = self.cfg.action.num_blocks
-        h = scan_blocks(
-            self.blocks, body, h, n, key, remat=self.remat, per_layer=(kv, time.mods),
-            unroll=self.cfg.action.unroll_layers,
-        )  # fmt: skip
+        if isinstance(kv, FusedMemory):
+            if key is not None:
+                raise ValueError("the fused DiT blocks are inference only: pass key=None")
+            h = jnp.pad(h, ((0, 0), (0, padded_len(t_len) - t_len), (0, 0)))
+            for layer in range(n):
+                h = fused_block(
+                    self.blocks, layer, h, kv, time.mods,
+                    t_len=t_len, gate=self.cfg.action.gate, dtype=self.dtype,
+                )  # fmt: skip
+            h = h[:, :t_len]
+        else:
+            h = scan_blocks(
+                self.blocks, body, h, n, key, remat=self.remat, per_layer=(kv, time.mods),
+                unroll=self.cfg.action.unroll_layers,
+            )  # fmt: skip
         shift, scale = time.out
         h = self.norm_out(h) * (1 + scale[:, None]) + shift[:, None]
         h = self.proj_out(h)  # (B, T, output_dim)

@@ -180,6 +180,10 @@ class ActionConfig:
     # a flow step, for logits twice as wide; for batch-1 latency, where launches dominate.
     joint_cross_attention: bool = False
     attention: AttentionImpl = "xla"  # attention kernel of the DiT blocks, as VLMConfig.attention
+    # Inference only, same numbers: "pallas" runs each DiT block of sample_actions as two fused
+    # kernels (hexjax.vla.fused_dit; Triton on an NVIDIA GPU, Pallas' interpreter elsewhere), the
+    # blocks written out; "xla" as XLA compiles them. Training always takes XLA's path.
+    kernel: Literal["xla", "pallas"] = "xla"
 
     @property
     def num_blocks(self) -> int:
@@ -194,6 +198,17 @@ class ActionConfig:
             "action.noise_repeats and action.flow_steps must be >= 1",
         )
         _check(0.0 <= self.dropout < 1.0, "action.dropout must be in [0, 1)")
+        _check(self.kernel in ("xla", "pallas"), "action.kernel must be 'xla' or 'pallas'")
+        if self.kernel == "pallas":
+            from hexjax.vla.fused_dit import check_sizes
+
+            why = check_sizes(self.width, self.head_dim, self.mlp_dim)
+            _check(why is None, f"action.kernel 'pallas': {why}; change it or use 'xla'")
+            _check(
+                not self.joint_cross_attention,
+                "action.kernel 'pallas' fuses both cross-attentions itself; set "
+                "action.joint_cross_attention to False",
+            )
 
 
 @dataclasses.dataclass(frozen=True)
