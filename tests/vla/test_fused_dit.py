@@ -1,0 +1,97 @@
+"""The DiT blocks as fused Pallas kernels (``action.kernel = "pallas"``): the same velocity as
+XLA's blocks (here in Pallas' interpreter), and kernels that lower to Triton for an H100."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import jit
+
+from hexjax.errors import ConfigError
+from hexjax.vla import HexPolicy, get_config
+from hexjax.vla.fused_dit import FusedMemory
+
+TINY = get_config("tiny")
+
+
+def _config(gate="paper", use_upp=True, kernel="xla", **action):
+    action = dataclasses.replace(TINY.action, gate=gate, kernel=kernel, **action)
+    return dataclasses.replace(TINY, use_upp=use_upp, action=action)
+
+
+def _velocity(policy, params, x, lam, ids, vl, mask, state):
+    """The action expert's velocity as ``sample_actions`` calls it: memories and time
+    conditioning computed first, the blocks given them."""
+    expert = policy.model(params).action
+    kv = expert.memory_kv(vl, state, mask)
+    time = expert.time_conditioning(lam)
+    return expert(x, lam, ids, None, mask, None, kv=kv, time=time)
+
+
+@pytest.mark.parametrize(
+    ("gate", "use_upp"), [("paper", True), ("official", True), ("paper", False)]
+)
+def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp):
+    """Every parameter is perturbed (biases, norms and gate included, which start at 0 or 1), the
+    VL memory has masked positions and the UPP memory a length that pads to the key step, and
+    the chunk (100 tokens) pads to 128 rows: the fused blocks must still give XLA's velocity. The
+    VL mask must reach the kernels: with every position on, the velocity changes."""
+    cfg = _config(gate, use_upp)
+    policy = HexPolicy(cfg)
+    params = policy.init(jax.random.key(0))
+    rng = np.random.default_rng(0)  # host draws: one XLA random kernel per shape costs seconds
+    params = jax.tree.map(lambda p: p + 0.1 * rng.standard_normal(p.shape, np.float32), params)
+    b, t, flat = 2, cfg.action.chunk_len, cfg.num_parts * cfg.action_dim
+    x = rng.standard_normal((b, t, flat), np.float32)
+    lam, ids = jnp.array([0.0, 0.5]), jnp.array([0, 1])
+    vl = rng.standard_normal((b, 6, cfg.vlm.width), np.float32)
+    mask = jnp.array([[True] * 6, [True, False, True, False, False, True]])
+    state = rng.standard_normal((b, 7, cfg.upp.width), np.float32) if use_upp else None
+
+    want = jit(functools.partial(_velocity, policy))(params, x, lam, ids, vl, mask, state)
+    fused_policy = HexPolicy(_config(gate, use_upp, kernel="pallas"))
+    fused = jit(functools.partial(_velocity, fused_policy))
+    got = fused(params, x, lam, ids, vl, mask, state)
+    assert got.shape == want.shape == (b, t, flat)
+    np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-5)
+    unmasked = fused(params, x, lam, ids, vl, jnp.ones_like(mask), state)
+    assert not np.allclose(unmasked[1], got[1], atol=1e-3)
+
+    expert = fused_policy.model(params).action
+    kv = expert.memory_kv(vl, state, mask)
+    assert isinstance(kv, FusedMemory) and kv.vl_k.shape[2] % 64 == 0
+    with pytest.raises(ValueError, match="inference only"):
+        expert(x, lam, ids, None, mask, None, kv=kv, key=jax.random.key(0))
+
+
+@pytest.mark.parametrize("gate", ["paper", "official"])
+def test_fused_blocks_lower_to_triton_for_an_h100(gate):
+    """The whole bfloat16 sampler lowers for an H100 on this CPU (an abstract GPU target), two
+    Triton kernels per block: a primitive or shape that Pallas' Triton backend cannot lower fails
+    here rather than on the GPU machine."""
+    cfg = dataclasses.replace(_config(gate, kernel="pallas"), compute_dtype="bfloat16")
+    policy = HexPolicy(cfg)
+    params = policy.abstract_params()
+    obs = jax.eval_shape(lambda: cfg.fake_obs(1))
+    cache = jax.eval_shape(lambda: policy.init_cache(1))
+    key = jax.eval_shape(lambda: jax.random.key(0))
+    h100 = jax.sharding.AbstractDevice(
+        device_kind="NVIDIA H100 80GB HBM3", num_cores=None, platform="cuda"
+    )
+    mesh = jax.sharding.AbstractMesh((1,), ("x",), abstract_device=h100)
+    with jax.sharding.use_abstract_mesh(mesh):
+        traced = jax.jit(policy.sample_actions).trace(params, obs, cache, key)
+        text = traced.lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("__gpu$xla.gpu.triton") == 2 * cfg.action.num_blocks
+
+
+def test_fused_kernel_refuses_what_it_cannot_run():
+    with pytest.raises(ConfigError, match="joint_cross_attention"):
+        _config(kernel="pallas", joint_cross_attention=True)
+    with pytest.raises(ConfigError, match="multiples of 64.*'xla'"):
+        _config(kernel="pallas", width=48)
+    with pytest.raises(ConfigError, match="power of two"):
+        _config(kernel="pallas", head_dim=24)
