@@ -15,8 +15,9 @@ Each kernel's grid is (batch, row blocks of ``ROWS`` action tokens). An activati
 held as a list of column chunks of ``CHUNK`` channels (Triton slices refs, not values), so every
 product is a sum of (ROWS, CHUNK) x (CHUNK, CHUNK) tiles with float32 accumulation; matrix inputs
 are cast to the compute dtype, norms and softmax run in float32, as in the XLA path. The layers
-are written out with their index static, so each kernel reads its layer's slice of the stacked
-weights, memories and AdaLN modulations straight from the stacked arrays (no copies).
+are written out, each the same two kernels given the stacked weights, memories and AdaLN
+modulations whole and the layer's index (read at run time): no copies of layer slices, and two
+kernels to compile whatever the depth.
 
 The action chunk is padded to a multiple of ``KEYS`` (and ``ROWS``) tokens: padded rows are kept
 at zero and masked out as keys; the memories are padded to a multiple of ``KEYS`` positions with
@@ -206,14 +207,30 @@ class _Dims:
         return self.width // CHUNK
 
 
+class _Layer:
+    """A stacked (L, ...) ref seen as its slice at the layer index the kernel reads at run time,
+    so that every layer runs the same compiled kernel."""
+
+    def __init__(self, ref, layer):
+        self.ref, self.layer = ref, layer
+
+    def __getitem__(self, idx):
+        return self.ref[(self.layer, *(idx if isinstance(idx, tuple) else (idx,)))]
+
+
 def _cross_kernel(*refs, d: _Dims):
     it = iter(refs)
-    x_ref, scale_ref, shift_ref = next(it), next(it), next(it)
-    wq_ref, bq_ref, wo_ref, bo_ref = next(it), next(it), next(it), next(it)
-    vk_ref, vv_ref, vb_ref = next(it), next(it), next(it)
+    layer = next(it)[0]
+
+    def stacked():
+        return _Layer(next(it), layer)
+
+    x_ref, scale_ref, shift_ref = next(it), stacked(), stacked()
+    wq_ref, bq_ref, wo_ref, bo_ref = stacked(), stacked(), stacked(), stacked()
+    vk_ref, vv_ref, vb_ref = stacked(), stacked(), next(it)
     if d.branches == 2:
-        wg_ref, bg_ref, sk_ref, sv_ref = next(it), next(it), next(it), next(it)
-    lns_ref, lnb_ref, wqkv_ref, bqs_ref, bvs_ref = (next(it) for _ in range(5))
+        wg_ref, bg_ref, sk_ref, sv_ref = stacked(), stacked(), stacked(), stacked()
+    lns_ref, lnb_ref, wqkv_ref, bqs_ref, bvs_ref = (stacked() for _ in range(5))
     x1_ref, q_ref, k_ref, v_ref = next(it), next(it), next(it), next(it)
 
     dt, dh, hd, nc = d.dtype, d.head_dim, d.heads * d.head_dim, d.chunks
@@ -288,7 +305,8 @@ def _cross_kernel(*refs, d: _Dims):
 
 
 def _self_kernel(*refs, d: _Dims):
-    (x1_ref, q_ref, k_ref, v_ref, wo_ref, bo_ref, w1_ref, b1_ref, w2_ref, b2_ref, out_ref) = refs
+    layer_ref, x1_ref, q_ref, k_ref, v_ref, *weights, out_ref = refs
+    wo_ref, bo_ref, w1_ref, b1_ref, w2_ref, b2_ref = (_Layer(r, layer_ref[0]) for r in weights)
     dt, dh, nc = d.dtype, d.head_dim, d.chunks
     tp = k_ref.shape[0]
     heads = [
@@ -338,22 +356,21 @@ def _interpret() -> bool:
     return platform not in ("gpu", "cuda")
 
 
-def _full(shape, layer: int | None = None) -> pl.BlockSpec:
-    """A whole (layer slice of a stacked) array for every program."""
-    if layer is None:
-        return pl.BlockSpec(shape, lambda b, i: (0,) * len(shape))
-    return pl.BlockSpec((None, *shape), lambda b, i: (layer,) + (0,) * len(shape))
+def _full(shape) -> pl.BlockSpec:
+    """A whole array for every program."""
+    return pl.BlockSpec(shape, lambda b, i: (0,) * len(shape))
 
 
 def _rows(width: int) -> pl.BlockSpec:
     return pl.BlockSpec((None, ROWS, width), lambda b, i: (b, i, 0))
 
 
-def _per_batch(shape, layer: int | None = None) -> pl.BlockSpec:
-    """This program's batch element of a (layer slice of a stacked) (B, *shape) array."""
-    if layer is None:
+def _per_batch(shape, layers: int | None = None) -> pl.BlockSpec:
+    """This program's batch element of a (B, *shape) array, or of a stacked (L, B, *shape) one
+    (every layer's: the kernel picks its layer)."""
+    if layers is None:
         return pl.BlockSpec((None, *shape), lambda b, i: (b,) + (0,) * len(shape))
-    return pl.BlockSpec((None, None, *shape), lambda b, i: (layer, b) + (0,) * len(shape))
+    return pl.BlockSpec((layers, None, *shape), lambda b, i: (0, b) + (0,) * len(shape))
 
 
 def fused_block(
@@ -368,40 +385,43 @@ def fused_block(
     dtype,
 ) -> Float[Array, "B Tp w"]:
     """Block ``layer`` of the stacked DiT ``blocks`` on the padded action tokens x: the same as
-    ``DiTBlock.__call__`` without dropout (see the module docstring), in two kernels."""
+    ``DiTBlock.__call__`` without dropout (see the module docstring), in two kernels. Every
+    layer's call is the same two kernels, given the stacked arrays and the layer's index."""
     b, tp, w = x.shape
     a = blocks.self_attn
     heads, dh = a.num_heads, a.head_dim
     hd = heads * dh
     branches = 1 if memory.state_k is None else 2
-    mlp = blocks.ff.fc1.kernel.shape[-1]
+    n_layers, mlp = blocks.ff.fc1.kernel.shape[0], blocks.ff.fc1.kernel.shape[-1]
     d = _Dims(
         width=w, heads=heads, head_dim=dh, t_len=t_len, branches=branches, gate=gate,
         state_len=memory.state_len, vl_keys=memory.vl_k.shape[2],
         state_keys=0 if memory.state_k is None else memory.state_k.shape[2],
         mlp_dim=mlp, dtype=dtype,
     )  # fmt: skip
-    p = lambda v: v[...]  # noqa: E731  (the stacked parameter's array)
+
+    def weights(*params):  # stacked parameters, whole
+        arrays = [p if isinstance(p, jax.Array) else p[...] for p in params]
+        return arrays, [_full(v.shape) for v in arrays]
+
+    index = jnp.full((1,), layer, jnp.int32)
     scale, shift = mods  # (L, B, w)
-    args = [x, scale, shift]
-    specs = [_rows(w), _per_batch((w,), layer), _per_batch((w,), layer)]
-    args += [p(blocks.q_cross.kernel), p(blocks.q_cross.bias), p(blocks.o_cross)]
-    specs += [_full((w, branches * hd), layer), _full((branches * hd,), layer)]
-    specs += [_full((branches, hd, w), layer)]
-    args += [p(blocks.o_cross_bias)]
-    specs += [_full((branches, w), layer)]
+    args = [index, x, scale, shift]
+    specs = [_full((1,)), _rows(w), _per_batch((w,), n_layers), _per_batch((w,), n_layers)]
+    more = weights(blocks.q_cross.kernel, blocks.q_cross.bias, blocks.o_cross, blocks.o_cross_bias)
+    args, specs = args + more[0], specs + more[1]
     args += [memory.vl_k, memory.vl_v, memory.vl_bias]
-    specs += [_per_batch((d.vl_keys, hd), layer)] * 2 + [_per_batch((d.vl_keys,))]
+    specs += [_per_batch((d.vl_keys, hd), n_layers)] * 2 + [_per_batch((d.vl_keys,))]
     if branches == 2:
-        wg, bg = p(blocks.gate.kernel), p(blocks.gate.bias)  # (L, 3w, gw), (L, gw)
-        if gate == "official":
-            wg = wg[..., 0]  # (L, 3w)
-        args += [wg, bg, memory.state_k, memory.state_v]
-        specs += [_full(wg.shape[1:], layer), _full(bg.shape[1:], layer)]
-        specs += [_per_batch((d.state_keys, hd), layer)] * 2
-    args += [p(blocks.norm_self.scale), p(blocks.norm_self.bias), p(a.qkv.kernel)]
-    args += [p(a.q_bias), p(a.memory.v_bias)]
-    specs += [_full((w,), layer)] * 2 + [_full((w, 3 * hd), layer)] + [_full((hd,), layer)] * 2
+        wg = blocks.gate.kernel[...]  # (L, 3w, gw)
+        more = weights(wg[..., 0] if gate == "official" else wg, blocks.gate.bias)
+        args, specs = args + more[0], specs + more[1]
+        args += [memory.state_k, memory.state_v]
+        specs += [_per_batch((d.state_keys, hd), n_layers)] * 2
+    more = weights(
+        blocks.norm_self.scale, blocks.norm_self.bias, a.qkv.kernel, a.q_bias, a.memory.v_bias
+    )
+    args, specs = args + more[0], specs + more[1]
     params = plt.CompilerParams(num_warps=WARPS, num_stages=1)
     grid = (b, tp // ROWS)
     x1, q, k, v = pl.pallas_call(
@@ -412,15 +432,13 @@ def fused_block(
         out_specs=[_rows(w), _rows(hd), _rows(hd), _rows(hd)],
         compiler_params=params,
         interpret=_interpret(),
-        name=f"dit_cross_{layer}",
+        name="dit_cross",
     )(*args)
-    args = [x1, q, k, v, p(a.o.kernel), p(a.o.bias)]
-    args += [p(blocks.ff.fc1.kernel), p(blocks.ff.fc1.bias)]
-    args += [p(blocks.ff.fc2.kernel), p(blocks.ff.fc2.bias)]
-    specs = [_rows(w), _rows(hd), _per_batch((tp, hd)), _per_batch((tp, hd))]
-    specs += [_full((hd, w), layer), _full((w,), layer)]
-    specs += [_full((w, mlp), layer), _full((mlp,), layer)]
-    specs += [_full((mlp, w), layer), _full((w,), layer)]
+    more = weights(a.o.kernel, a.o.bias, blocks.ff.fc1.kernel, blocks.ff.fc1.bias)
+    more2 = weights(blocks.ff.fc2.kernel, blocks.ff.fc2.bias)
+    args = [index, x1, q, k, v] + more[0] + more2[0]
+    specs = [_full((1,)), _rows(w), _rows(hd), _per_batch((tp, hd)), _per_batch((tp, hd))]
+    specs += more[1] + more2[1]
     return pl.pallas_call(
         functools.partial(_self_kernel, d=d),
         out_shape=jax.ShapeDtypeStruct((b, tp, w), x.dtype),
@@ -429,7 +447,7 @@ def fused_block(
         out_specs=_rows(w),
         compiler_params=params,
         interpret=_interpret(),
-        name=f"dit_self_{layer}",
+        name="dit_self",
     )(*args)
 
 
