@@ -210,58 +210,70 @@ def bench_inference(
             cfg, compute_dtype=dtype, remat=False, action=action, vlm=vlm, upp=upp
         )
         policy = HexPolicy(variant)
-        args, rollout = p, _donated_rollout if carried != "new" else _rollout
+        rollout = _donated_rollout if carried != "new" else _rollout
         for steps in flow_steps:
-            if carried == "act":  # LoadedPolicy.act: flat leaves in, cache and key donated
-                args, _, sample = bind_params(policy, p, steps)
-                traced = sample.trace(args, obs, policy.init_cache(1), jax.random.key(0))
-            else:
-                sample = (
-                    _donating_step(policy)
-                    if carried == "donated"
-                    else jax.jit(policy.sample_actions, static_argnames="num_steps")
-                )
-                traced = sample.trace(
-                    p, obs, policy.init_cache(1), jax.random.key(0), num_steps=steps
-                )
-            lowered = traced.lower()  # one trace serves the count and the compile
-            t0 = time.perf_counter()
-            compiled = lowered.compile()
-            compile_s = time.perf_counter() - t0
-            call = rollout(compiled, args, obs, policy.init_cache(1))
-            actions = np.asarray(jax.device_get(call()), np.float32)
-            ref = first.setdefault((carried, steps), actions)
-            timed(call, 2)  # warm-up
-            t = timed(call, iters)
+            row = {
+                "dtype": dtype,
+                "flow_steps": steps,
+                "unroll_flow": unrolled,
+                "unroll_layers": unrolled,
+                "attention": impl,
+                "joint_cross_attention": joined,
+                "carry": carried,
+                "kernel": kern,  # the DiT blocks': XLA's ops or the fused Pallas kernels
+                "fused_warps": warps,  # warps per program of the fused kernels
+            }
+            try:
+                row |= _measure(policy, p, obs, steps, carried, rollout, iters, first, host_ms)
+            except Exception as e:  # e.g. a kernel that does not compile: keep the other rows
+                row["error"] = f"{type(e).__name__}: {str(e)[:2000]}"
+                print(f"  {row}")
+                yield row
+                continue
             if trace:  # three calls under the profiler: bench/trace_summary.py reads them
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
                 folder += "" if carried == "new" else f"_{carried}"
                 folder += "" if kern == "xla" else f"_{kern}{warps}"
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
-                    timed(call, 3)
-            yield (
-                {
-                    "dtype": dtype,
-                    "flow_steps": steps,
-                    "unroll_flow": unrolled,
-                    "unroll_layers": unrolled,
-                    "attention": impl,
-                    "joint_cross_attention": joined,
-                    "carry": carried,
-                    "kernel": kern,  # the DiT blocks': XLA's ops or the fused Pallas kernels
-                    "fused_warps": warps,  # warps per program of the fused kernels
-                    "max_abs_diff": float(np.abs(actions - ref).max()),
-                    # matrix products (any backend)
-                    "dots_per_call": executed_dots(traced.jaxpr.jaxpr),
-                    "compile_s": compile_s,
-                    "latency_ms_median": 1e3 * statistics.median(t),
-                    "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
-                    # the same call's arguments to a program that does nothing with them
-                    "host_ms_median": host_ms,
-                    "program_bytes": program_bytes(compiled),
-                }
-            )
+                    timed(row.pop("_call"), 3)
+            row.pop("_call", None)
+            yield row
+
+
+def _measure(policy, p, obs, steps, carried, rollout, iters, first, host_ms) -> dict:
+    """One variant's compile, first actions (against ``first``'s) and timed calls."""
+    args = p
+    if carried == "act":  # LoadedPolicy.act: flat leaves in, cache and key donated
+        args, _, sample = bind_params(policy, p, steps)
+        traced = sample.trace(args, obs, policy.init_cache(1), jax.random.key(0))
+    else:
+        sample = (
+            _donating_step(policy)
+            if carried == "donated"
+            else jax.jit(policy.sample_actions, static_argnames="num_steps")
+        )
+        traced = sample.trace(p, obs, policy.init_cache(1), jax.random.key(0), num_steps=steps)
+    lowered = traced.lower()  # one trace serves the count and the compile
+    t0 = time.perf_counter()
+    compiled = lowered.compile()
+    compile_s = time.perf_counter() - t0
+    call = rollout(compiled, args, obs, policy.init_cache(1))
+    actions = np.asarray(jax.device_get(call()), np.float32)
+    ref = first.setdefault((carried, steps), actions)
+    timed(call, 2)  # warm-up
+    t = timed(call, iters)
+    return {
+        "max_abs_diff": float(np.abs(actions - ref).max()),
+        "dots_per_call": executed_dots(traced.jaxpr.jaxpr),  # matrix products (any backend)
+        "compile_s": compile_s,
+        "latency_ms_median": 1e3 * statistics.median(t),
+        "latency_ms_p90": 1e3 * float(np.percentile(t, 90)),
+        # the same call's arguments to a program that does nothing with them
+        "host_ms_median": host_ms,
+        "program_bytes": program_bytes(compiled),
+        "_call": call,  # for the trace; not saved
+    }
 
 
 def bench_training(cfg, params, batch_size, iters, dtype):
@@ -351,6 +363,9 @@ def print_table(results):
             + (f", XLA_FLAGS {r['xla_flags']}" if r["xla_flags"] else "")
         )
         for row in r["inference"]:
+            if "error" in row:
+                print(f"  sample_actions {row['dtype']} {row['kernel']}: {row['error'][:300]}")
+                continue
             print(
                 f"  sample_actions {row['dtype']:9s} {row['flow_steps']:2d} steps"
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"

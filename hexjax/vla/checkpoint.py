@@ -27,7 +27,7 @@ import functools
 import typing
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import jax
 
@@ -299,18 +299,23 @@ def load_policy(
     *,
     num_steps: int | None = None,
     written_out: bool | None = None,
+    dit_kernel: Literal["xla", "pallas"] | None = None,
 ) -> LoadedPolicy:
     """Load a run's latest (or ``step``'s) parameters onto the default device.
 
     ``num_steps`` overrides the config's Euler steps of the flow sampler; ``written_out``
     (``HexConfig.written_out``) its loops, e.g. True for a batch-1 control loop, where the
-    written-out program is faster; None keeps the run's.
+    written-out program is faster; ``dit_kernel`` the DiT blocks' (``ActionConfig.kernel``:
+    "pallas" runs each as two fused kernels); None keeps the run's.
     """
     run = Path(path).absolute()
     sidecar = read_sidecar(run)
     config = model_config(sidecar)
     if written_out is not None:
         config = config.written_out(written_out)
+    if dit_kernel is not None:
+        action = dataclasses.replace(config.action, kernel=dit_kernel)
+        config = dataclasses.replace(config, action=action)
     policy = HexPolicy(config)
     abstract = policy.abstract_params()
     device = jax.sharding.SingleDeviceSharding(jax.devices()[0])

@@ -161,6 +161,10 @@ def test_load_policy_samples_actions_of_the_documented_shape(runs):
     assert unrolled.config.action.unroll_flow and not cfg.action.unroll_flow
     again = unrolled(obs, unrolled.init_cache(3), jax.random.key(0))
     np.testing.assert_allclose(again.actions, out.actions, rtol=1e-5, atol=1e-5)
+    # the fused DiT kernels (their numbers: tests/vla/test_fused_dit.py) on request only
+    fused = load_policy(runs["resumed"], written_out=True, dit_kernel="pallas")
+    assert fused.config.action.kernel == "pallas" and unrolled.config.action.kernel == "xla"
+    assert fused.config.action.unroll_flow
 
 
 def test_act_donates_the_cache_and_key_and_samples_as_the_sampler_does(runs):
