@@ -50,10 +50,12 @@ def trace_file(path: Path) -> Path:
     return found[-1]
 
 
-# Kernel kinds by name, first match wins: cuBLAS / CUTLASS / Triton products, data movement
-# (device copies, slices, transposes, concatenations), reductions (norms, softmax), the rest
-# (element-wise fusions).
+# Kernel kinds by name, first match wins: the fused DiT blocks' Pallas kernels
+# (hexjax/vla/fused_dit.py), cuBLAS / CUTLASS / Triton products, data movement (device copies,
+# slices, transposes, concatenations), reductions (norms, softmax), the rest (element-wise
+# fusions).
 KINDS = (
+    ("fused_dit", re.compile(r"dit_cross|dit_self")),
     ("gemm", re.compile(r"gemm|xmma|cutlass|nvjet|cublas|matmul|dot", re.I)),
     ("copy", re.compile(r"memcpy|memset|copy|slice|transpose|concatenate", re.I)),
     ("reduce", re.compile(r"reduce|softmax|norm", re.I)),
