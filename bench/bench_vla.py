@@ -178,6 +178,7 @@ def bench_inference(
     carry=("new",),
     kernel=("xla",),
     fused_warps=(4,),
+    fused_split=(4,),
 ):
     """One row per (attention, unroll, joint, carry, DiT kernel, flow steps), yielded as each is
     measured. Each row's ``max_abs_diff`` compares its first call's actions with those of the
@@ -187,11 +188,12 @@ def bench_inference(
     obs = cfg.fake_obs(1)
     host_ms = 1e3 * statistics.median(timed(_host_call(p, obs, HexPolicy(cfg).init_cache(1)), 50))
     first = {}  # (carry, flow steps) -> the first variant's actions
-    kernels = [(k, w) for k in kernel for w in (fused_warps if k == "pallas" else (None,))]
+    fused = list(itertools.product(fused_warps, fused_split))
+    kernels = [(k, *f) for k in kernel for f in (fused if k == "pallas" else [(None, None)])]
     variants = itertools.product(attention, unroll, joint, carry, kernels)
-    for impl, unrolled, joined, carried, (kern, warps) in variants:
-        if warps is not None:
-            fused_dit.WARPS = warps
+    for impl, unrolled, joined, carried, (kern, warps, split) in variants:
+        if kern == "pallas":
+            fused_dit.WARPS, fused_dit.SPLIT = warps, split
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
         if kern == "pallas" and joined:
@@ -222,6 +224,7 @@ def bench_inference(
                 "carry": carried,
                 "kernel": kern,  # the DiT blocks': XLA's ops or the fused Pallas kernels
                 "fused_warps": warps,  # warps per program of the fused kernels
+                "fused_split": split,  # programs per row block, at most (fused_dit.SPLIT)
             }
             try:
                 row |= _measure(policy, p, obs, steps, carried, rollout, iters, first, host_ms)
@@ -234,7 +237,7 @@ def bench_inference(
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
                 folder += "" if carried == "new" else f"_{carried}"
-                folder += "" if kern == "xla" else f"_{kern}{warps}"
+                folder += "" if kern == "xla" else f"_{kern}{warps}s{split}"
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(row.pop("_call"), 3)
             row.pop("_call", None)
@@ -331,6 +334,7 @@ def run(name, args, save=lambda partial: None):
             rows = bench_inference(
                 cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll,
                 args.attention, args.joint, args.carry, args.kernel, args.fused_warps,
+                args.fused_split,
             )  # fmt: skip
             for row in rows:  # saved one by one: a stage that runs out of time keeps them
                 result["inference"].append(row)
@@ -371,7 +375,8 @@ def print_table(results):
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"
                 f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}"
                 f"{' joint' if row.get('joint_cross_attention') else '      '}"
-                f" {row.get('kernel', 'xla'):6s}{row.get('fused_warps') or '':>2} "
+                f" {row.get('kernel', 'xla'):6s}{row.get('fused_warps') or '':>2}"
+                f"{'s' + str(row['fused_split']) if row.get('fused_split') else '  '} "
                 f"{row.get('carry', 'new'):7s}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90, "
                 f"host {row.get('host_ms_median', float('nan')):.2f}), "
@@ -420,6 +425,9 @@ class Args:
     # (``action.kernel``; off a GPU the kernels run in Pallas' interpreter)
     kernel: tuple[Literal["xla", "pallas"], ...] = ("xla",)
     fused_warps: tuple[int, ...] = (4,)  # warps per program of the fused kernels, per variant
+    # programs per row block of the fused kernels (at most), per variant: 1 reads all of a
+    # block's weights in every program, 4 a quarter of the FFN's and self-attention projections'
+    fused_split: tuple[int, ...] = (4,)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

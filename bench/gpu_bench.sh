@@ -43,7 +43,8 @@
 #            times `paper` (scans; GRAPH_UNROLL=True writes it out) instead
 #   fused    `small`'s latency (bf16, 4 flow steps, written out, `LoadedPolicy.act`) with the DiT
 #            blocks as XLA's ops and as two fused Pallas (Triton) kernels each (`action.kernel`,
-#            hexjax/vla/fused_dit.py; FUSED_WARPS warps per program, default "4 8"), each row
+#            hexjax/vla/fused_dit.py; FUSED_WARPS warps per program, default "4 8", times
+#            FUSED_SPLITS programs per row block, default "4 1"), each row
 #            with its actions' largest difference from XLA's, three calls of each traced and
 #            summarised (kernels per call, GPU busy); FUSED_PAPER_S > 0 adds `paper` (scans)
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
@@ -200,19 +201,25 @@ if wanted graphs; then
 fi
 if wanted fused; then
   # small, bf16, written out, as LoadedPolicy.act calls it: the DiT blocks as XLA's ops and as
-  # two fused Pallas kernels each (FUSED_WARPS warps per program), three calls of each traced,
-  # then the kernels and GPU busy time of both from the traces
+  # two fused Pallas kernels each (FUSED_WARPS warps per program x FUSED_SPLITS programs per
+  # row block), three calls of each traced, then the kernels and GPU busy time from the traces
   read -r -a WARPS <<< "${FUSED_WARPS:-4 8}"
+  read -r -a SPLITS <<< "${FUSED_SPLITS:-4 1}"
   stage "${FUSED_S:-330}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
     --skip-training --iters 30 --flow-steps 4 --unroll True --carry act --kernel xla pallas \
-    --fused-warps "${WARPS[@]}" --trace /tmp/vla_fused --json "$OUT/bench_fused_small.json"
-  for RUN in 4_unrolled_act "${WARPS[@]/#/4_unrolled_act_pallas}"; do
+    --fused-warps "${WARPS[@]}" --fused-split "${SPLITS[@]}" --trace /tmp/vla_fused \
+    --json "$OUT/bench_fused_small.json"
+  RUNS=(4_unrolled_act)
+  for W in "${WARPS[@]}"; do for S in "${SPLITS[@]}"; do
+    RUNS+=("4_unrolled_act_pallas${W}s$S")
+  done; done
+  for RUN in "${RUNS[@]:0:5}"; do  # at most 8 files come back: log, JSON, 5 summaries
     stage 60 python3 bench/trace_summary.py "/tmp/vla_fused/small_bfloat16_$RUN" --calls 3 \
       --top 30 --json "$OUT/trace_fused_$RUN.json"
   done
   stage "${FUSED_PAPER_S:-0}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
     --skip-training --iters 20 --flow-steps 4 --carry act --kernel xla pallas \
-    --fused-warps "${WARPS[0]}" --json "$OUT/bench_fused_paper.json"
+    --fused-warps "${WARPS[0]}" --fused-split "${SPLITS[0]}" --json "$OUT/bench_fused_paper.json"
 fi
 if wanted trace; then
   # TRACE_STEPS: the flow steps to trace (default 4; "4 10" needs TRACE_S=300 or so, the

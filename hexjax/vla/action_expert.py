@@ -330,13 +330,13 @@ class ActionExpert(nnx.Module):
         if isinstance(kv, FusedMemory):
             if key is not None:
                 raise ValueError("the fused DiT blocks are inference only: pass key=None")
-            h = jnp.pad(h, ((0, 0), (0, padded_len(t_len) - t_len), (0, 0)))
-            for layer in range(n):
+            h = jnp.pad(h, ((0, 0), (0, padded_len(t_len) - t_len), (0, 0)))[None]
+            for layer in range(n):  # h: partial sums, (splits, B, padded T, w)
                 h = fused_block(
                     self.blocks, layer, h, kv, time.mods,
                     t_len=t_len, gate=self.cfg.action.gate, dtype=self.dtype,
                 )  # fmt: skip
-            h = h[:, :t_len]
+            h = h.astype(jnp.float32).sum(0)[:, :t_len].astype(self.dtype)
         else:
             h = scan_blocks(
                 self.blocks, body, h, n, key, remat=self.remat, per_layer=(kv, time.mods),

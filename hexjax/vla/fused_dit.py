@@ -11,7 +11,12 @@ between them, and copies of the stacked layer weights), most of them running for
 * ``self``: the self-attention over all the chunk's tokens, its output projection and residual,
   the FFN's norm, both of its products and its residual.
 
-Each kernel's grid is (batch, row blocks of ``ROWS`` action tokens). An activation row block is
+Each kernel's grid is (batch, row blocks of ``ROWS`` action tokens, ``SPLIT`` programs). At batch
+1 a program's time goes mostly to reading weights, so the split programs of a row block share
+the heaviest: each projects 1 / SPLIT of the self-attention's heads (first kernel) and runs
+1 / SPLIT of the FFN's hidden units (second kernel), repeating the rest; the second kernel
+leaves the block's output as SPLIT partial sums, which the next block's first kernel (or the
+expert, after the last block) adds up. An activation row block is
 held as a list of column chunks of ``CHUNK`` channels (Triton slices refs, not values), so every
 product is a sum of (ROWS, CHUNK) x (CHUNK, CHUNK) tiles with float32 accumulation; matrix inputs
 are cast to the compute dtype, norms and softmax run in float32, as in the XLA path. The layers
@@ -48,6 +53,10 @@ ROWS = 16  # action tokens per program (a Triton matrix product needs >= 16 rows
 CHUNK = 64  # channels per column chunk of an activation
 KEYS = 64  # keys per step of the online softmax
 WARPS = 4  # warps per program (bench/bench_vla.py --fused-warps tries others)
+# Programs per row block (at most; the largest count that divides the heads and the FFN's
+# chunks): each computes 1 / SPLIT of the self-attention's projections and of the FFN, and
+# repeats the rest, so that each reads less of the block's weights (bench: --fused-split).
+SPLIT = 4
 _NEG = -1e30  # logit of a masked key (finite: a fully masked chunk stays free of NaN)
 _GELU = math.sqrt(2.0 / math.pi)
 
@@ -201,6 +210,7 @@ class _Dims:
     state_keys: int
     mlp_dim: int
     dtype: object
+    split: int  # programs per row block (see SPLIT)
 
     @property
     def chunks(self) -> int:
@@ -219,6 +229,10 @@ class _Layer:
 
 
 def _cross_kernel(*refs, d: _Dims):
+    """Grid (batch, row block, split): every split program runs the cross-attentions, the gate
+    and the residual of its row block (and writes the same x1), then projects its 1 / split of
+    the self-attention's heads. x comes in as partial sums (P, ROWS, w), as the previous block's
+    second kernel leaves it."""
     it = iter(refs)
     layer = next(it)[0]
 
@@ -235,7 +249,10 @@ def _cross_kernel(*refs, d: _Dims):
 
     dt, dh, hd, nc = d.dtype, d.head_dim, d.heads * d.head_dim, d.chunks
     scale = 1.0 / math.sqrt(dh)
-    x = [x_ref[:, _cols(c)].astype(jnp.float32) for c in range(nc)]
+    x = [
+        sum(x_ref[p, :, _cols(c)].astype(jnp.float32) for p in range(x_ref.shape[0]))
+        for c in range(nc)
+    ]
     xn = [
         y * (1.0 + scale_ref[_cols(c)].astype(jnp.float32)[None])
         + shift_ref[_cols(c)].astype(jnp.float32)[None]
@@ -295,8 +312,10 @@ def _cross_kernel(*refs, d: _Dims):
         + lnb_ref[_cols(c)].astype(jnp.float32)[None]
         for c, y in enumerate(_norm([y.astype(jnp.float32) for y in x1], d.width))
     ]
+    per_split = d.heads // d.split
     for part, (out_ref, bias_ref) in enumerate(((q_ref, bqs_ref), (k_ref, None), (v_ref, bvs_ref))):
-        for h in range(d.heads):
+        for j in range(per_split):
+            h = pl.program_id(2) * per_split + j
             col = pl.ds(h * dh, dh)
             y = _project(xs, wqkv_ref, pl.ds(part * hd + h * dh, dh), dt)
             if bias_ref is not None:
@@ -305,6 +324,9 @@ def _cross_kernel(*refs, d: _Dims):
 
 
 def _self_kernel(*refs, d: _Dims):
+    """Grid (batch, row block, split): every split program runs the self-attention and its
+    residual, then 1 / split of the FFN's hidden units; it writes its partial sum of the block's
+    output (split 0 adds the residual stream), which the next block's first kernel adds up."""
     layer_ref, x1_ref, q_ref, k_ref, v_ref, *weights, out_ref = refs
     wo_ref, bo_ref, w1_ref, b1_ref, w2_ref, b2_ref = (_Layer(r, layer_ref[0]) for r in weights)
     dt, dh, nc = d.dtype, d.head_dim, d.chunks
@@ -331,17 +353,21 @@ def _self_kernel(*refs, d: _Dims):
     x2 = [y.astype(out_ref.dtype).astype(jnp.float32) for y in x2]  # the residual stream's dtype
     xn = _norm(x2, d.width)
 
+    per_split = d.mlp_dim // CHUNK // d.split
+    first = pl.program_id(2) * per_split
+
     def hidden(j, acc):
-        cols = pl.ds(j * CHUNK, CHUNK)
+        cols = pl.ds((first + j) * CHUNK, CHUNK)
         a = _project(xn, w1_ref, cols, dt) + b1_ref[cols].astype(jnp.float32)[None]
         a = 0.5 * a * (1.0 + jnp.tanh(_GELU * (a + 0.044715 * a * a * a)))  # tanh GELU
         return tuple(acc[c] + _mm(a, w2_ref[cols, _cols(c)], dt) for c in range(nc))
 
     zero = tuple(jnp.zeros((ROWS, CHUNK), jnp.float32) for _ in range(nc))
-    ff = jax.lax.fori_loop(0, d.mlp_dim // CHUNK, hidden, zero)
+    ff = jax.lax.fori_loop(0, per_split, hidden, zero)
     valid = _valid_rows(d.t_len)
+    keep = pl.program_id(2) == 0  # the residual stream and the bias: once over the splits
     for c in range(nc):
-        y = x2[c] + ff[c] + b2_ref[_cols(c)].astype(jnp.float32)[None]
+        y = ff[c] + jnp.where(keep, x2[c] + b2_ref[_cols(c)].astype(jnp.float32)[None], 0.0)
         out_ref[:, _cols(c)] = jnp.where(valid, y, 0.0).astype(out_ref.dtype)
 
 
@@ -358,36 +384,45 @@ def _interpret() -> bool:
 
 def _full(shape) -> pl.BlockSpec:
     """A whole array for every program."""
-    return pl.BlockSpec(shape, lambda b, i: (0,) * len(shape))
+    return pl.BlockSpec(shape, lambda b, i, s: (0,) * len(shape))
 
 
 def _rows(width: int) -> pl.BlockSpec:
-    return pl.BlockSpec((None, ROWS, width), lambda b, i: (b, i, 0))
+    return pl.BlockSpec((None, ROWS, width), lambda b, i, s: (b, i, 0))
 
 
 def _per_batch(shape, layers: int | None = None) -> pl.BlockSpec:
     """This program's batch element of a (B, *shape) array, or of a stacked (L, B, *shape) one
     (every layer's: the kernel picks its layer)."""
     if layers is None:
-        return pl.BlockSpec((None, *shape), lambda b, i: (b,) + (0,) * len(shape))
-    return pl.BlockSpec((layers, None, *shape), lambda b, i: (0, b) + (0,) * len(shape))
+        return pl.BlockSpec((None, *shape), lambda b, i, s: (b,) + (0,) * len(shape))
+    return pl.BlockSpec((layers, None, *shape), lambda b, i, s: (0, b) + (0,) * len(shape))
+
+
+def split_count(heads: int, mlp_dim: int, most: int | None = None) -> int:
+    """Programs per row block: the largest count up to ``most`` (``SPLIT``) that divides the
+    heads and the FFN's column chunks."""
+    most = SPLIT if most is None else most
+    return max(n for n in range(1, most + 1) if heads % n == 0 and (mlp_dim // CHUNK) % n == 0)
 
 
 def fused_block(
     blocks,
     layer: int,
-    x: Float[Array, "B Tp w"],
+    x: Float[Array, "P B Tp w"],
     memory: FusedMemory,
     mods: tuple[jax.Array, jax.Array],
     *,
     t_len: int,
     gate: str,
     dtype,
-) -> Float[Array, "B Tp w"]:
-    """Block ``layer`` of the stacked DiT ``blocks`` on the padded action tokens x: the same as
-    ``DiTBlock.__call__`` without dropout (see the module docstring), in two kernels. Every
-    layer's call is the same two kernels, given the stacked arrays and the layer's index."""
-    b, tp, w = x.shape
+) -> Float[Array, "S B Tp w"]:
+    """Block ``layer`` of the stacked DiT ``blocks`` on the padded action tokens, given and
+    returned as partial sums (the tokens are ``x.sum(0)``; P = 1 for the encoder's output, S =
+    ``split_count`` from a block): the same as ``DiTBlock.__call__`` without dropout (see the
+    module docstring), in two kernels. Every layer's call is the same two kernels, given the
+    stacked arrays and the layer's index."""
+    _, b, tp, w = x.shape
     a = blocks.self_attn
     heads, dh = a.num_heads, a.head_dim
     hd = heads * dh
@@ -397,7 +432,7 @@ def fused_block(
         width=w, heads=heads, head_dim=dh, t_len=t_len, branches=branches, gate=gate,
         state_len=memory.state_len, vl_keys=memory.vl_k.shape[2],
         state_keys=0 if memory.state_k is None else memory.state_k.shape[2],
-        mlp_dim=mlp, dtype=dtype,
+        mlp_dim=mlp, dtype=dtype, split=split_count(heads, mlp),
     )  # fmt: skip
 
     def weights(*params):  # stacked parameters, whole
@@ -407,7 +442,8 @@ def fused_block(
     index = jnp.full((1,), layer, jnp.int32)
     scale, shift = mods  # (L, B, w)
     args = [index, x, scale, shift]
-    specs = [_full((1,)), _rows(w), _per_batch((w,), n_layers), _per_batch((w,), n_layers)]
+    partials = pl.BlockSpec((x.shape[0], None, ROWS, w), lambda b, i, s: (0, b, i, 0))
+    specs = [_full((1,)), partials, _per_batch((w,), n_layers), _per_batch((w,), n_layers)]
     more = weights(blocks.q_cross.kernel, blocks.q_cross.bias, blocks.o_cross, blocks.o_cross_bias)
     args, specs = args + more[0], specs + more[1]
     args += [memory.vl_k, memory.vl_v, memory.vl_bias]
@@ -423,7 +459,7 @@ def fused_block(
     )
     args, specs = args + more[0], specs + more[1]
     params = plt.CompilerParams(num_warps=WARPS, num_stages=1)
-    grid = (b, tp // ROWS)
+    grid = (b, tp // ROWS, d.split)
     x1, q, k, v = pl.pallas_call(
         functools.partial(_cross_kernel, d=d),
         out_shape=[jax.ShapeDtypeStruct((b, tp, n), x.dtype) for n in (w, hd, hd, hd)],
@@ -441,10 +477,10 @@ def fused_block(
     specs += more[1] + more2[1]
     return pl.pallas_call(
         functools.partial(_self_kernel, d=d),
-        out_shape=jax.ShapeDtypeStruct((b, tp, w), x.dtype),
+        out_shape=jax.ShapeDtypeStruct((d.split, b, tp, w), x.dtype),
         grid=grid,
         in_specs=specs,
-        out_specs=_rows(w),
+        out_specs=pl.BlockSpec((None, None, ROWS, w), lambda b, i, s: (s, b, i, 0)),
         compiler_params=params,
         interpret=_interpret(),
         name="dit_self",

@@ -11,7 +11,7 @@ import pytest
 from conftest import jit
 
 from hexjax.errors import ConfigError
-from hexjax.vla import HexPolicy, get_config
+from hexjax.vla import HexPolicy, fused_dit, get_config
 from hexjax.vla.fused_dit import FusedMemory
 
 TINY = get_config("tiny")
@@ -32,13 +32,16 @@ def _velocity(policy, params, x, lam, ids, vl, mask, state):
 
 
 @pytest.mark.parametrize(
-    ("gate", "use_upp"), [("paper", True), ("official", True), ("paper", False)]
+    ("gate", "use_upp", "split"), [("paper", True, 4), ("official", True, 4), ("paper", False, 1)]
 )
-def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp):
+def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, monkeypatch):
     """Every parameter is perturbed (biases, norms and gate included, which start at 0 or 1), the
     VL memory has masked positions and the UPP memory a length that pads to the key step, and
-    the chunk (100 tokens) pads to 128 rows: the fused blocks must still give XLA's velocity. The
-    VL mask must reach the kernels: with every position on, the velocity changes."""
+    the chunk (100 tokens) pads to 128 rows: the fused blocks must still give XLA's velocity,
+    with the block's work split over 2 programs per row block (tiny's most) or in one. The VL
+    mask must reach the kernels: with every position on, the velocity changes."""
+    monkeypatch.setattr(fused_dit, "SPLIT", split)
+    assert fused_dit.split_count(TINY.action.num_heads, TINY.action.mlp_dim) == min(split, 2)
     cfg = _config(gate, use_upp)
     policy = HexPolicy(cfg)
     params = policy.init(jax.random.key(0))
