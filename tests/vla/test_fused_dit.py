@@ -15,6 +15,8 @@ from hexjax.vla import HexPolicy, fused_dit, get_config
 from hexjax.vla.fused_dit import FusedMemory
 
 TINY = get_config("tiny")
+# jax 0.11 warns that its Triton backend is to give way to Mosaic GPU (see hexjax.vla.fused_dit)
+pytestmark = pytest.mark.filterwarnings("ignore:The Pallas Triton backend:DeprecationWarning")
 
 
 def _config(gate="paper", use_upp=True, kernel="xla", **action):
