@@ -40,15 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-from hexjax.vla import (
-    HexConfig,
-    HexPolicy,
-    cast_params,
-    fused_dit,
-    get_config,
-    param_breakdown,
-    param_count,
-)
+from hexjax.vla import HexConfig, HexPolicy, cast_params, get_config, param_breakdown, param_count
 from hexjax.vla.checkpoint import bind_params
 from hexjax.vla.optim import OptimConfig, init_train_state, make_train_step
 from hexjax.vla.program import executed_dots
@@ -192,8 +184,6 @@ def bench_inference(
     kernels = [(k, *f) for k in kernel for f in (fused if k == "pallas" else [(None, None)])]
     variants = itertools.product(attention, unroll, joint, carry, kernels)
     for impl, unrolled, joined, carried, (kern, warps, split) in variants:
-        if kern == "pallas":
-            fused_dit.WARPS, fused_dit.SPLIT = warps, split
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
         if kern == "pallas" and joined:
@@ -205,6 +195,8 @@ def bench_inference(
             attention=impl,
             joint_cross_attention=joined,
             kernel=kern,
+            kernel_warps=warps or cfg.action.kernel_warps,
+            kernel_split=split or cfg.action.kernel_split,
         )
         vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled, attention=impl)
         upp = dataclasses.replace(cfg.upp, attention=impl)
@@ -224,7 +216,7 @@ def bench_inference(
                 "carry": carried,
                 "kernel": kern,  # the DiT blocks': XLA's ops or the fused Pallas kernels
                 "fused_warps": warps,  # warps per program of the fused kernels
-                "fused_split": split,  # programs per row block, at most (fused_dit.SPLIT)
+                "fused_split": split,  # programs per row block, at most (action.kernel_split)
             }
             try:
                 row |= _measure(policy, p, obs, steps, carried, rollout, iters, first, host_ms)
@@ -424,7 +416,8 @@ class Args:
     # the DiT blocks of sample_actions as XLA's ops and/or as two fused Pallas kernels each
     # (``action.kernel``; off a GPU the kernels run in Pallas' interpreter)
     kernel: tuple[Literal["xla", "pallas"], ...] = ("xla",)
-    fused_warps: tuple[int, ...] = (4,)  # warps per program of the fused kernels, per variant
+    # warps per program of the fused kernels (action.kernel_warps), per variant
+    fused_warps: tuple[int, ...] = (4,)
     # programs per row block of the fused kernels (at most), per variant: 1 reads all of a
     # block's weights in every program, 4 a quarter of the FFN's and self-attention projections'
     fused_split: tuple[int, ...] = (4,)

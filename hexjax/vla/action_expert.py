@@ -326,15 +326,15 @@ class ActionExpert(nnx.Module):
             block_kv, mod = per_block
             return block(x, time.temb, vl, vl_mask, state, k, kv=block_kv, mod=mod)
 
-        n = self.cfg.action.num_blocks
+        a, n = self.cfg.action, self.cfg.action.num_blocks
         if isinstance(kv, FusedMemory):
             if key is not None:
                 raise ValueError("the fused DiT blocks are inference only: pass key=None")
             h = jnp.pad(h, ((0, 0), (0, padded_len(t_len) - t_len), (0, 0)))[None]
             for layer in range(n):  # h: partial sums, (splits, B, padded T, w)
                 h = fused_block(
-                    self.blocks, layer, h, kv, time.mods,
-                    t_len=t_len, gate=self.cfg.action.gate, dtype=self.dtype,
+                    self.blocks, layer, h, kv, time.mods, t_len=t_len, gate=a.gate,
+                    dtype=self.dtype, warps=a.kernel_warps, split=a.kernel_split,
                 )  # fmt: skip
             h = h.astype(jnp.float32).sum(0)[:, :t_len].astype(self.dtype)
         else:

@@ -184,6 +184,11 @@ class ActionConfig:
     # kernels (hexjax.vla.fused_dit; Triton on an NVIDIA GPU, Pallas' interpreter elsewhere), the
     # blocks written out; "xla" as XLA compiles them. Training always takes XLA's path.
     kernel: Literal["xla", "pallas"] = "xla"
+    kernel_warps: int = 4  # "pallas" only: warps per program of the fused kernels
+    # "pallas" only: programs per row block of action tokens, at most (the largest count that
+    # divides the heads and the FFN's 64-wide chunks): each reads 1 / split of the block's
+    # self-attention projections and FFN, and repeats the rest
+    kernel_split: int = 4
 
     @property
     def num_blocks(self) -> int:
@@ -199,6 +204,10 @@ class ActionConfig:
         )
         _check(0.0 <= self.dropout < 1.0, "action.dropout must be in [0, 1)")
         _check(self.kernel in ("xla", "pallas"), "action.kernel must be 'xla' or 'pallas'")
+        _check(
+            self.kernel_warps in (1, 2, 4, 8, 16) and self.kernel_split >= 1,
+            "action.kernel_warps must be a power of two up to 16 and kernel_split >= 1",
+        )
         if self.kernel == "pallas":
             from hexjax.vla.fused_dit import check_sizes
 

@@ -36,14 +36,13 @@ def _velocity(policy, params, x, lam, ids, vl, mask, state):
 @pytest.mark.parametrize(
     ("gate", "use_upp", "split"), [("paper", True, 4), ("official", True, 4), ("paper", False, 1)]
 )
-def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, monkeypatch):
+def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split):
     """Every parameter is perturbed (biases, norms and gate included, which start at 0 or 1), the
     VL memory has masked positions and the UPP memory a length that pads to the key step, and
     the chunk (100 tokens) pads to 128 rows: the fused blocks must still give XLA's velocity,
     with the block's work split over 2 programs per row block (tiny's most) or in one. The VL
     mask must reach the kernels: with every position on, the velocity changes."""
-    monkeypatch.setattr(fused_dit, "SPLIT", split)
-    assert fused_dit.split_count(TINY.action.num_heads, TINY.action.mlp_dim) == min(split, 2)
+    assert fused_dit.split_count(TINY.action.num_heads, TINY.action.mlp_dim, split) == min(split, 2)
     cfg = _config(gate, use_upp)
     policy = HexPolicy(cfg)
     params = policy.init(jax.random.key(0))
@@ -57,7 +56,7 @@ def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, monk
     state = rng.standard_normal((b, 7, cfg.upp.width), np.float32) if use_upp else None
 
     want = jit(functools.partial(_velocity, policy))(params, x, lam, ids, vl, mask, state)
-    fused_policy = HexPolicy(_config(gate, use_upp, kernel="pallas"))
+    fused_policy = HexPolicy(_config(gate, use_upp, kernel="pallas", kernel_split=split))
     fused = jit(functools.partial(_velocity, fused_policy))
     got = fused(params, x, lam, ids, vl, mask, state)
     assert got.shape == want.shape == (b, t, flat)
