@@ -10,11 +10,11 @@ and what each split program does).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 from jax.experimental import pallas as pl
 
 ROWS = 16  # action tokens per program (a Triton matrix product needs >= 16 rows)
@@ -103,8 +103,10 @@ def _valid_rows(t_len: int) -> jax.Array:
 # ----- the kernels ---------------------------------------------------------------------------
 
 
-@struct.dataclass
+@dataclasses.dataclass(frozen=True)
 class Dims:
+    """What a kernel is compiled for (static)."""
+
     width: int
     heads: int
     head_dim: int
