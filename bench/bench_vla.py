@@ -171,6 +171,7 @@ def bench_inference(
     kernel=("xla",),
     fused_warps=(4,),
     fused_split=(4,),
+    fused_apart=(False,),
 ):
     """One row per (attention, unroll, joint, carry, DiT kernel, flow steps), yielded as each is
     measured. Each row's ``max_abs_diff`` compares its first call's actions with those of the
@@ -180,10 +181,10 @@ def bench_inference(
     obs = cfg.fake_obs(1)
     host_ms = 1e3 * statistics.median(timed(_host_call(p, obs, HexPolicy(cfg).init_cache(1)), 50))
     first = {}  # (carry, flow steps) -> the first variant's actions
-    fused = list(itertools.product(fused_warps, fused_split))
-    kernels = [(k, *f) for k in kernel for f in (fused if k == "pallas" else [(None, None)])]
+    fused = list(itertools.product(fused_warps, fused_split, fused_apart))
+    kernels = [(k, *f) for k in kernel for f in (fused if k == "pallas" else [(None,) * 3])]
     variants = itertools.product(attention, unroll, joint, carry, kernels)
-    for impl, unrolled, joined, carried, (kern, warps, split) in variants:
+    for impl, unrolled, joined, carried, (kern, warps, split, apart) in variants:
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
         if kern == "pallas" and joined:
@@ -197,6 +198,7 @@ def bench_inference(
             kernel=kern,
             kernel_warps=warps or cfg.action.kernel_warps,
             kernel_split=split or cfg.action.kernel_split,
+            kernel_cross_apart=bool(apart),
         )
         vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled, attention=impl)
         upp = dataclasses.replace(cfg.upp, attention=impl)
@@ -217,6 +219,7 @@ def bench_inference(
                 "kernel": kern,  # the DiT blocks': XLA's ops or the fused Pallas kernels
                 "fused_warps": warps,  # warps per program of the fused kernels
                 "fused_split": split,  # programs per row block, at most (action.kernel_split)
+                "fused_cross_apart": apart,  # the cross-attentions in their own kernel
             }
             try:
                 row |= _measure(policy, p, obs, steps, carried, rollout, iters, first, host_ms)
@@ -229,7 +232,7 @@ def bench_inference(
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
                 folder += "" if carried == "new" else f"_{carried}"
-                folder += "" if kern == "xla" else f"_{kern}{warps}s{split}"
+                folder += "" if kern == "xla" else f"_{kern}{warps}s{split}" + "a" * bool(apart)
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(row.pop("_call"), 3)
             row.pop("_call", None)
@@ -326,7 +329,7 @@ def run(name, args, save=lambda partial: None):
             rows = bench_inference(
                 cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll,
                 args.attention, args.joint, args.carry, args.kernel, args.fused_warps,
-                args.fused_split,
+                args.fused_split, args.fused_apart,
             )  # fmt: skip
             for row in rows:  # saved one by one: a stage that runs out of time keeps them
                 result["inference"].append(row)
@@ -368,7 +371,8 @@ def print_table(results):
                 f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}"
                 f"{' joint' if row.get('joint_cross_attention') else '      '}"
                 f" {row.get('kernel', 'xla'):6s}{row.get('fused_warps') or '':>2}"
-                f"{'s' + str(row['fused_split']) if row.get('fused_split') else '  '} "
+                f"{'s' + str(row['fused_split']) if row.get('fused_split') else '  '}"
+                f"{'a' if row.get('fused_cross_apart') else ' '} "
                 f"{row.get('carry', 'new'):7s}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90, "
                 f"host {row.get('host_ms_median', float('nan')):.2f}), "
@@ -421,6 +425,9 @@ class Args:
     # programs per row block of the fused kernels (at most), per variant: 1 reads all of a
     # block's weights in every program, 4 a quarter of the FFN's and self-attention projections'
     fused_split: tuple[int, ...] = (4,)
+    # the fused blocks' cross-attentions in their own kernel (action.kernel_cross_apart), per
+    # variant: two kernels per block (False) and/or three (True)
+    fused_apart: tuple[bool, ...] = (False,)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

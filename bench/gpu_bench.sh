@@ -43,8 +43,9 @@
 #            times `paper` (scans; GRAPH_UNROLL=True writes it out) instead
 #   fused    `small`'s latency (bf16, 4 flow steps, written out, `LoadedPolicy.act`) with the DiT
 #            blocks as XLA's ops and as two fused Pallas (Triton) kernels each (`action.kernel`,
-#            hexjax/vla/fused_dit.py; FUSED_WARPS warps per program, default "4 8", times
-#            FUSED_SPLITS programs per row block, default "4 1"), each row
+#            hexjax/vla/fused_dit.py; FUSED_WARPS warps per program, default "4", times
+#            FUSED_SPLITS programs per row block, default "4 1", times FUSED_APART, the
+#            cross-attentions in a kernel of their own or not, default "False True"), each row
 #            with its actions' largest difference from XLA's, three calls of each traced and
 #            summarised (kernels per call, GPU busy); FUSED_PAPER_S > 0 adds `paper` (scans)
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
@@ -201,18 +202,19 @@ if wanted graphs; then
 fi
 if wanted fused; then
   # small, bf16, written out, as LoadedPolicy.act calls it: the DiT blocks as XLA's ops and as
-  # two fused Pallas kernels each (FUSED_WARPS warps per program x FUSED_SPLITS programs per
-  # row block), three calls of each traced, then the kernels and GPU busy time from the traces
-  read -r -a WARPS <<< "${FUSED_WARPS:-4 8}"
+  # two or three fused Pallas kernels each (FUSED_WARPS warps per program x FUSED_SPLITS programs
+  # per row block x FUSED_APART), three calls of each traced, then kernels and GPU busy time
+  read -r -a WARPS <<< "${FUSED_WARPS:-4}"
   read -r -a SPLITS <<< "${FUSED_SPLITS:-4 1}"
+  read -r -a APART <<< "${FUSED_APART:-False True}"
   stage "${FUSED_S:-330}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
     --skip-training --iters 30 --flow-steps 4 --unroll True --carry act --kernel xla pallas \
-    --fused-warps "${WARPS[@]}" --fused-split "${SPLITS[@]}" --trace /tmp/vla_fused \
-    --json "$OUT/bench_fused_small.json"
+    --fused-warps "${WARPS[@]}" --fused-split "${SPLITS[@]}" --fused-apart "${APART[@]}" \
+    --trace /tmp/vla_fused --json "$OUT/bench_fused_small.json"
   RUNS=(4_unrolled_act)
-  for W in "${WARPS[@]}"; do for S in "${SPLITS[@]}"; do
-    RUNS+=("4_unrolled_act_pallas${W}s$S")
-  done; done
+  for W in "${WARPS[@]}"; do for S in "${SPLITS[@]}"; do for A in "${APART[@]}"; do
+    RUNS+=("4_unrolled_act_pallas${W}s$S$([ "$A" = True ] && echo a)")
+  done; done; done
   for RUN in "${RUNS[@]:0:5}"; do  # at most 8 files come back: log, JSON, 5 summaries
     stage 60 python3 bench/trace_summary.py "/tmp/vla_fused/small_bfloat16_$RUN" --calls 3 \
       --top 30 --json "$OUT/trace_fused_$RUN.json"

@@ -189,6 +189,9 @@ class ActionConfig:
     # divides the heads and the FFN's 64-wide chunks): each reads 1 / split of the block's
     # self-attention projections and FFN, and repeats the rest
     kernel_split: int = 4
+    # "pallas" only: the cross-attentions in a kernel of their own, a program per head (three
+    # kernels per block), so that no program reads the whole block's cross-attention weights
+    kernel_cross_apart: bool = False
 
     @property
     def num_blocks(self) -> int:

@@ -136,58 +136,50 @@ class _Layer:
         return self.ref[(self.layer, *(idx if isinstance(idx, tuple) else (idx,)))]
 
 
-def cross_kernel(*refs, d: Dims):
-    """Grid (batch, row block, split): every split program runs the cross-attentions, the gate
-    and the residual of its row block (and writes the same x1), then projects its 1 / split of
-    the self-attention's heads. x comes in as partial sums (P, ROWS, w), as the previous block's
-    second kernel leaves it."""
-    it = iter(refs)
-    layer = next(it)[0]
-
-    def stacked():
-        return _Layer(next(it), layer)
-
-    x_ref, scale_ref, shift_ref = next(it), stacked(), stacked()
-    wq_ref, bq_ref, wo_ref, bo_ref = stacked(), stacked(), stacked(), stacked()
-    vk_ref, vv_ref, vb_ref = stacked(), stacked(), next(it)
-    if d.branches == 2:
-        wg_ref, bg_ref, sk_ref, sv_ref = stacked(), stacked(), stacked(), stacked()
-    lns_ref, lnb_ref, wqkv_ref, bqs_ref, bvs_ref = (stacked() for _ in range(5))
-    x1_ref, q_ref, k_ref, v_ref = next(it), next(it), next(it), next(it)
-
-    dt, dh, hd, nc = d.dtype, d.head_dim, d.heads * d.head_dim, d.chunks
-    scale = 1.0 / math.sqrt(dh)
+def _adaln(x_ref, scale_ref, shift_ref, d: Dims) -> tuple[list, list]:
+    """The row block x (the sum of its partials, (P, ROWS, w) in x_ref) and x^ = AdaLN(x), as
+    column chunks."""
     x = [
         sum(x_ref[p, :, _cols(c)].astype(jnp.float32) for p in range(x_ref.shape[0]))
-        for c in range(nc)
+        for c in range(d.chunks)
     ]
     xn = [
         y * (1.0 + scale_ref[_cols(c)].astype(jnp.float32)[None])
         + shift_ref[_cols(c)].astype(jnp.float32)[None]
         for c, y in enumerate(_norm(x, d.width))
     ]
-    memories = [(vk_ref, vv_ref, vb_ref, None, d.vl_keys)]
+    return x, xn
+
+
+def _cross_head(xn, wq_ref, bq_ref, memory, n: int, h, d: Dims) -> jax.Array:
+    """Head ``h`` of branch ``n``'s cross-attention (``memory``: keys, values, key bias or None,
+    true length or None, padded length): (ROWS, Dh)."""
+    mk, mv, mb, length, keys = memory
+    dh, hd = d.head_dim, d.heads * d.head_dim
+    col = pl.ds(n * hd + h * dh, dh)
+    q = _project(xn, wq_ref, col, d.dtype) + bq_ref[col].astype(jnp.float32)[None]
+    q = q / math.sqrt(dh)
+    return _attend(q, mk, mv, pl.ds(h * dh, dh), keys, mb, length, d.dtype)
+
+
+def _memories(d: Dims, vk_ref, vv_ref, vb_ref, sk_ref=None, sv_ref=None) -> list[tuple]:
+    out = [(vk_ref, vv_ref, vb_ref, None, d.vl_keys)]
     if d.branches == 2:
-        memories.append((sk_ref, sv_ref, None, d.state_len, d.state_keys))
-    branch_out = []  # per branch, per output chunk: (ROWS, CHUNK)
-    for n, (mk, mv, mb, length, keys) in enumerate(memories):
-        heads = []
-        for h in range(d.heads):
-            col = pl.ds(n * hd + h * dh, dh)
-            q = _project(xn, wq_ref, col, dt) + bq_ref[col].astype(jnp.float32)[None]
-            heads.append(_attend(q * scale, mk, mv, pl.ds(h * dh, dh), keys, mb, length, dt))
-        branch_out.append(
-            [
-                sum(_mm(o, wo_ref[n, pl.ds(h * dh, dh), _cols(c)], dt) for h, o in enumerate(heads))
-                + bo_ref[n, _cols(c)].astype(jnp.float32)[None]
-                for c in range(nc)
-            ]
-        )
-    h_vl = branch_out[0]
-    if d.branches == 1:
+        out.append((sk_ref, sv_ref, None, d.state_len, d.state_keys))
+    return out
+
+
+def _gate_and_project(x, xn, h_vl, h_p, gate_refs, proj_refs, out_refs, d: Dims) -> None:
+    """From both cross-attentions' outputs (column chunks; ``h_p`` None without the UPP): the
+    gate and the residual x1 = x + h_vl + g * h_p, written; then the self-attention's LayerNorm
+    and this split program's 1 / split of its heads' queries, keys and values, written."""
+    dt, dh, hd, nc = d.dtype, d.head_dim, d.heads * d.head_dim, d.chunks
+    lns_ref, lnb_ref, wqkv_ref, bqs_ref, bvs_ref = proj_refs
+    x1_ref, q_ref, k_ref, v_ref = out_refs
+    if h_p is None:
         x1 = [a + b for a, b in zip(x, h_vl, strict=True)]
     else:
-        h_p = branch_out[1]
+        wg_ref, bg_ref = gate_refs
         gate_in = (h_vl, h_p, xn)  # [h_vl; h_p; x^] as the gate's three row blocks
         if d.gate == "paper":  # per channel: W_g (3w, w)
             gates = []
@@ -214,7 +206,7 @@ def cross_kernel(*refs, d: Dims):
     for c, y in enumerate(x1):
         x1_ref[:, _cols(c)] = y
     # the self-attention's LayerNorm (affine) and projections; its keys and values feed the
-    # second kernel, which needs every row's
+    # last kernel, which needs every row's
     xs = [
         y * lns_ref[_cols(c)].astype(jnp.float32)[None]
         + lnb_ref[_cols(c)].astype(jnp.float32)[None]
@@ -231,12 +223,101 @@ def cross_kernel(*refs, d: Dims):
             out_ref[:, col] = jnp.where(valid, y, 0.0).astype(out_ref.dtype)
 
 
+def _reader(refs):
+    """Takes the kernel's refs in order: ``take()`` the next as it is, ``layer()`` the next
+    stacked one at the layer index (the first ref)."""
+    it = iter(refs)
+    index = next(it)[0]
+    return (lambda: next(it)), (lambda: _Layer(next(it), index))
+
+
+def cross_kernel(*refs, d: Dims):
+    """Grid (batch, row block, split): every split program runs the cross-attentions, the gate
+    and the residual of its row block (and writes the same x1), then projects its 1 / split of
+    the self-attention's heads. x comes in as partial sums (P, ROWS, w), as the previous block's
+    last kernel leaves it."""
+    take, layer = _reader(refs)
+    x_ref, scale_ref, shift_ref = take(), layer(), layer()
+    wq_ref, bq_ref, wo_ref, bo_ref = layer(), layer(), layer(), layer()
+    memory = [layer(), layer(), take()]
+    gate_refs = None
+    if d.branches == 2:
+        gate_refs = (layer(), layer())
+        memory += [layer(), layer()]
+    proj_refs = tuple(layer() for _ in range(5))
+    out_refs = tuple(take() for _ in range(4))
+
+    x, xn = _adaln(x_ref, scale_ref, shift_ref, d)
+    branch_out = []  # per branch, per output chunk: (ROWS, CHUNK)
+    for n, mem in enumerate(_memories(d, *memory)):
+        heads = [_cross_head(xn, wq_ref, bq_ref, mem, n, h, d) for h in range(d.heads)]
+        branch_out.append(
+            [
+                sum(
+                    _mm(o, wo_ref[n, pl.ds(h * d.head_dim, d.head_dim), _cols(c)], d.dtype)
+                    for h, o in enumerate(heads)
+                )
+                + bo_ref[n, _cols(c)].astype(jnp.float32)[None]
+                for c in range(d.chunks)
+            ]
+        )
+    h_p = branch_out[1] if d.branches == 2 else None
+    _gate_and_project(x, xn, branch_out[0], h_p, gate_refs, proj_refs, out_refs, d)
+
+
+def heads_kernel(*refs, d: Dims):
+    """The cross-attentions apart (``ActionConfig.kernel_cross_apart``), grid (batch, row block,
+    head): each program runs its head of both branches and writes that head's share of each
+    branch's output projection, (ROWS, w) per branch, for ``gate_kernel`` to add up."""
+    take, layer = _reader(refs)
+    x_ref, scale_ref, shift_ref = take(), layer(), layer()
+    wq_ref, bq_ref, wo_ref = layer(), layer(), layer()
+    memory = [layer(), layer(), take()] + ([layer(), layer()] if d.branches == 2 else [])
+    parts = [take() for _ in range(d.branches)]
+
+    _, xn = _adaln(x_ref, scale_ref, shift_ref, d)
+    h, dh = pl.program_id(2), d.head_dim
+    for n, mem in enumerate(_memories(d, *memory)):
+        o = _cross_head(xn, wq_ref, bq_ref, mem, n, h, d)
+        valid = _valid_rows(d.t_len)
+        for c in range(d.chunks):
+            y = _mm(o, wo_ref[n, pl.ds(h * dh, dh), _cols(c)], d.dtype)
+            parts[n][:, _cols(c)] = jnp.where(valid, y, 0.0).astype(parts[n].dtype)
+
+
+def gate_kernel(*refs, d: Dims):
+    """After ``heads_kernel``, grid (batch, row block, split): adds up the heads' shares of the
+    cross-attentions' outputs, then runs the gate, the residual and the projections as
+    ``cross_kernel`` does."""
+    take, layer = _reader(refs)
+    x_ref, scale_ref, shift_ref, bo_ref = take(), layer(), layer(), layer()
+    parts = [take() for _ in range(d.branches)]  # (H, ROWS, w) each
+    gate_refs = (layer(), layer()) if d.branches == 2 else None
+    proj_refs = tuple(layer() for _ in range(5))
+    out_refs = tuple(take() for _ in range(4))
+
+    x, xn = _adaln(x_ref, scale_ref, shift_ref, d)
+    h = [
+        [
+            sum(part[g, :, _cols(c)].astype(jnp.float32) for g in range(d.heads))
+            + bo_ref[n, _cols(c)].astype(jnp.float32)[None]
+            for c in range(d.chunks)
+        ]
+        for n, part in enumerate(parts)
+    ]
+    _gate_and_project(
+        x, xn, h[0], h[1] if d.branches == 2 else None, gate_refs, proj_refs, out_refs, d
+    )
+
+
 def self_kernel(*refs, d: Dims):
     """Grid (batch, row block, split): every split program runs the self-attention and its
     residual, then 1 / split of the FFN's hidden units; it writes its partial sum of the block's
     output (split 0 adds the residual stream), which the next block's first kernel adds up."""
-    layer_ref, x1_ref, q_ref, k_ref, v_ref, *weights, out_ref = refs
-    wo_ref, bo_ref, w1_ref, b1_ref, w2_ref, b2_ref = (_Layer(r, layer_ref[0]) for r in weights)
+    take, layer = _reader(refs)
+    x1_ref, q_ref, k_ref, v_ref = take(), take(), take(), take()
+    wo_ref, bo_ref, w1_ref, b1_ref, w2_ref, b2_ref = (layer() for _ in range(6))
+    out_ref = take()
     dt, dh, nc = d.dtype, d.head_dim, d.chunks
     tp = k_ref.shape[0]
     heads = [

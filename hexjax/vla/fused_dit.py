@@ -49,7 +49,17 @@ from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plt
 from jaxtyping import Array, Bool, Float
 
-from hexjax.vla.dit_kernels import CHUNK, KEYS, MASKED, ROWS, Dims, cross_kernel, self_kernel
+from hexjax.vla.dit_kernels import (
+    CHUNK,
+    KEYS,
+    MASKED,
+    ROWS,
+    Dims,
+    cross_kernel,
+    gate_kernel,
+    heads_kernel,
+    self_kernel,
+)
 
 
 @struct.dataclass
@@ -155,13 +165,15 @@ def fused_block(
     dtype,
     warps: int = 4,
     split: int = 4,
+    cross_apart: bool = False,
 ) -> Float[Array, "S B Tp w"]:
     """Block ``layer`` of the stacked DiT ``blocks`` on the padded action tokens, given and
     returned as partial sums (the tokens are ``x.sum(0)``; P = 1 for the encoder's output, S =
     ``split_count`` from a block): the same as ``DiTBlock.__call__`` without dropout (see the
     module docstring), in two kernels of ``warps`` warps per program and up to ``split``
-    programs per row block. Every layer's call is the same two kernels, given the stacked
-    arrays and the layer's index."""
+    programs per row block, or in three with ``cross_apart`` (the cross-attentions in a kernel
+    of their own, a program per head). Every layer's call is the same kernels, given the
+    stacked arrays and the layer's index."""
     _, b, tp, w = x.shape
     a = blocks.self_attn
     heads, dh = a.num_heads, a.head_dim
@@ -175,56 +187,85 @@ def fused_block(
         mlp_dim=mlp, dtype=dtype, split=split_count(heads, mlp, split),
     )  # fmt: skip
 
-    def weights(*params):  # stacked parameters, whole
+    def weights(*params):  # stacked parameters, whole: (arrays, specs)
         arrays = [p if isinstance(p, jax.Array) else p[...] for p in params]
         return arrays, [_full(v.shape) for v in arrays]
 
+    def join(*groups):
+        return [v for g in groups for v in g[0]], [v for g in groups for v in g[1]]
+
+    def call(kernel, name, grid, inputs, out_shape, out_specs):
+        return pl.pallas_call(
+            functools.partial(kernel, d=d),
+            out_shape=out_shape,
+            grid=grid,
+            in_specs=inputs[1],
+            out_specs=out_specs,
+            compiler_params=plt.CompilerParams(num_warps=warps, num_stages=1),
+            interpret=_interpret(),
+            name=name,
+        )(*inputs[0])
+
     index = jnp.full((1,), layer, jnp.int32)
     scale, shift = mods  # (L, B, w)
-    args = [index, x, scale, shift]
     partials = pl.BlockSpec((x.shape[0], None, ROWS, w), lambda b, i, s: (0, b, i, 0))
-    specs = [_full((1,)), partials, _per_batch((w,), n_layers), _per_batch((w,), n_layers)]
-    more = weights(blocks.q_cross.kernel, blocks.q_cross.bias, blocks.o_cross, blocks.o_cross_bias)
-    args, specs = args + more[0], specs + more[1]
-    args += [memory.vl_k, memory.vl_v, memory.vl_bias]
-    specs += [_per_batch((d.vl_keys, hd), n_layers)] * 2 + [_per_batch((d.vl_keys,))]
+    rows_in = (  # the layer index, the row block and its AdaLN modulation
+        [index, x, scale, shift],
+        [_full((1,)), partials, _per_batch((w,), n_layers), _per_batch((w,), n_layers)],
+    )
+    memories = (
+        [memory.vl_k, memory.vl_v, memory.vl_bias],
+        [_per_batch((d.vl_keys, hd), n_layers)] * 2 + [_per_batch((d.vl_keys,))],
+    )
+    gates, state = ([], []), ([], [])
     if branches == 2:
         wg = blocks.gate.kernel[...]  # (L, 3w, gw)
-        more = weights(wg[..., 0] if gate == "official" else wg, blocks.gate.bias)
-        args, specs = args + more[0], specs + more[1]
-        args += [memory.state_k, memory.state_v]
-        specs += [_per_batch((d.state_keys, hd), n_layers)] * 2
-    more = weights(
+        gates = weights(wg[..., 0] if gate == "official" else wg, blocks.gate.bias)
+        state = (
+            [memory.state_k, memory.state_v],
+            [_per_batch((d.state_keys, hd), n_layers)] * 2,
+        )
+    projections = weights(
         blocks.norm_self.scale, blocks.norm_self.bias, a.qkv.kernel, a.q_bias, a.memory.v_bias
     )
-    args, specs = args + more[0], specs + more[1]
-    params = plt.CompilerParams(num_warps=warps, num_stages=1)
     grid = (b, tp // ROWS, d.split)
-    x1, q, k, v = pl.pallas_call(
-        functools.partial(cross_kernel, d=d),
-        out_shape=[jax.ShapeDtypeStruct((b, tp, n), x.dtype) for n in (w, hd, hd, hd)],
-        grid=grid,
-        in_specs=specs,
-        out_specs=[_rows(w), _rows(hd), _rows(hd), _rows(hd)],
-        compiler_params=params,
-        interpret=_interpret(),
-        name="dit_cross",
-    )(*args)
-    more = weights(a.o.kernel, a.o.bias, blocks.ff.fc1.kernel, blocks.ff.fc1.bias)
-    more2 = weights(blocks.ff.fc2.kernel, blocks.ff.fc2.bias)
-    args = [index, x1, q, k, v] + more[0] + more2[0]
-    specs = [_full((1,)), _rows(w), _rows(hd), _per_batch((tp, hd)), _per_batch((tp, hd))]
-    specs += more[1] + more2[1]
-    return pl.pallas_call(
-        functools.partial(self_kernel, d=d),
-        out_shape=jax.ShapeDtypeStruct((d.split, b, tp, w), x.dtype),
-        grid=grid,
-        in_specs=specs,
-        out_specs=pl.BlockSpec((None, None, ROWS, w), lambda b, i, s: (s, b, i, 0)),
-        compiler_params=params,
-        interpret=_interpret(),
-        name="dit_self",
-    )(*args)
+    qkv_shapes = [jax.ShapeDtypeStruct((b, tp, n), x.dtype) for n in (w, hd, hd, hd)]
+    qkv_specs = [_rows(w), _rows(hd), _rows(hd), _rows(hd)]
+    q_cross = weights(blocks.q_cross.kernel, blocks.q_cross.bias, blocks.o_cross)
+    if cross_apart:
+        part = jax.ShapeDtypeStruct((heads, b, tp, w), x.dtype)
+        part_out = pl.BlockSpec((None, None, ROWS, w), lambda b, i, h: (h, b, i, 0))
+        parts = call(
+            heads_kernel, "dit_heads", (b, tp // ROWS, heads),
+            join(rows_in, q_cross, memories, state), [part] * branches, [part_out] * branches,
+        )  # fmt: skip
+        part_in = pl.BlockSpec((heads, None, ROWS, w), lambda b, i, s: (0, b, i, 0))
+        parts = (list(parts), [part_in] * branches)
+        x1, q, k, v = call(
+            gate_kernel, "dit_gate", grid,
+            join(rows_in, weights(blocks.o_cross_bias), parts, gates, projections),
+            qkv_shapes, qkv_specs,
+        )  # fmt: skip
+    else:
+        x1, q, k, v = call(
+            cross_kernel, "dit_cross", grid,
+            join(rows_in, q_cross, weights(blocks.o_cross_bias), memories, gates, state,
+                 projections),
+            qkv_shapes, qkv_specs,
+        )  # fmt: skip
+    ffn = weights(
+        a.o.kernel, a.o.bias,
+        blocks.ff.fc1.kernel, blocks.ff.fc1.bias, blocks.ff.fc2.kernel, blocks.ff.fc2.bias,
+    )  # fmt: skip
+    activations = (
+        [index, x1, q, k, v],
+        [_full((1,)), _rows(w), _rows(hd), _per_batch((tp, hd)), _per_batch((tp, hd))],
+    )
+    return call(
+        self_kernel, "dit_self", grid, join(activations, ffn),
+        jax.ShapeDtypeStruct((d.split, b, tp, w), x.dtype),
+        pl.BlockSpec((None, None, ROWS, w), lambda b, i, s: (s, b, i, 0)),
+    )  # fmt: skip
 
 
 def check_sizes(width: int, head_dim: int, mlp_dim: int) -> str | None:

@@ -34,14 +34,16 @@ def _velocity(policy, params, x, lam, ids, vl, mask, state):
 
 
 @pytest.mark.parametrize(
-    ("gate", "use_upp", "split"), [("paper", True, 4), ("official", True, 4), ("paper", False, 1)]
+    ("gate", "use_upp", "split", "apart"),
+    [("paper", True, 4, False), ("official", True, 4, True), ("paper", False, 1, True)],
 )
-def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split):
+def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, apart):
     """Every parameter is perturbed (biases, norms and gate included, which start at 0 or 1), the
     VL memory has masked positions and the UPP memory a length that pads to the key step, and
     the chunk (100 tokens) pads to 128 rows: the fused blocks must still give XLA's velocity,
-    with the block's work split over 2 programs per row block (tiny's most) or in one. The VL
-    mask must reach the kernels: with every position on, the velocity changes."""
+    with the block's work split over 2 programs per row block (tiny's most) or in one, and the
+    cross-attentions in the first kernel or in one of their own. The VL mask must reach the
+    kernels: with every position on, the velocity changes."""
     assert fused_dit.split_count(TINY.action.num_heads, TINY.action.mlp_dim, split) == min(split, 2)
     cfg = _config(gate, use_upp)
     policy = HexPolicy(cfg)
@@ -56,7 +58,10 @@ def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split):
     state = rng.standard_normal((b, 7, cfg.upp.width), np.float32) if use_upp else None
 
     want = jit(functools.partial(_velocity, policy))(params, x, lam, ids, vl, mask, state)
-    fused_policy = HexPolicy(_config(gate, use_upp, kernel="pallas", kernel_split=split))
+    fused_cfg = _config(
+        gate, use_upp, kernel="pallas", kernel_split=split, kernel_cross_apart=apart
+    )
+    fused_policy = HexPolicy(fused_cfg)
     fused = jit(functools.partial(_velocity, fused_policy))
     got = fused(params, x, lam, ids, vl, mask, state)
     assert got.shape == want.shape == (b, t, flat)
@@ -71,12 +76,13 @@ def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split):
         expert(x, lam, ids, None, mask, None, kv=kv, key=jax.random.key(0))
 
 
-@pytest.mark.parametrize("gate", ["paper", "official"])
-def test_fused_blocks_lower_to_triton_for_an_h100(gate):
+@pytest.mark.parametrize(("gate", "apart"), [("paper", False), ("official", True)])
+def test_fused_blocks_lower_to_triton_for_an_h100(gate, apart):
     """The whole bfloat16 sampler lowers for an H100 on this CPU (an abstract GPU target), two
-    Triton kernels per block: a primitive or shape that Pallas' Triton backend cannot lower fails
-    here rather than on the GPU machine."""
-    cfg = dataclasses.replace(_config(gate, kernel="pallas"), compute_dtype="bfloat16")
+    Triton kernels per block (three with the cross-attentions apart): a primitive or shape that
+    Pallas' Triton backend cannot lower fails here rather than on the GPU machine."""
+    cfg = _config(gate, kernel="pallas", kernel_cross_apart=apart)
+    cfg = dataclasses.replace(cfg, compute_dtype="bfloat16")
     policy = HexPolicy(cfg)
     params = policy.abstract_params()
     obs = jax.eval_shape(lambda: cfg.fake_obs(1))
@@ -89,7 +95,7 @@ def test_fused_blocks_lower_to_triton_for_an_h100(gate):
     with jax.sharding.use_abstract_mesh(mesh):
         traced = jax.jit(policy.sample_actions).trace(params, obs, cache, key)
         text = traced.lower(lowering_platforms=("cuda",)).as_text()
-    assert text.count("__gpu$xla.gpu.triton") == 2 * cfg.action.num_blocks
+    assert text.count("__gpu$xla.gpu.triton") == (3 if apart else 2) * cfg.action.num_blocks
 
 
 def test_fused_kernel_refuses_what_it_cannot_run():
