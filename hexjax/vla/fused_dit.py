@@ -11,6 +11,10 @@ between them, and copies of the stacked layer weights), most of them running for
 * ``self``: the self-attention over all the chunk's tokens, its output projection and residual,
   the FFN's norm, both of its products and its residual.
 
+With ``action.kernel_cross_apart`` the first kernel is two: ``heads`` (a program per head runs
+that head of both cross-attentions and its share of their output projections) and ``gate``
+(the rest of ``cross``).
+
 Each kernel's grid is (batch, row blocks of ``ROWS`` action tokens, S split programs;
 ``ActionConfig.kernel_split``). At batch 1 a program's time goes mostly to reading weights, so
 the split programs of a row block share the heaviest: each projects 1 / S of the
