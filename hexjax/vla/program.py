@@ -27,9 +27,13 @@ def _subjaxprs(params: dict) -> Iterator[jex.Jaxpr]:
 
 def executed_dots(jaxpr: jex.Jaxpr, shapes: set | None = None, times: int = 1) -> int:
     """How many ``dot_general``s one run of ``jaxpr`` executes (a scan body counts ``length``
-    times), only those with an operand of one of ``shapes`` if given."""
+    times), only those with an operand of one of ``shapes`` if given. A Pallas kernel counts as
+    one, whatever tiles it multiplies inside: one launch (``hexjax.vla.fused_dit``)."""
     n = 0
     for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "pallas_call":
+            n += times if shapes is None else 0
+            continue
         if eqn.primitive.name == "dot_general" and (
             shapes is None or any(tuple(v.aval.shape) in shapes for v in eqn.invars)
         ):

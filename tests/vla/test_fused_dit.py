@@ -9,10 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import jit
+from jax.experimental import pallas as pl
 
 from hexjax.errors import ConfigError
 from hexjax.vla import HexPolicy, fused_dit, get_config
 from hexjax.vla.fused_dit import FusedMemory
+from hexjax.vla.program import executed_dots
 
 TINY = get_config("tiny")
 # jax 0.11 warns that its Triton backend is to give way to Mosaic GPU (see hexjax.vla.fused_dit)
@@ -96,6 +98,19 @@ def test_fused_blocks_lower_to_triton_for_an_h100(gate, apart):
         traced = jax.jit(policy.sample_actions).trace(params, obs, cache, key)
         text = traced.lower(lowering_platforms=("cuda",)).as_text()
     assert text.count("__gpu$xla.gpu.triton") == (3 if apart else 2) * cfg.action.num_blocks
+
+
+def test_a_pallas_kernel_counts_as_one_product():
+    """``executed_dots`` is the bench's launch count: a kernel is one, whatever it multiplies."""
+
+    def kernel(x_ref, o_ref):
+        o_ref[...] = jnp.dot(jnp.dot(x_ref[...], x_ref[...]), x_ref[...])
+
+    def program(x):
+        y = pl.pallas_call(kernel, out_shape=jax.ShapeDtypeStruct(x.shape, x.dtype), interpret=True)
+        return jnp.dot(y(x), x)
+
+    assert executed_dots(jax.make_jaxpr(program)(jnp.ones((16, 16))).jaxpr) == 2
 
 
 def test_fused_kernel_refuses_what_it_cannot_run():
