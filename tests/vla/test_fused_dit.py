@@ -81,8 +81,9 @@ def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, apar
 @pytest.mark.parametrize(("gate", "apart"), [("paper", False), ("official", True)])
 def test_fused_blocks_lower_to_triton_for_an_h100(gate, apart):
     """The whole bfloat16 sampler lowers for an H100 on this CPU (an abstract GPU target), two
-    Triton kernels per block (three with the cross-attentions apart): a primitive or shape that
-    Pallas' Triton backend cannot lower fails here rather than on the GPU machine."""
+    Triton kernels per block (three with the cross-attentions apart), and so does a vmap of it
+    (a fourth grid axis, which Triton folds into its three): a primitive or shape that Pallas'
+    Triton backend cannot lower fails here rather than on the GPU machine."""
     cfg = _config(gate, kernel="pallas", kernel_cross_apart=apart)
     cfg = dataclasses.replace(cfg, compute_dtype="bfloat16")
     policy = HexPolicy(cfg)
@@ -94,10 +95,17 @@ def test_fused_blocks_lower_to_triton_for_an_h100(gate, apart):
         device_kind="NVIDIA H100 80GB HBM3", num_cores=None, platform="cuda"
     )
     mesh = jax.sharding.AbstractMesh((1,), ("x",), abstract_device=h100)
+    batched = jax.vmap(policy.sample_actions, in_axes=(None, 0, 0, 0))
+    two = [
+        jax.tree.map(lambda a: jax.ShapeDtypeStruct((2, *a.shape), a.dtype), t)
+        for t in (obs, cache, key)
+    ]
+    kernels = (3 if apart else 2) * cfg.action.num_blocks
     with jax.sharding.use_abstract_mesh(mesh):
-        traced = jax.jit(policy.sample_actions).trace(params, obs, cache, key)
-        text = traced.lower(lowering_platforms=("cuda",)).as_text()
-    assert text.count("__gpu$xla.gpu.triton") == (3 if apart else 2) * cfg.action.num_blocks
+        for fn, args in ((policy.sample_actions, (obs, cache, key)), (batched, two)):
+            traced = jax.jit(fn).trace(params, *args)
+            text = traced.lower(lowering_platforms=("cuda",)).as_text()
+            assert text.count("__gpu$xla.gpu.triton") == kernels
 
 
 def test_a_pallas_kernel_counts_as_one_product():
