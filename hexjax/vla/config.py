@@ -182,7 +182,8 @@ class ActionConfig:
     attention: AttentionImpl = "xla"  # attention kernel of the DiT blocks, as VLMConfig.attention
     # Inference only, same numbers: "pallas" runs each DiT block of sample_actions as two fused
     # kernels (hexjax.vla.fused_dit; Triton on an NVIDIA GPU, Pallas' interpreter elsewhere), the
-    # blocks written out; "xla" as XLA compiles them. Training always takes XLA's path.
+    # blocks written out; "xla" as XLA compiles them. Training always takes XLA's path. On an
+    # H200 "pallas" took small's call from 3.0 to 6.5-9.7 ms (its kernels wait on their loads).
     kernel: Literal["xla", "pallas"] = "xla"
     kernel_warps: int = 4  # "pallas" only: warps per program of the fused kernels
     # "pallas" only: programs per row block of action tokens, at most (the largest count that

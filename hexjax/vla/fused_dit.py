@@ -1,7 +1,7 @@
 """The DiT blocks' inference path as two fused GPU kernels per block (Pallas, Triton backend).
 
 At batch 1 the action expert is bound by kernel launches, not arithmetic: written out by XLA,
-each block is some 35 kernels (13 matrix products, the norms, softmaxes and element-wise fusions
+each block is some 28 kernels (13 matrix products, the norms, softmaxes and element-wise fusions
 between them, and copies of the stacked layer weights), most of them running for 1-3 us.
 ``action.kernel = "pallas"`` runs each block as two kernels instead:
 
@@ -34,6 +34,12 @@ at zero and masked out as keys; the memories are padded to a multiple of ``KEYS`
 masked keys. Same math as ``DiTBlock.__call__`` without dropout, except where every VL memory
 position of a row is masked (never in a policy call: the image tokens are always valid), which
 XLA's attention averages over the valid length and this one over the padded one.
+
+Measured (BENCHMARKS.md, thirty-fifth session, H200, ``small``, bf16): the kernels compile and
+cut the call's kernels from 1,239 to 395-427, but they are slow, 146 us of GPU time a block at
+best against about 56 for XLA's, so the call takes 6.5-9.7 ms against XLA's 3.0: each program
+runs its tile products one after another, each waiting on its operands' loads. Hence "xla"
+stays the default; this path is the start of fewer, larger products and pipelined loads.
 
 Forward only (no gradient): ``loss`` keeps XLA's path whatever the switch. On any backend other
 than an NVIDIA GPU the kernels run in Pallas' interpreter (the CPU tests), the same numbers but
