@@ -11,7 +11,8 @@ For each config:
     ``--attention`` (XLA's attention or cuDNN's fused kernel, bfloat16 only) and each
     ``--joint`` (the DiT's two cross-attentions as two attentions or one masked attention over
     both memories: ``action.joint_cross_attention``) and each ``--kernel`` (the DiT blocks as
-    XLA's ops or two fused Pallas kernels each: ``action.kernel``), the history cache carried
+    XLA's ops or fused Pallas kernels: ``action.kernel``, in each ``--fused`` variant of its
+    settings), the history cache carried
     from call to call as in a rollout (``--carry``: returned in new buffers, or donated with the
     key so that no argument moves between calls, or ``LoadedPolicy.act``), with ``host_ms``: what
     the same arguments cost a compiled program that does nothing with them (flattening them,
@@ -169,9 +170,7 @@ def bench_inference(
     joint=(False,),
     carry=("new",),
     kernel=("xla",),
-    fused_warps=(4,),
-    fused_split=(4,),
-    fused_apart=(False,),
+    fused=((4, 4, False, 2),),
 ):
     """One row per (attention, unroll, joint, carry, DiT kernel, flow steps), yielded as each is
     measured. Each row's ``max_abs_diff`` compares its first call's actions with those of the
@@ -181,10 +180,9 @@ def bench_inference(
     obs = cfg.fake_obs(1)
     host_ms = 1e3 * statistics.median(timed(_host_call(p, obs, HexPolicy(cfg).init_cache(1)), 50))
     first = {}  # (carry, flow steps) -> the first variant's actions
-    fused = list(itertools.product(fused_warps, fused_split, fused_apart))
-    kernels = [(k, *f) for k in kernel for f in (fused if k == "pallas" else [(None,) * 3])]
+    kernels = [(k, *f) for k in kernel for f in (fused if k == "pallas" else [(None,) * 4])]
     variants = itertools.product(attention, unroll, joint, carry, kernels)
-    for impl, unrolled, joined, carried, (kern, warps, split, apart) in variants:
+    for impl, unrolled, joined, carried, (kern, warps, split, apart, stages) in variants:
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
         if kern == "pallas" and joined:
@@ -199,6 +197,7 @@ def bench_inference(
             kernel_warps=warps or cfg.action.kernel_warps,
             kernel_split=split or cfg.action.kernel_split,
             kernel_cross_apart=bool(apart),
+            kernel_stages=stages or cfg.action.kernel_stages,
         )
         vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled, attention=impl)
         upp = dataclasses.replace(cfg.upp, attention=impl)
@@ -220,6 +219,7 @@ def bench_inference(
                 "fused_warps": warps,  # warps per program of the fused kernels
                 "fused_split": split,  # programs per row block, at most (action.kernel_split)
                 "fused_cross_apart": apart,  # the cross-attentions in their own kernel
+                "fused_stages": stages,  # Triton's loop pipelining (action.kernel_stages)
             }
             try:
                 row |= _measure(policy, p, obs, steps, carried, rollout, iters, first, host_ms)
@@ -232,7 +232,9 @@ def bench_inference(
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
                 folder += "" if carried == "new" else f"_{carried}"
-                folder += "" if kern == "xla" else f"_{kern}{warps}s{split}" + "a" * bool(apart)
+                folder += (
+                    "" if kern == "xla" else f"_{kern}_{_variant_name(warps, split, apart, stages)}"
+                )
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(row.pop("_call"), 3)
             row.pop("_call", None)
@@ -272,6 +274,30 @@ def _measure(policy, p, obs, steps, carried, rollout, iters, first, host_ms) -> 
         "program_bytes": program_bytes(compiled),
         "_call": call,  # for the trace; not saved
     }
+
+
+def _fused_variant(text: str) -> tuple[int, int, bool, int]:
+    """``--fused`` "WARPS/SPLIT/APART/STAGES" as (warps, split, apart, stages)."""
+    try:
+        warps, split, apart, stages = (int(v) for v in text.split("/"))
+    except ValueError:
+        msg = f"error: --fused {text!r}: give WARPS/SPLIT/APART/STAGES, e.g. 4/4/1/2"
+        raise SystemExit(msg) from None
+    return warps, split, bool(apart), stages
+
+
+def _variant_name(warps, split, apart, stages) -> str:
+    """A fused variant's name in trace folders and tables, e.g. w4s4a2 (a: apart; the last
+    digit the stages)."""
+    return f"w{warps}s{split}{'a' if apart else 'j'}{stages}"
+
+
+def _row_variant(row: dict) -> str:
+    if row.get("kernel", "xla") == "xla":
+        return ""
+    return _variant_name(
+        row["fused_warps"], row["fused_split"], row["fused_cross_apart"], row["fused_stages"]
+    )
 
 
 def bench_training(cfg, params, batch_size, iters, dtype):
@@ -328,8 +354,8 @@ def run(name, args, save=lambda partial: None):
         for dtype in args.dtypes:
             rows = bench_inference(
                 cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll,
-                args.attention, args.joint, args.carry, args.kernel, args.fused_warps,
-                args.fused_split, args.fused_apart,
+                args.attention, args.joint, args.carry, args.kernel,
+                tuple(_fused_variant(v) for v in args.fused),
             )  # fmt: skip
             for row in rows:  # saved one by one: a stage that runs out of time keeps them
                 result["inference"].append(row)
@@ -370,9 +396,7 @@ def print_table(results):
                 f"{' unrolled' if row.get('unroll_flow') else '         '}"
                 f"{' cudnn' if row.get('attention') == 'cudnn' else '      '}"
                 f"{' joint' if row.get('joint_cross_attention') else '      '}"
-                f" {row.get('kernel', 'xla'):6s}{row.get('fused_warps') or '':>2}"
-                f"{'s' + str(row['fused_split']) if row.get('fused_split') else '  '}"
-                f"{'a' if row.get('fused_cross_apart') else ' '} "
+                f" {row.get('kernel', 'xla'):6s} {_row_variant(row):9s} "
                 f"{row.get('carry', 'new'):7s}: "
                 f"{row['latency_ms_median']:8.2f} ms median ({row['latency_ms_p90']:.2f} p90, "
                 f"host {row.get('host_ms_median', float('nan')):.2f}), "
@@ -420,14 +444,11 @@ class Args:
     # the DiT blocks of sample_actions as XLA's ops and/or as two fused Pallas kernels each
     # (``action.kernel``; off a GPU the kernels run in Pallas' interpreter)
     kernel: tuple[Literal["xla", "pallas"], ...] = ("xla",)
-    # warps per program of the fused kernels (action.kernel_warps), per variant
-    fused_warps: tuple[int, ...] = (4,)
-    # programs per row block of the fused kernels (at most), per variant: 1 reads all of a
-    # block's weights in every program, 4 a quarter of the FFN's and self-attention projections'
-    fused_split: tuple[int, ...] = (4,)
-    # the fused blocks' cross-attentions in their own kernel (action.kernel_cross_apart), per
-    # variant: two kernels per block (False) and/or three (True)
-    fused_apart: tuple[bool, ...] = (False,)
+    # the fused kernels' variants, each WARPS/SPLIT/APART/STAGES: warps per program
+    # (action.kernel_warps), programs per row block at most (kernel_split), the cross-attentions
+    # in a kernel of their own, 0 or 1 (kernel_cross_apart), Triton's loop pipelining
+    # (kernel_stages); e.g. 4/4/1/2
+    fused: tuple[str, ...] = ("4/4/0/2",)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

@@ -42,12 +42,11 @@
 #            where the default (LHS) runs them one after the other; and both. GRAPH_CONFIG=paper
 #            times `paper` (scans; GRAPH_UNROLL=True writes it out) instead
 #   fused    `small`'s latency (bf16, 4 flow steps, written out, `LoadedPolicy.act`) with the DiT
-#            blocks as XLA's ops and as two fused Pallas (Triton) kernels each (`action.kernel`,
-#            hexjax/vla/fused_dit.py; FUSED_WARPS warps per program, default "4", times
-#            FUSED_SPLITS programs per row block, default "4 1", times FUSED_APART, the
-#            cross-attentions in a kernel of their own or not, default "False True"), each row
-#            with its actions' largest difference from XLA's, three calls of each traced and
-#            summarised (kernels per call, GPU busy); FUSED_PAPER_S > 0 adds `paper` (scans)
+#            blocks as XLA's ops and as fused Pallas (Triton) kernels (`action.kernel`,
+#            hexjax/vla/fused_dit.py) in each of FUSED_VARIANTS (WARPS/SPLIT/APART/STAGES),
+#            each row with its actions' largest difference from XLA's, three calls of each
+#            traced and summarised (kernels per call, GPU busy). 2026-12-25 (H200), the first
+#            version of the kernels: 6.46-9.65 ms against XLA's 3.03
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
@@ -59,7 +58,7 @@
 # with BASELINE holding the tree of ae27740^ (before the time conditioning was hoisted
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, PRECISION_S per precision, SMALL_S,
-# PAPER_S, LATENCY_S per config, FUSED_S, FUSED_PAPER_S, AB_S per run, KERNELS_S per flag set,
+# PAPER_S, LATENCY_S per config, FUSED_S, AB_S per run, KERNELS_S per flag set,
 # KERNELS_PAPER_S, JOINT_S,
 # JOINT_PAPER_S, XLA_S and GRAPH_S per flag set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S,
 # EXPERTS_S; 0 skips a stage) and writes JSON as rows finish, so a stage that runs out of time
@@ -202,26 +201,21 @@ if wanted graphs; then
 fi
 if wanted fused; then
   # small, bf16, written out, as LoadedPolicy.act calls it: the DiT blocks as XLA's ops and as
-  # two or three fused Pallas kernels each (FUSED_WARPS warps per program x FUSED_SPLITS programs
-  # per row block x FUSED_APART), three calls of each traced, then kernels and GPU busy time
-  read -r -a WARPS <<< "${FUSED_WARPS:-4}"
-  read -r -a SPLITS <<< "${FUSED_SPLITS:-4 1}"
-  read -r -a APART <<< "${FUSED_APART:-False True}"
+  # fused Pallas kernels, in each of FUSED_VARIANTS (WARPS/SPLIT/APART/STAGES, see bench_vla.py
+  # --fused), three calls of each traced, then kernels and GPU busy time from the traces
+  read -r -a VARIANTS <<< "${FUSED_VARIANTS:-4/4/1/2 4/4/1/1 4/4/0/2 8/4/1/2}"
   stage "${FUSED_S:-330}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
     --skip-training --iters 30 --flow-steps 4 --unroll True --carry act --kernel xla pallas \
-    --fused-warps "${WARPS[@]}" --fused-split "${SPLITS[@]}" --fused-apart "${APART[@]}" \
-    --trace /tmp/vla_fused --json "$OUT/bench_fused_small.json"
+    --fused "${VARIANTS[@]}" --trace /tmp/vla_fused --json "$OUT/bench_fused_small.json"
   RUNS=(4_unrolled_act)
-  for W in "${WARPS[@]}"; do for S in "${SPLITS[@]}"; do for A in "${APART[@]}"; do
-    RUNS+=("4_unrolled_act_pallas${W}s$S$([ "$A" = True ] && echo a)")
-  done; done; done
+  for V in "${VARIANTS[@]}"; do
+    IFS=/ read -r W S A P <<< "$V"
+    RUNS+=("4_unrolled_act_pallas_w${W}s$S$([ "$A" = 1 ] && echo a || echo j)$P")
+  done
   for RUN in "${RUNS[@]:0:5}"; do  # at most 8 files come back: log, JSON, 5 summaries
     stage 60 python3 bench/trace_summary.py "/tmp/vla_fused/small_bfloat16_$RUN" --calls 3 \
       --top 30 --json "$OUT/trace_fused_$RUN.json"
   done
-  stage "${FUSED_PAPER_S:-0}" python3 bench/bench_vla.py --config paper --dtypes bfloat16 \
-    --skip-training --iters 20 --flow-steps 4 --carry act --kernel xla pallas \
-    --fused-warps "${WARPS[0]}" --fused-split "${SPLITS[0]}" --json "$OUT/bench_fused_paper.json"
 fi
 if wanted trace; then
   # TRACE_STEPS: the flow steps to trace (default 4; "4 10" needs TRACE_S=300 or so, the

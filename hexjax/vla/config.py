@@ -183,7 +183,8 @@ class ActionConfig:
     # Inference only, same numbers: "pallas" runs each DiT block of sample_actions as two fused
     # kernels (hexjax.vla.fused_dit; Triton on an NVIDIA GPU, Pallas' interpreter elsewhere), the
     # blocks written out; "xla" as XLA compiles them. Training always takes XLA's path. On an
-    # H200 "pallas" took small's call from 3.0 to 6.5-9.7 ms (its kernels wait on their loads).
+    # H200 the first version of "pallas" took small's call from 3.0 to 6.5-9.7 ms (its kernels
+    # waited on their loads); the present one is untimed.
     kernel: Literal["xla", "pallas"] = "xla"
     kernel_warps: int = 4  # "pallas" only: warps per program of the fused kernels
     # "pallas" only: programs per row block of action tokens, at most (the largest count that
@@ -193,6 +194,10 @@ class ActionConfig:
     # "pallas" only: the cross-attentions in a kernel of their own, a program per head (three
     # kernels per block), so that no program reads the whole block's cross-attention weights
     kernel_cross_apart: bool = False
+    # "pallas" only: Triton's software pipelining of the kernels' loops (the softmax's key
+    # steps, the FFN's hidden steps): 1 runs each step's loads before its products, 2 or more
+    # loads the next steps' operands while the current ones multiply
+    kernel_stages: int = 2
 
     @property
     def num_blocks(self) -> int:
@@ -209,8 +214,11 @@ class ActionConfig:
         _check(0.0 <= self.dropout < 1.0, "action.dropout must be in [0, 1)")
         _check(self.kernel in ("xla", "pallas"), "action.kernel must be 'xla' or 'pallas'")
         _check(
-            self.kernel_warps in (1, 2, 4, 8, 16) and self.kernel_split >= 1,
-            "action.kernel_warps must be a power of two up to 16 and kernel_split >= 1",
+            self.kernel_warps in (1, 2, 4, 8, 16)
+            and self.kernel_split >= 1
+            and self.kernel_stages >= 1,
+            "action.kernel_warps must be a power of two up to 16, kernel_split and "
+            "kernel_stages >= 1",
         )
         if self.kernel == "pallas":
             from hexjax.vla.fused_dit import check_sizes

@@ -1,11 +1,18 @@
-"""The two Pallas kernels of a fused DiT block (``hexjax.vla.fused_dit`` calls them).
+"""The Pallas kernels of a fused DiT block (``hexjax.vla.fused_dit`` calls them).
 
 ``cross_kernel``: AdaLN, both cross-attentions, their output projections, the gate and the
-residual, then the self-attention's LayerNorm and projections. ``self_kernel``: the
-self-attention, its projection and residual, the FFN. Grid (batch, row block, split); a row
-block's activations are lists of (ROWS, CHUNK) column chunks, every product a sum of tiles with
-float32 accumulation, norms and softmax in float32 (see ``hexjax.vla.fused_dit`` for the layout
-and what each split program does).
+residual, then the self-attention's LayerNorm and projections (``heads_kernel`` and
+``gate_kernel`` are the same work in two kernels). ``self_kernel``: the self-attention, its
+projection and residual, the FFN. Grid (batch, row block, split or head).
+
+A program holds its row block's activations whole, (ROWS, w), and multiplies them by whole
+weight slices: one product per head and projection ((ROWS, w) x (w, Dh), or (ROWS, Dh) x
+(Dh, w)), and one per gate input ((ROWS, w) x (w, w)), rather than sums of 64-wide tiles, each of
+which waits on its own loads (the first version: 146 us of GPU time a block on an H200, against
+about 56 for XLA's kernels; BENCHMARKS.md, thirty-fifth session). The softmax and the FFN run
+as loops over keys and hidden units, which Triton can pipeline (``ActionConfig.kernel_stages``).
+Matrix inputs are cast to the compute dtype with float32 accumulation; norms and softmax run in
+float32, as in the XLA path.
 """
 
 from __future__ import annotations
@@ -18,8 +25,8 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
 ROWS = 16  # action tokens per program (a Triton matrix product needs >= 16 rows)
-CHUNK = 64  # channels per column chunk of an activation
 KEYS = 64  # keys per step of the online softmax
+HIDDEN = 64  # FFN hidden units per loop step
 MASKED = -1e30  # logit of a masked key (finite: a fully masked chunk stays free of NaN)
 _GELU = math.sqrt(2.0 / math.pi)
 
@@ -47,21 +54,15 @@ def _mm_t(a: jax.Array, b: jax.Array, dtype) -> jax.Array:
     )
 
 
-def _cols(c: int) -> pl.Slice:
-    return pl.ds(c * CHUNK, CHUNK)
+def _f32(ref_value: jax.Array) -> jax.Array:
+    return ref_value.astype(jnp.float32)
 
 
-def _norm(chunks: list[jax.Array], width: int) -> list[jax.Array]:
-    """LayerNorm without affine over a row block held as column chunks (float32)."""
-    mean = sum(x.sum(axis=1) for x in chunks) / width
-    var = sum(((x - mean[:, None]) ** 2).sum(axis=1) for x in chunks) / width
-    rstd = jax.lax.rsqrt(var + 1e-5)
-    return [(x - mean[:, None]) * rstd[:, None] for x in chunks]
-
-
-def _project(chunks: list[jax.Array], w_ref, col: pl.Slice, dtype) -> jax.Array:
-    """(row block) @ w_ref[:, col]: the sum over the input's column chunks."""
-    return sum(_mm(x, w_ref[_cols(c), col], dtype) for c, x in enumerate(chunks))
+def _norm(x: jax.Array) -> jax.Array:
+    """LayerNorm without affine over the last axis (float32)."""
+    mean = x.mean(axis=1, keepdims=True)
+    var = ((x - mean) ** 2).mean(axis=1, keepdims=True)
+    return (x - mean) * jax.lax.rsqrt(var + 1e-5)
 
 
 def _attend(q: jax.Array, k_ref, v_ref, col: pl.Slice, keys: int, bias_ref, length, dtype):
@@ -120,10 +121,6 @@ class Dims:
     dtype: object
     split: int  # programs per row block (ActionConfig.kernel_split, see split_count)
 
-    @property
-    def chunks(self) -> int:
-        return self.width // CHUNK
-
 
 class _Layer:
     """A stacked (L, ...) ref seen as its slice at the layer index the kernel reads at run time,
@@ -136,19 +133,18 @@ class _Layer:
         return self.ref[(self.layer, *(idx if isinstance(idx, tuple) else (idx,)))]
 
 
-def _adaln(x_ref, scale_ref, shift_ref, d: Dims) -> tuple[list, list]:
-    """The row block x (the sum of its partials, (P, ROWS, w) in x_ref) and x^ = AdaLN(x), as
-    column chunks."""
-    x = [
-        sum(x_ref[p, :, _cols(c)].astype(jnp.float32) for p in range(x_ref.shape[0]))
-        for c in range(d.chunks)
-    ]
-    xn = [
-        y * (1.0 + scale_ref[_cols(c)].astype(jnp.float32)[None])
-        + shift_ref[_cols(c)].astype(jnp.float32)[None]
-        for c, y in enumerate(_norm(x, d.width))
-    ]
-    return x, xn
+def _reader(refs):
+    """Takes the kernel's refs in order: ``take()`` the next as it is, ``layer()`` the next
+    stacked one at the layer index (the first ref)."""
+    it = iter(refs)
+    index = next(it)[0]
+    return (lambda: next(it)), (lambda: _Layer(next(it), index))
+
+
+def _adaln(x_ref, scale_ref, shift_ref) -> tuple[jax.Array, jax.Array]:
+    """The row block x (the sum of its partials, (P, ROWS, w) in x_ref) and x^ = AdaLN(x)."""
+    x = sum(_f32(x_ref[p]) for p in range(x_ref.shape[0]))
+    return x, _norm(x) * (1.0 + _f32(scale_ref[...])[None]) + _f32(shift_ref[...])[None]
 
 
 def _cross_head(xn, wq_ref, bq_ref, memory, n: int, h, d: Dims) -> jax.Array:
@@ -157,9 +153,13 @@ def _cross_head(xn, wq_ref, bq_ref, memory, n: int, h, d: Dims) -> jax.Array:
     mk, mv, mb, length, keys = memory
     dh, hd = d.head_dim, d.heads * d.head_dim
     col = pl.ds(n * hd + h * dh, dh)
-    q = _project(xn, wq_ref, col, d.dtype) + bq_ref[col].astype(jnp.float32)[None]
-    q = q / math.sqrt(dh)
+    q = (_mm(xn, wq_ref[:, col], d.dtype) + _f32(bq_ref[col])[None]) / math.sqrt(dh)
     return _attend(q, mk, mv, pl.ds(h * dh, dh), keys, mb, length, d.dtype)
+
+
+def _head_out(o, wo_ref, n: int, h, d: Dims) -> jax.Array:
+    """Head ``h``'s share of branch ``n``'s output projection: (ROWS, w)."""
+    return _mm(o, wo_ref[n, pl.ds(h * d.head_dim, d.head_dim), :], d.dtype)
 
 
 def _memories(d: Dims, vk_ref, vv_ref, vb_ref, sk_ref=None, sv_ref=None) -> list[tuple]:
@@ -170,65 +170,46 @@ def _memories(d: Dims, vk_ref, vv_ref, vb_ref, sk_ref=None, sv_ref=None) -> list
 
 
 def _gate_and_project(x, xn, h_vl, h_p, gate_refs, proj_refs, out_refs, d: Dims) -> None:
-    """From both cross-attentions' outputs (column chunks; ``h_p`` None without the UPP): the
-    gate and the residual x1 = x + h_vl + g * h_p, written; then the self-attention's LayerNorm
-    and this split program's 1 / split of its heads' queries, keys and values, written."""
-    dt, dh, hd, nc = d.dtype, d.head_dim, d.heads * d.head_dim, d.chunks
+    """From both cross-attentions' outputs (``h_p`` None without the UPP): the gate and the
+    residual x1 = x + h_vl + g * h_p, written; then the self-attention's LayerNorm and this split
+    program's 1 / split of its heads' queries, keys and values, written."""
+    dt, dh, hd, w = d.dtype, d.head_dim, d.heads * d.head_dim, d.width
     lns_ref, lnb_ref, wqkv_ref, bqs_ref, bvs_ref = proj_refs
     x1_ref, q_ref, k_ref, v_ref = out_refs
     if h_p is None:
-        x1 = [a + b for a, b in zip(x, h_vl, strict=True)]
+        x1 = x + h_vl
     else:
         wg_ref, bg_ref = gate_refs
-        gate_in = (h_vl, h_p, xn)  # [h_vl; h_p; x^] as the gate's three row blocks
+        parts = (h_vl, h_p, xn)  # [h_vl; h_p; x^] as the gate's three row blocks of W_g
         if d.gate == "paper":  # per channel: W_g (3w, w)
-            gates = []
-            for c in range(nc):
-                z = bg_ref[_cols(c)].astype(jnp.float32)[None]
-                for part, chunks in enumerate(gate_in):
-                    for c_in, y in enumerate(chunks):
-                        rows = pl.ds(part * d.width + c_in * CHUNK, CHUNK)
-                        z = z + _mm(y, wg_ref[rows, _cols(c)], dt)
-                gates.append(1.0 / (1.0 + jnp.exp(-z)))
+            z = _f32(bg_ref[...])[None]
+            for i, y in enumerate(parts):
+                z = z + _mm(y, wg_ref[pl.ds(i * w, w), :], dt)
+            g = 1.0 / (1.0 + jnp.exp(-z))
         else:  # one gate per token, W_g (3w,) here, times linspace(0, 1, T) over the chunk
-            z = bg_ref[0].astype(jnp.float32)
-            for part, chunks in enumerate(gate_in):
-                for c_in, y in enumerate(chunks):
-                    w = wg_ref[pl.ds(part * d.width + c_in * CHUNK, CHUNK)].astype(jnp.float32)
-                    z = z + (y * w[None]).sum(axis=1)
+            z = _f32(bg_ref[0]) + sum(
+                (y * _f32(wg_ref[pl.ds(i * w, w)])[None]).sum(axis=1) for i, y in enumerate(parts)
+            )
             row = pl.program_id(1) * ROWS + jax.lax.broadcasted_iota(jnp.int32, (ROWS,), 0)
             ramp = row.astype(jnp.float32) / max(d.t_len - 1, 1)
-            gates = [(ramp / (1.0 + jnp.exp(-z)))[:, None]] * nc
-        x1 = [a + b + g * p for a, b, g, p in zip(x, h_vl, gates, h_p, strict=True)]
+            g = (ramp / (1.0 + jnp.exp(-z)))[:, None]
+        x1 = x + h_vl + g * h_p
 
     valid = _valid_rows(d.t_len)
-    x1 = [jnp.where(valid, y, 0.0).astype(x1_ref.dtype) for y in x1]
-    for c, y in enumerate(x1):
-        x1_ref[:, _cols(c)] = y
+    x1 = jnp.where(valid, x1, 0.0).astype(x1_ref.dtype)
+    x1_ref[...] = x1
     # the self-attention's LayerNorm (affine) and projections; its keys and values feed the
     # last kernel, which needs every row's
-    xs = [
-        y * lns_ref[_cols(c)].astype(jnp.float32)[None]
-        + lnb_ref[_cols(c)].astype(jnp.float32)[None]
-        for c, y in enumerate(_norm([y.astype(jnp.float32) for y in x1], d.width))
-    ]
+    xs = _norm(_f32(x1)) * _f32(lns_ref[...])[None] + _f32(lnb_ref[...])[None]
     per_split = d.heads // d.split
     for part, (out_ref, bias_ref) in enumerate(((q_ref, bqs_ref), (k_ref, None), (v_ref, bvs_ref))):
         for j in range(per_split):
             h = pl.program_id(2) * per_split + j
             col = pl.ds(h * dh, dh)
-            y = _project(xs, wqkv_ref, pl.ds(part * hd + h * dh, dh), dt)
+            y = _mm(xs, wqkv_ref[:, pl.ds(part * hd + h * dh, dh)], dt)
             if bias_ref is not None:
-                y = y + bias_ref[col].astype(jnp.float32)[None]
+                y = y + _f32(bias_ref[col])[None]
             out_ref[:, col] = jnp.where(valid, y, 0.0).astype(out_ref.dtype)
-
-
-def _reader(refs):
-    """Takes the kernel's refs in order: ``take()`` the next as it is, ``layer()`` the next
-    stacked one at the layer index (the first ref)."""
-    it = iter(refs)
-    index = next(it)[0]
-    return (lambda: next(it)), (lambda: _Layer(next(it), index))
 
 
 def cross_kernel(*refs, d: Dims):
@@ -247,22 +228,17 @@ def cross_kernel(*refs, d: Dims):
     proj_refs = tuple(layer() for _ in range(5))
     out_refs = tuple(take() for _ in range(4))
 
-    x, xn = _adaln(x_ref, scale_ref, shift_ref, d)
-    branch_out = []  # per branch, per output chunk: (ROWS, CHUNK)
-    for n, mem in enumerate(_memories(d, *memory)):
-        heads = [_cross_head(xn, wq_ref, bq_ref, mem, n, h, d) for h in range(d.heads)]
-        branch_out.append(
-            [
-                sum(
-                    _mm(o, wo_ref[n, pl.ds(h * d.head_dim, d.head_dim), _cols(c)], d.dtype)
-                    for h, o in enumerate(heads)
-                )
-                + bo_ref[n, _cols(c)].astype(jnp.float32)[None]
-                for c in range(d.chunks)
-            ]
+    x, xn = _adaln(x_ref, scale_ref, shift_ref)
+    h = [  # each branch's output, (ROWS, w)
+        sum(
+            _head_out(_cross_head(xn, wq_ref, bq_ref, mem, n, i, d), wo_ref, n, i, d)
+            for i in range(d.heads)
         )
-    h_p = branch_out[1] if d.branches == 2 else None
-    _gate_and_project(x, xn, branch_out[0], h_p, gate_refs, proj_refs, out_refs, d)
+        + _f32(bo_ref[n, :])[None]
+        for n, mem in enumerate(_memories(d, *memory))
+    ]
+    h_p = h[1] if d.branches == 2 else None
+    _gate_and_project(x, xn, h[0], h_p, gate_refs, proj_refs, out_refs, d)
 
 
 def heads_kernel(*refs, d: Dims):
@@ -275,14 +251,11 @@ def heads_kernel(*refs, d: Dims):
     memory = [layer(), layer(), take()] + ([layer(), layer()] if d.branches == 2 else [])
     parts = [take() for _ in range(d.branches)]
 
-    _, xn = _adaln(x_ref, scale_ref, shift_ref, d)
-    h, dh = pl.program_id(2), d.head_dim
+    _, xn = _adaln(x_ref, scale_ref, shift_ref)
+    h, valid = pl.program_id(2), _valid_rows(d.t_len)
     for n, mem in enumerate(_memories(d, *memory)):
-        o = _cross_head(xn, wq_ref, bq_ref, mem, n, h, d)
-        valid = _valid_rows(d.t_len)
-        for c in range(d.chunks):
-            y = _mm(o, wo_ref[n, pl.ds(h * dh, dh), _cols(c)], d.dtype)
-            parts[n][:, _cols(c)] = jnp.where(valid, y, 0.0).astype(parts[n].dtype)
+        y = _head_out(_cross_head(xn, wq_ref, bq_ref, mem, n, h, d), wo_ref, n, h, d)
+        parts[n][...] = jnp.where(valid, y, 0.0).astype(parts[n].dtype)
 
 
 def gate_kernel(*refs, d: Dims):
@@ -296,18 +269,13 @@ def gate_kernel(*refs, d: Dims):
     proj_refs = tuple(layer() for _ in range(5))
     out_refs = tuple(take() for _ in range(4))
 
-    x, xn = _adaln(x_ref, scale_ref, shift_ref, d)
+    x, xn = _adaln(x_ref, scale_ref, shift_ref)
     h = [
-        [
-            sum(part[g, :, _cols(c)].astype(jnp.float32) for g in range(d.heads))
-            + bo_ref[n, _cols(c)].astype(jnp.float32)[None]
-            for c in range(d.chunks)
-        ]
+        sum(_f32(part[i]) for i in range(d.heads)) + _f32(bo_ref[n, :])[None]
         for n, part in enumerate(parts)
     ]
-    _gate_and_project(
-        x, xn, h[0], h[1] if d.branches == 2 else None, gate_refs, proj_refs, out_refs, d
-    )
+    h_p = h[1] if d.branches == 2 else None
+    _gate_and_project(x, xn, h[0], h_p, gate_refs, proj_refs, out_refs, d)
 
 
 def self_kernel(*refs, d: Dims):
@@ -318,43 +286,28 @@ def self_kernel(*refs, d: Dims):
     x1_ref, q_ref, k_ref, v_ref = take(), take(), take(), take()
     wo_ref, bo_ref, w1_ref, b1_ref, w2_ref, b2_ref = (layer() for _ in range(6))
     out_ref = take()
-    dt, dh, nc = d.dtype, d.head_dim, d.chunks
+    dt, dh = d.dtype, d.head_dim
     tp = k_ref.shape[0]
-    heads = [
-        _attend(
-            q_ref[:, pl.ds(h * dh, dh)].astype(jnp.float32) / math.sqrt(dh),
-            k_ref,
-            v_ref,
-            pl.ds(h * dh, dh),
-            tp,
-            None,
-            d.t_len,
-            dt,
-        )  # fmt: skip
-        for h in range(d.heads)
-    ]
-    x2 = [
-        x1_ref[:, _cols(c)].astype(jnp.float32)
-        + sum(_mm(o, wo_ref[pl.ds(h * dh, dh), _cols(c)], dt) for h, o in enumerate(heads))
-        + bo_ref[_cols(c)].astype(jnp.float32)[None]
-        for c in range(nc)
-    ]
-    x2 = [y.astype(out_ref.dtype).astype(jnp.float32) for y in x2]  # the residual stream's dtype
-    xn = _norm(x2, d.width)
 
-    per_split = d.mlp_dim // CHUNK // d.split
+    attn = _f32(bo_ref[...])[None]
+    for h in range(d.heads):
+        col = pl.ds(h * dh, dh)
+        o = _attend(_f32(q_ref[:, col]) / math.sqrt(dh), k_ref, v_ref, col, tp, None, d.t_len, dt)
+        attn = attn + _mm(o, wo_ref[col, :], dt)
+    # the residual stream's dtype, as XLA's blocks round it
+    x2 = _f32((_f32(x1_ref[...]) + attn).astype(out_ref.dtype))
+    xn = _norm(x2)
+
+    per_split = d.mlp_dim // HIDDEN // d.split
     first = pl.program_id(2) * per_split
 
     def hidden(j, acc):
-        cols = pl.ds((first + j) * CHUNK, CHUNK)
-        a = _project(xn, w1_ref, cols, dt) + b1_ref[cols].astype(jnp.float32)[None]
+        cols = pl.ds((first + j) * HIDDEN, HIDDEN)
+        a = _mm(xn, w1_ref[:, cols], dt) + _f32(b1_ref[cols])[None]
         a = 0.5 * a * (1.0 + jnp.tanh(_GELU * (a + 0.044715 * a * a * a)))  # tanh GELU
-        return tuple(acc[c] + _mm(a, w2_ref[cols, _cols(c)], dt) for c in range(nc))
+        return acc + _mm(a, w2_ref[cols, :], dt)
 
-    zero = tuple(jnp.zeros((ROWS, CHUNK), jnp.float32) for _ in range(nc))
-    ff = jax.lax.fori_loop(0, per_split, hidden, zero)
-    valid = _valid_rows(d.t_len)
+    ff = jax.lax.fori_loop(0, per_split, hidden, jnp.zeros(x2.shape, jnp.float32))
     keep = pl.program_id(2) == 0  # the residual stream and the bias: once over the splits
-    for c in range(nc):
-        y = ff[c] + jnp.where(keep, x2[c] + b2_ref[_cols(c)].astype(jnp.float32)[None], 0.0)
-        out_ref[:, _cols(c)] = jnp.where(valid, y, 0.0).astype(out_ref.dtype)
+    y = ff + jnp.where(keep, x2 + _f32(b2_ref[...])[None], 0.0)
+    out_ref[...] = jnp.where(_valid_rows(d.t_len), y, 0.0).astype(out_ref.dtype)

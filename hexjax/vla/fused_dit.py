@@ -16,15 +16,13 @@ that head of both cross-attentions and its share of their output projections) an
 (the rest of ``cross``).
 
 Each kernel's grid is (batch, row blocks of ``ROWS`` action tokens, S split programs;
-``ActionConfig.kernel_split``). At batch 1 a program's time goes mostly to reading weights, so
-the split programs of a row block share the heaviest: each projects 1 / S of the
-self-attention's heads (first kernel) and runs 1 / S of the FFN's hidden units (second kernel),
-repeating the rest; the second kernel leaves the block's output as S partial sums, which the
-next block's first kernel (or the expert, after the last block) adds up. An activation row
-block is held as a list of column chunks of ``CHUNK`` channels (Triton slices refs, not values),
-so every product is a sum of (ROWS, CHUNK) x (CHUNK, CHUNK) tiles with float32 accumulation;
-matrix inputs are cast to the compute dtype, norms and softmax run in float32, as in the XLA
-path (``hexjax.vla.dit_kernels``). The layers
+``ActionConfig.kernel_split``). The split programs of a row block share the heaviest work: each
+projects 1 / S of the self-attention's heads (first kernel) and runs 1 / S of the FFN's hidden
+units (second kernel), repeating the rest; the second kernel leaves the block's output as S
+partial sums, which the next block's first kernel (or the expert, after the last block) adds
+up. A program holds its row block whole and multiplies it by whole weight slices
+(``hexjax.vla.dit_kernels``), so the DiT's width must be a power of two up to 256 (the gate's
+(w, w) weight is one product's operand). The layers
 are written out, each the same two kernels given the stacked weights, memories and AdaLN
 modulations whole and the layer's index (read at run time): no copies of layer slices, and two
 kernels to compile whatever the depth.
@@ -35,11 +33,12 @@ masked keys. Same math as ``DiTBlock.__call__`` without dropout, except where ev
 position of a row is masked (never in a policy call: the image tokens are always valid), which
 XLA's attention averages over the valid length and this one over the padded one.
 
-Measured (BENCHMARKS.md, thirty-fifth session, H200, ``small``, bf16): the kernels compile and
-cut the call's kernels from 1,239 to 395-427, but they are slow, 146 us of GPU time a block at
-best against about 56 for XLA's, so the call takes 6.5-9.7 ms against XLA's 3.0: each program
-runs its tile products one after another, each waiting on its operands' loads. Hence "xla"
-stays the default; this path is the start of fewer, larger products and pipelined loads.
+Measured (BENCHMARKS.md, thirty-fifth session, H200, ``small``, bf16), the first version, which
+multiplied 64-wide column chunks one tile at a time: the kernels compiled and cut the call's
+kernels from 1,239 to 395-427, but were slow, 146 us of GPU time a block at best against about
+56 for XLA's, so the call took 6.5-9.7 ms against XLA's 3.0, each tile product waiting on its
+own loads. This version makes a few whole-width products instead and lets Triton pipeline its
+loops (``ActionConfig.kernel_stages``); it has not run on a GPU yet. "xla" stays the default.
 
 Forward only (no gradient): ``loss`` keeps XLA's path whatever the switch. On any backend other
 than an NVIDIA GPU the kernels run in Pallas' interpreter (the CPU tests), the same numbers but
@@ -60,7 +59,7 @@ from jax.experimental.pallas import triton as plt
 from jaxtyping import Array, Bool, Float
 
 from hexjax.vla.dit_kernels import (
-    CHUNK,
+    HIDDEN,
     KEYS,
     MASKED,
     ROWS,
@@ -159,8 +158,8 @@ def _per_batch(shape, layers: int | None = None) -> pl.BlockSpec:
 
 def split_count(heads: int, mlp_dim: int, most: int) -> int:
     """Programs per row block: the largest count up to ``most`` that divides the heads and the
-    FFN's column chunks."""
-    return max(n for n in range(1, most + 1) if heads % n == 0 and (mlp_dim // CHUNK) % n == 0)
+    FFN's loop steps of ``HIDDEN`` units."""
+    return max(n for n in range(1, most + 1) if heads % n == 0 and (mlp_dim // HIDDEN) % n == 0)
 
 
 def fused_block(
@@ -176,14 +175,15 @@ def fused_block(
     warps: int = 4,
     split: int = 4,
     cross_apart: bool = False,
+    stages: int = 2,
 ) -> Float[Array, "S B Tp w"]:
     """Block ``layer`` of the stacked DiT ``blocks`` on the padded action tokens, given and
     returned as partial sums (the tokens are ``x.sum(0)``; P = 1 for the encoder's output, S =
     ``split_count`` from a block): the same as ``DiTBlock.__call__`` without dropout (see the
-    module docstring), in two kernels of ``warps`` warps per program and up to ``split``
-    programs per row block, or in three with ``cross_apart`` (the cross-attentions in a kernel
-    of their own, a program per head). Every layer's call is the same kernels, given the
-    stacked arrays and the layer's index."""
+    module docstring), in two kernels of ``warps`` warps per program, ``stages`` of Triton's
+    loop pipelining and up to ``split`` programs per row block, or in three with
+    ``cross_apart`` (the cross-attentions in a kernel of their own, a program per head). Every
+    layer's call is the same kernels, given the stacked arrays and the layer's index."""
     _, b, tp, w = x.shape
     a = blocks.self_attn
     heads, dh = a.num_heads, a.head_dim
@@ -211,7 +211,7 @@ def fused_block(
             grid=grid,
             in_specs=inputs[1],
             out_specs=out_specs,
-            compiler_params=plt.CompilerParams(num_warps=warps, num_stages=1),
+            compiler_params=plt.CompilerParams(num_warps=warps, num_stages=stages),
             interpret=_interpret(),
             name=name,
         )(*inputs[0])
@@ -280,8 +280,10 @@ def fused_block(
 
 def check_sizes(width: int, head_dim: int, mlp_dim: int) -> str | None:
     """Why the fused kernels cannot run a DiT of these sizes, or None if they can."""
-    if width % CHUNK or mlp_dim % CHUNK:
-        return f"action.width ({width}) and action.mlp_dim ({mlp_dim}) must be multiples of {CHUNK}"
+    if width & (width - 1) or not 16 <= width <= 256:
+        return f"action.width ({width}) must be a power of two from 16 to 256"
+    if mlp_dim % HIDDEN:
+        return f"action.mlp_dim ({mlp_dim}) must be a multiple of {HIDDEN}"
     if head_dim < 16 or head_dim & (head_dim - 1):
         return f"action.head_dim ({head_dim}) must be a power of two >= 16"
     return None

@@ -124,7 +124,11 @@ def test_a_pallas_kernel_counts_as_one_product():
 def test_fused_kernel_refuses_what_it_cannot_run():
     with pytest.raises(ConfigError, match="joint_cross_attention"):
         _config(kernel="pallas", joint_cross_attention=True)
-    with pytest.raises(ConfigError, match="multiples of 64.*'xla'"):
+    with pytest.raises(ConfigError, match="power of two from 16 to 256.*'xla'"):
         _config(kernel="pallas", width=48)
+    with pytest.raises(ConfigError, match="power of two from 16 to 256"):
+        _config(kernel="pallas", width=512)  # the gate's (w, w) operand would not fit
+    with pytest.raises(ConfigError, match="mlp_dim .* multiple of 64"):
+        _config(kernel="pallas", mlp_dim=96)
     with pytest.raises(ConfigError, match="power of two"):
         _config(kernel="pallas", head_dim=24)
