@@ -12,11 +12,10 @@ For each config:
     ``--joint`` (the DiT's two cross-attentions as two attentions or one masked attention over
     both memories: ``action.joint_cross_attention``) and each ``--kernel`` (the DiT blocks as
     XLA's ops or fused Pallas kernels: ``action.kernel``, in each ``--fused`` variant of its
-    settings), the history cache carried
-    from call to call as in a rollout (``--carry``: returned in new buffers, or donated with the
-    key so that no argument moves between calls, or ``LoadedPolicy.act``), with ``host_ms``: what
-    the same arguments cost a compiled program that does nothing with them (flattening them,
-    dispatch, a new key);
+    settings), the history cache carried from call to call as in a rollout (``--carry``:
+    returned in new buffers, or donated with the key so that no argument moves between calls,
+    or ``LoadedPolicy.act``), with ``host_ms``: what the same arguments cost a compiled program
+    that does nothing with them (flattening them, dispatch, a new key);
   * one training step (AdamW, the joint loss, ``noise_repeats`` draws, bfloat16 compute with
     float32 parameters unless ``--train-dtype``): samples/s and an MFU estimate (model FLOPs
     counted analytically, top-1 MoE, over the card's dense bf16 peak);
@@ -441,7 +440,7 @@ class Args:
     # in the same buffers: nothing the program reads moves between calls) and "act" (that, as
     # `LoadedPolicy.act` does it: the parameters as a flat list, not flattened every call)
     carry: tuple[Literal["new", "donated", "act"], ...] = ("new",)
-    # the DiT blocks of sample_actions as XLA's ops and/or as two fused Pallas kernels each
+    # the DiT blocks of sample_actions as XLA's ops and/or as fused Pallas kernels
     # (``action.kernel``; off a GPU the kernels run in Pallas' interpreter)
     kernel: tuple[Literal["xla", "pallas"], ...] = ("xla",)
     # the fused kernels' variants, each WARPS/SPLIT/APART/STAGES: warps per program
