@@ -58,10 +58,9 @@
 # with BASELINE holding the tree of ae27740^ (before the time conditioning was hoisted
 # out of the Euler loop); the rest was measured on 2026-12-12 to 2026-12-24 (BENCHMARKS.md).
 # Each stage has a time limit (seconds; ENV_S, SKILL_S, PRECISION_S per precision, SMALL_S,
-# PAPER_S, LATENCY_S per config, FUSED_S, AB_S per run, KERNELS_S per flag set,
-# KERNELS_PAPER_S, JOINT_S,
-# JOINT_PAPER_S, XLA_S and GRAPH_S per flag set, TRACE_S, DONATE_S, DONATE_PAPER_S, CAMERA_S,
-# EXPERTS_S; 0 skips a stage) and writes JSON as rows finish, so a stage that runs out of time
+# PAPER_S, LATENCY_S per config, FUSED_S, AB_S per run, KERNELS_S per flag set, KERNELS_PAPER_S,
+# JOINT_S, JOINT_PAPER_S, XLA_S and GRAPH_S per flag set, TRACE_S, DONATE_S, DONATE_PAPER_S,
+# CAMERA_S, EXPERTS_S; 0 skips a stage) and writes JSON as rows finish, so a stage that runs out of time
 # still returns what it measured. On an H100 each MJX or VLA program takes 10-70 s to compile: a
 # stage with N programs needs N x 40 s or so. $OUT receives log.txt (versions, card, every
 # printed table) and one JSON per stage or run; at most 8 files come back from a call, so pick the
