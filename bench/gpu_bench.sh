@@ -50,7 +50,8 @@
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
-#            update and launch, first kernel); TRACE_XLA_FLAGS adds XLA flags to it alone
+#            update and launch, first kernel); TRACE_XLA_FLAGS adds XLA flags to it alone;
+#            TRACE_CONFIG=paper traces `paper` (scans only, unless TRACE_UNROLL="False True")
 #   camera   head-camera images/s at batch 1, 64, 1024
 #   experts  scripted-expert success per task at 256 envs (compact, seen setting; kinematic legs
 #            unless EXPERTS_FLAGS="--controllers ckpts/{robot}")
@@ -218,19 +219,29 @@ if wanted fused; then
 fi
 if wanted trace; then
   # TRACE_STEPS: the flow steps to trace (default 4; "4 10" needs TRACE_S=300 or so, the
-  # written-out 10-step program alone compiles for about 90 s)
+  # written-out 10-step program alone compiles for about 90 s). TRACE_CONFIG=paper traces
+  # `paper` instead, with TRACE_UNROLL=False alone by default (its written-out program compiles
+  # for minutes)
   read -r -a STEPS <<< "${TRACE_STEPS:-4}"
+  TCFG=${TRACE_CONFIG:-small}
+  DEFAULT_UNROLL="False True"
+  [ "$TCFG" = paper ] && DEFAULT_UNROLL=False
+  read -r -a UNROLL <<< "${TRACE_UNROLL:-$DEFAULT_UNROLL}"
   XLA_FLAGS="${XLA_FLAGS:-} ${TRACE_XLA_FLAGS:-}" stage "${TRACE_S:-180}" python3 \
-    bench/bench_vla.py --config small --dtypes bfloat16 \
-    --skip-training --iters 20 --flow-steps "${STEPS[@]}" --unroll False True \
-    --trace /tmp/vla_trace --json "$OUT/bench_vla_trace.json"
-  for RUN in "${STEPS[@]}" "${STEPS[@]/%/_unrolled}"; do
-    stage 60 python3 bench/trace_summary.py "/tmp/vla_trace/small_bfloat16_$RUN" --calls 3 \
-      --top 40 --json "$OUT/trace_small_bf16_$RUN.json"
+    bench/bench_vla.py --config "$TCFG" --dtypes bfloat16 \
+    --skip-training --iters 20 --flow-steps "${STEPS[@]}" --unroll "${UNROLL[@]}" \
+    --trace /tmp/vla_trace --json "$OUT/bench_vla_trace_$TCFG.json"
+  RUNS=()
+  for U in "${UNROLL[@]}"; do
+    for S in "${STEPS[@]}"; do RUNS+=("$S$([ "$U" = True ] && echo _unrolled)"); done
+  done
+  for RUN in "${RUNS[@]}"; do
+    stage 60 python3 bench/trace_summary.py "/tmp/vla_trace/${TCFG}_bfloat16_$RUN" --calls 3 \
+      --top 40 --json "$OUT/trace_${TCFG}_bf16_$RUN.json"
     # the trace itself too, for reading every kernel here (a few MB; 2 of the 8 files a call
     # brings back)
-    find "/tmp/vla_trace/small_bfloat16_$RUN" -name perfetto_trace.json.gz \
-      -exec cp {} "$OUT/perfetto_small_bf16_$RUN.json.gz" \; -quit
+    find "/tmp/vla_trace/${TCFG}_bfloat16_$RUN" -name perfetto_trace.json.gz \
+      -exec cp {} "$OUT/perfetto_${TCFG}_bf16_$RUN.json.gz" \; -quit
   done
 fi
 if wanted camera; then
