@@ -169,7 +169,7 @@ def bench_inference(
     joint=(False,),
     carry=("new",),
     kernel=("xla",),
-    fused=((4, 4, False, 2),),
+    fused=((4, 4, 2),),
 ):
     """One row per (attention, unroll, joint, carry, DiT kernel, flow steps), yielded as each is
     measured. Each row's ``max_abs_diff`` compares its first call's actions with those of the
@@ -179,9 +179,9 @@ def bench_inference(
     obs = cfg.fake_obs(1)
     host_ms = 1e3 * statistics.median(timed(_host_call(p, obs, HexPolicy(cfg).init_cache(1)), 50))
     first = {}  # (carry, flow steps) -> the first variant's actions
-    kernels = [(k, *f) for k in kernel for f in (fused if k == "pallas" else [(None,) * 4])]
+    kernels = [(k, *f) for k in kernel for f in (fused if k == "pallas" else [(None,) * 3])]
     variants = itertools.product(attention, unroll, joint, carry, kernels)
-    for impl, unrolled, joined, carried, (kern, warps, split, apart, stages) in variants:
+    for impl, unrolled, joined, carried, (kern, warps, split, stages) in variants:
         if impl == "cudnn" and dtype != "bfloat16":
             continue  # cuDNN's fused attention takes 16-bit inputs only
         if kern == "pallas" and joined:
@@ -195,7 +195,6 @@ def bench_inference(
             kernel=kern,
             kernel_warps=warps or cfg.action.kernel_warps,
             kernel_split=split or cfg.action.kernel_split,
-            kernel_cross_apart=bool(apart),
             kernel_stages=stages or cfg.action.kernel_stages,
         )
         vlm = dataclasses.replace(cfg.vlm, unroll_layers=unrolled, attention=impl)
@@ -217,7 +216,6 @@ def bench_inference(
                 "kernel": kern,  # the DiT blocks': XLA's ops or the fused Pallas kernels
                 "fused_warps": warps,  # warps per program of the fused kernels
                 "fused_split": split,  # programs per row block, at most (action.kernel_split)
-                "fused_cross_apart": apart,  # the cross-attentions in their own kernel
                 "fused_stages": stages,  # Triton's loop pipelining (action.kernel_stages)
             }
             try:
@@ -231,9 +229,7 @@ def bench_inference(
                 folder = f"{trace}/{cfg.name}_{dtype}_{steps}" + ("_unrolled" if unrolled else "")
                 folder += ("_cudnn" if impl == "cudnn" else "") + ("_joint" if joined else "")
                 folder += "" if carried == "new" else f"_{carried}"
-                folder += (
-                    "" if kern == "xla" else f"_{kern}_{_variant_name(warps, split, apart, stages)}"
-                )
+                folder += "" if kern == "xla" else f"_{kern}_{_variant_name(warps, split, stages)}"
                 with jax.profiler.trace(folder, create_perfetto_trace=True):
                     timed(row.pop("_call"), 3)
             row.pop("_call", None)
@@ -275,28 +271,25 @@ def _measure(policy, p, obs, steps, carried, rollout, iters, first, host_ms) -> 
     }
 
 
-def _fused_variant(text: str) -> tuple[int, int, bool, int]:
-    """``--fused`` "WARPS/SPLIT/APART/STAGES" as (warps, split, apart, stages)."""
+def fused_variant(text: str) -> tuple[int, int, int]:
+    """``--fused`` "WARPS/SPLIT/STAGES" as (warps, split, stages)."""
     try:
-        warps, split, apart, stages = (int(v) for v in text.split("/"))
+        warps, split, stages = (int(v) for v in text.split("/"))
     except ValueError:
-        msg = f"error: --fused {text!r}: give WARPS/SPLIT/APART/STAGES, e.g. 4/4/1/2"
+        msg = f"error: --fused {text!r}: give WARPS/SPLIT/STAGES, e.g. 4/4/2"
         raise SystemExit(msg) from None
-    return warps, split, bool(apart), stages
+    return warps, split, stages
 
 
-def _variant_name(warps, split, apart, stages) -> str:
-    """A fused variant's name in trace folders and tables, e.g. w4s4a2 (a: apart; the last
-    digit the stages)."""
-    return f"w{warps}s{split}{'a' if apart else 'j'}{stages}"
+def _variant_name(warps, split, stages) -> str:
+    """A fused variant's name in trace folders and tables, e.g. w4s4p2 (p: Triton's stages)."""
+    return f"w{warps}s{split}p{stages}"
 
 
 def _row_variant(row: dict) -> str:
     if row.get("kernel", "xla") == "xla":
         return ""
-    return _variant_name(
-        row["fused_warps"], row["fused_split"], row["fused_cross_apart"], row["fused_stages"]
-    )
+    return _variant_name(row["fused_warps"], row["fused_split"], row["fused_stages"])
 
 
 def bench_training(cfg, params, batch_size, iters, dtype):
@@ -354,7 +347,7 @@ def run(name, args, save=lambda partial: None):
             rows = bench_inference(
                 cfg, params, dtype, args.flow_steps, args.iters, args.trace, args.unroll,
                 args.attention, args.joint, args.carry, args.kernel,
-                tuple(_fused_variant(v) for v in args.fused),
+                tuple(fused_variant(v) for v in args.fused),
             )  # fmt: skip
             for row in rows:  # saved one by one: a stage that runs out of time keeps them
                 result["inference"].append(row)
@@ -443,11 +436,10 @@ class Args:
     # the DiT blocks of sample_actions as XLA's ops and/or as fused Pallas kernels
     # (``action.kernel``; off a GPU the kernels run in Pallas' interpreter)
     kernel: tuple[Literal["xla", "pallas"], ...] = ("xla",)
-    # the fused kernels' variants, each WARPS/SPLIT/APART/STAGES: warps per program
-    # (action.kernel_warps), programs per row block at most (kernel_split), the cross-attentions
-    # in a kernel of their own, 0 or 1 (kernel_cross_apart), Triton's loop pipelining
-    # (kernel_stages); e.g. 4/4/1/2
-    fused: tuple[str, ...] = ("4/4/0/2",)
+    # the fused kernels' variants, each WARPS/SPLIT/STAGES: warps per program
+    # (action.kernel_warps), programs per row block of the last kernel at most (kernel_split),
+    # Triton's loop pipelining (kernel_stages); e.g. 4/4/2
+    fused: tuple[str, ...] = ("4/4/2",)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
     train_dtype: Literal["float32", "bfloat16"] = "bfloat16"
     batch: int | None = None  # training batch; default 16 (tiny: 2)

@@ -43,10 +43,11 @@
 #            times `paper` (scans; GRAPH_UNROLL=True writes it out) instead
 #   fused    `small`'s latency (bf16, 4 flow steps, written out, `LoadedPolicy.act`) with the DiT
 #            blocks as XLA's ops and as fused Pallas (Triton) kernels (`action.kernel`,
-#            hexjax/vla/fused_dit.py) in each of FUSED_VARIANTS (WARPS/SPLIT/APART/STAGES),
-#            each row with its actions' largest difference from XLA's, three calls of each
-#            traced and summarised (kernels per call, GPU busy). 2026-12-25 (H200), the first
-#            version of the kernels: 6.46-9.65 ms against XLA's 3.03
+#            hexjax/vla/fused_dit.py) in each of FUSED_VARIANTS (WARPS/SPLIT/STAGES), each
+#            row with its actions' largest difference from XLA's, three calls of each traced
+#            and summarised (kernels per call, GPU busy). 2026-12-25 (H200), the first version
+#            of the kernels: 6.46-9.65 ms against XLA's 3.03. Check on the CPU first that every
+#            variant fits an H100: bench/kernel_resources.py --fused ...
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
@@ -201,16 +202,16 @@ if wanted graphs; then
 fi
 if wanted fused; then
   # small, bf16, written out, as LoadedPolicy.act calls it: the DiT blocks as XLA's ops and as
-  # fused Pallas kernels, in each of FUSED_VARIANTS (WARPS/SPLIT/APART/STAGES, see bench_vla.py
+  # fused Pallas kernels, in each of FUSED_VARIANTS (WARPS/SPLIT/STAGES, see bench_vla.py
   # --fused), three calls of each traced, then kernels and GPU busy time from the traces
-  read -r -a VARIANTS <<< "${FUSED_VARIANTS:-4/4/1/2 4/4/1/1 4/4/0/2 8/4/1/2}"
+  read -r -a VARIANTS <<< "${FUSED_VARIANTS:-4/4/2 8/4/2 4/4/1 8/2/2}"
   stage "${FUSED_S:-330}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
     --skip-training --iters 30 --flow-steps 4 --unroll True --carry act --kernel xla pallas \
     --fused "${VARIANTS[@]}" --trace /tmp/vla_fused --json "$OUT/bench_fused_small.json"
   RUNS=(4_unrolled_act)
   for V in "${VARIANTS[@]}"; do
-    IFS=/ read -r W S A P <<< "$V"
-    RUNS+=("4_unrolled_act_pallas_w${W}s$S$([ "$A" = 1 ] && echo a || echo j)$P")
+    IFS=/ read -r W S P <<< "$V"
+    RUNS+=("4_unrolled_act_pallas_w${W}s${S}p$P")
   done
   for RUN in "${RUNS[@]:0:5}"; do  # at most 8 files come back: log, JSON, 5 summaries
     stage 60 python3 bench/trace_summary.py "/tmp/vla_fused/small_bfloat16_$RUN" --calls 3 \

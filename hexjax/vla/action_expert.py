@@ -335,7 +335,7 @@ class ActionExpert(nnx.Module):
                 h = fused_block(
                     self.blocks, layer, h, kv, time.mods, t_len=t_len, gate=a.gate,
                     dtype=self.dtype, warps=a.kernel_warps, split=a.kernel_split,
-                    cross_apart=a.kernel_cross_apart, stages=a.kernel_stages,
+                    stages=a.kernel_stages,
                 )  # fmt: skip
             h = h.astype(jnp.float32).sum(0)[:, :t_len].astype(self.dtype)
         else:

@@ -180,20 +180,17 @@ class ActionConfig:
     # a flow step, for logits twice as wide; for batch-1 latency, where launches dominate.
     joint_cross_attention: bool = False
     attention: AttentionImpl = "xla"  # attention kernel of the DiT blocks, as VLMConfig.attention
-    # Inference only, same numbers: "pallas" runs each DiT block of sample_actions as two fused
+    # Inference only, same numbers: "pallas" runs each DiT block of sample_actions as four fused
     # kernels (hexjax.vla.fused_dit; Triton on an NVIDIA GPU, Pallas' interpreter elsewhere), the
     # blocks written out; "xla" as XLA compiles them. Training always takes XLA's path. On an
     # H200 the first version of "pallas" took small's call from 3.0 to 6.5-9.7 ms (its kernels
     # waited on their loads); the present one is untimed.
     kernel: Literal["xla", "pallas"] = "xla"
     kernel_warps: int = 4  # "pallas" only: warps per program of the fused kernels
-    # "pallas" only: programs per row block of action tokens, at most (the largest count that
-    # divides the heads and the FFN's 64-wide chunks): each reads 1 / split of the block's
-    # self-attention projections and FFN, and repeats the rest
+    # "pallas" only: programs per row block of action tokens in the block's last kernel, at most
+    # (the largest count that divides the heads and the FFN's 64-wide chunks): each runs
+    # 1 / split of the FFN and repeats the self-attention
     kernel_split: int = 4
-    # "pallas" only: the cross-attentions in a kernel of their own, a program per head (three
-    # kernels per block), so that no program reads the whole block's cross-attention weights
-    kernel_cross_apart: bool = False
     # "pallas" only: Triton's software pipelining of the kernels' loops (the softmax's key
     # steps, the FFN's hidden steps): 1 runs each step's loads before its products, 2 or more
     # loads the next steps' operands while the current ones multiply

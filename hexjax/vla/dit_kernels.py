@@ -1,18 +1,26 @@
-"""The Pallas kernels of a fused DiT block (``hexjax.vla.fused_dit`` calls them).
+"""The Pallas kernels of a fused DiT block (``hexjax.vla.fused_dit`` calls them), four a block:
 
-``cross_kernel``: AdaLN, both cross-attentions, their output projections, the gate and the
-residual, then the self-attention's LayerNorm and projections (``heads_kernel`` and
-``gate_kernel`` are the same work in two kernels). ``self_kernel``: the self-attention, its
-projection and residual, the FFN. Grid (batch, row block, split or head).
+1. ``heads_kernel``, a program per head: AdaLN, that head of both cross-attentions and its
+   share of their output projections;
+2. ``gate_kernel``, a program per block of ``Dims.cols`` columns: the heads' shares added up,
+   the gate and those columns of the fused residual x1 = x + h_vl + g * h_p;
+3. ``qkv_kernel``, a program per head of the queries, keys and values: the self-attention's
+   LayerNorm and that head's projection;
+4. ``self_kernel``, ``Dims.split`` programs: the self-attention, its projection and residual,
+   and 1 / split of the FFN.
 
-A program holds its row block's activations whole, (ROWS, w), and multiplies them by whole
-weight slices: one product per head and projection ((ROWS, w) x (w, Dh), or (ROWS, Dh) x
-(Dh, w)), and one per gate input ((ROWS, w) x (w, w)), rather than sums of 64-wide tiles, each of
-which waits on its own loads (the first version: 146 us of GPU time a block on an H200, against
-about 56 for XLA's kernels; BENCHMARKS.md, thirty-fifth session). The softmax and the FFN run
-as loops over keys and hidden units, which Triton can pipeline (``ActionConfig.kernel_stages``).
-Matrix inputs are cast to the compute dtype with float32 accumulation; norms and softmax run in
-float32, as in the XLA path.
+Every grid is (batch, row block of ``ROWS`` action tokens, the axis above). A program holds its
+row block whole, (ROWS, w), and multiplies it by whole weight slices: (ROWS, w) x (w, Dh) per
+head and projection, (ROWS, w) x (w, cols) per gate input, rather than sums of 64-wide tiles,
+each of which waits on its own loads (the first version: 146 us of GPU time a block on an H200,
+against about 56 for XLA's kernels; BENCHMARKS.md, thirty-fifth session). The softmax and the
+FFN run as loops over keys and hidden units, which Triton can pipeline
+(``ActionConfig.kernel_stages``). What a program may hold is bounded by an H100's 227 KB of
+shared memory and 255 registers a thread: the gate's (w, w) weight whole (128 KB at w = 256,
+twice that with Triton's buffering), or the cross-attentions, the gate and the projections in
+one program, spill or exceed it when Triton compiles them for sm_90 (``bench/kernel_resources.py``
+compiles each kernel on the CPU and reports both). Matrix inputs are cast to the compute dtype
+with float32 accumulation; norms and softmax run in float32, as in the XLA path.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from jax.experimental import pallas as pl
 ROWS = 16  # action tokens per program (a Triton matrix product needs >= 16 rows)
 KEYS = 64  # keys per step of the online softmax
 HIDDEN = 64  # FFN hidden units per loop step
+COLS = 64  # residual columns per program of the gate kernel
 MASKED = -1e30  # logit of a masked key (finite: a fully masked chunk stays free of NaN)
 _GELU = math.sqrt(2.0 / math.pi)
 
@@ -65,15 +74,17 @@ def _norm(x: jax.Array) -> jax.Array:
     return (x - mean) * jax.lax.rsqrt(var + 1e-5)
 
 
-def _attend(q: jax.Array, k_ref, v_ref, col: pl.Slice, keys: int, bias_ref, length, dtype):
-    """Softmax attention of scaled queries q (ROWS, Dh) over the ``keys`` rows of k_ref[:, col]
-    and v_ref[:, col], ``KEYS`` at a time (online softmax). Keys at or past ``length`` (static)
-    are masked; so are those whose ``bias_ref`` entry is -1e30, where given."""
+def _attend(q: jax.Array, k_ref, v_ref, cols, keys: int, bias_ref, length, dtype):
+    """Softmax attention of scaled queries q (ROWS, Dh) over the ``keys`` rows of k_ref[:, kc]
+    and v_ref[:, vc], ``cols`` = (kc, vc), ``KEYS`` at a time (online softmax). Keys at or past
+    ``length`` (static) are masked; so are those whose ``bias_ref`` entry is -1e30, where
+    given."""
+    kc, vc = cols
 
     def step(j, carry):
         m, l, acc = carry
         rows = pl.ds(j * KEYS, KEYS)
-        s = _mm_t(q, k_ref[rows, col], dtype)  # (ROWS, KEYS)
+        s = _mm_t(q, k_ref[rows, kc], dtype)  # (ROWS, KEYS)
         if bias_ref is not None:
             s = s + bias_ref[rows][None, :]
         if length is not None:
@@ -82,7 +93,7 @@ def _attend(q: jax.Array, k_ref, v_ref, col: pl.Slice, keys: int, bias_ref, leng
         m_new = jnp.maximum(m, s.max(axis=1))
         p = jnp.exp(s - m_new[:, None])
         corr = jnp.exp(m - m_new)
-        acc = acc * corr[:, None] + _mm(p, v_ref[rows, col], dtype)
+        acc = acc * corr[:, None] + _mm(p, v_ref[rows, vc], dtype)
         return m_new, l * corr + p.sum(axis=1), acc
 
     rows, dh = q.shape
@@ -119,7 +130,8 @@ class Dims:
     state_keys: int
     mlp_dim: int
     dtype: object
-    split: int  # programs per row block (ActionConfig.kernel_split, see split_count)
+    split: int  # programs per row block of the last kernel (ActionConfig.kernel_split)
+    cols: int  # the gate kernel's columns per program
 
 
 class _Layer:
@@ -154,7 +166,8 @@ def _cross_head(xn, wq_ref, bq_ref, memory, n: int, h, d: Dims) -> jax.Array:
     dh, hd = d.head_dim, d.heads * d.head_dim
     col = pl.ds(n * hd + h * dh, dh)
     q = (_mm(xn, wq_ref[:, col], d.dtype) + _f32(bq_ref[col])[None]) / math.sqrt(dh)
-    return _attend(q, mk, mv, pl.ds(h * dh, dh), keys, mb, length, d.dtype)
+    head = pl.ds(h * dh, dh)
+    return _attend(q, mk, mv, (head, head), keys, mb, length, d.dtype)
 
 
 def _head_out(o, wo_ref, n: int, h, d: Dims) -> jax.Array:
@@ -169,82 +182,16 @@ def _memories(d: Dims, vk_ref, vv_ref, vb_ref, sk_ref=None, sv_ref=None) -> list
     return out
 
 
-def _gate_and_project(x, xn, h_vl, h_p, gate_refs, proj_refs, out_refs, d: Dims) -> None:
-    """From both cross-attentions' outputs (``h_p`` None without the UPP): the gate and the
-    residual x1 = x + h_vl + g * h_p, written; then the self-attention's LayerNorm and this split
-    program's 1 / split of its heads' queries, keys and values, written."""
-    dt, dh, hd, w = d.dtype, d.head_dim, d.heads * d.head_dim, d.width
-    lns_ref, lnb_ref, wqkv_ref, bqs_ref, bvs_ref = proj_refs
-    x1_ref, q_ref, k_ref, v_ref = out_refs
-    if h_p is None:
-        x1 = x + h_vl
-    else:
-        wg_ref, bg_ref = gate_refs
-        parts = (h_vl, h_p, xn)  # [h_vl; h_p; x^] as the gate's three row blocks of W_g
-        if d.gate == "paper":  # per channel: W_g (3w, w)
-            z = _f32(bg_ref[...])[None]
-            for i, y in enumerate(parts):
-                z = z + _mm(y, wg_ref[pl.ds(i * w, w), :], dt)
-            g = 1.0 / (1.0 + jnp.exp(-z))
-        else:  # one gate per token, W_g (3w,) here, times linspace(0, 1, T) over the chunk
-            z = _f32(bg_ref[0]) + sum(
-                (y * _f32(wg_ref[pl.ds(i * w, w)])[None]).sum(axis=1) for i, y in enumerate(parts)
-            )
-            row = pl.program_id(1) * ROWS + jax.lax.broadcasted_iota(jnp.int32, (ROWS,), 0)
-            ramp = row.astype(jnp.float32) / max(d.t_len - 1, 1)
-            g = (ramp / (1.0 + jnp.exp(-z)))[:, None]
-        x1 = x + h_vl + g * h_p
-
-    valid = _valid_rows(d.t_len)
-    x1 = jnp.where(valid, x1, 0.0).astype(x1_ref.dtype)
-    x1_ref[...] = x1
-    # the self-attention's LayerNorm (affine) and projections; its keys and values feed the
-    # last kernel, which needs every row's
-    xs = _norm(_f32(x1)) * _f32(lns_ref[...])[None] + _f32(lnb_ref[...])[None]
-    per_split = d.heads // d.split
-    for part, (out_ref, bias_ref) in enumerate(((q_ref, bqs_ref), (k_ref, None), (v_ref, bvs_ref))):
-        for j in range(per_split):
-            h = pl.program_id(2) * per_split + j
-            col = pl.ds(h * dh, dh)
-            y = _mm(xs, wqkv_ref[:, pl.ds(part * hd + h * dh, dh)], dt)
-            if bias_ref is not None:
-                y = y + _f32(bias_ref[col])[None]
-            out_ref[:, col] = jnp.where(valid, y, 0.0).astype(out_ref.dtype)
-
-
-def cross_kernel(*refs, d: Dims):
-    """Grid (batch, row block, split): every split program runs the cross-attentions, the gate
-    and the residual of its row block (and writes the same x1), then projects its 1 / split of
-    the self-attention's heads. x comes in as partial sums (P, ROWS, w), as the previous block's
-    last kernel leaves it."""
-    take, layer = _reader(refs)
-    x_ref, scale_ref, shift_ref = take(), layer(), layer()
-    wq_ref, bq_ref, wo_ref, bo_ref = layer(), layer(), layer(), layer()
-    memory = [layer(), layer(), take()]
-    gate_refs = None
-    if d.branches == 2:
-        gate_refs = (layer(), layer())
-        memory += [layer(), layer()]
-    proj_refs = tuple(layer() for _ in range(5))
-    out_refs = tuple(take() for _ in range(4))
-
-    x, xn = _adaln(x_ref, scale_ref, shift_ref)
-    h = [  # each branch's output, (ROWS, w)
-        sum(
-            _head_out(_cross_head(xn, wq_ref, bq_ref, mem, n, i, d), wo_ref, n, i, d)
-            for i in range(d.heads)
-        )
-        + _f32(bo_ref[n, :])[None]
-        for n, mem in enumerate(_memories(d, *memory))
-    ]
-    h_p = h[1] if d.branches == 2 else None
-    _gate_and_project(x, xn, h[0], h_p, gate_refs, proj_refs, out_refs, d)
+def _columns(ref, count: int, col) -> jax.Array:
+    """The sum over the leading axis (``count`` entries) of a (N, ROWS, w) ref at columns
+    ``col``, float32."""
+    return sum(_f32(ref[p, :, col]) for p in range(count))
 
 
 def heads_kernel(*refs, d: Dims):
-    """The cross-attentions apart (``ActionConfig.kernel_cross_apart``), grid (batch, row block,
-    head): each program runs its head of both branches and writes that head's share of each
-    branch's output projection, (ROWS, w) per branch, for ``gate_kernel`` to add up."""
+    """Grid (batch, row block, head): each program runs its head of both cross-attentions and
+    writes that head's share of each branch's output projection, (ROWS, w) per branch, for
+    ``gate_kernel`` to add up."""
     take, layer = _reader(refs)
     x_ref, scale_ref, shift_ref = take(), layer(), layer()
     wq_ref, bq_ref, wo_ref = layer(), layer(), layer()
@@ -259,41 +206,77 @@ def heads_kernel(*refs, d: Dims):
 
 
 def gate_kernel(*refs, d: Dims):
-    """After ``heads_kernel``, grid (batch, row block, split): adds up the heads' shares of the
-    cross-attentions' outputs, then runs the gate, the residual and the projections as
-    ``cross_kernel`` does."""
+    """Grid (batch, row block, column block of ``d.cols``): adds up the heads' shares of the
+    cross-attentions' outputs and writes its columns of the residual x1 = x + h_vl + g * h_p.
+    The gate's inputs are whole rows, [h_vl; h_p; x^] (each (ROWS, w)), and its weight slice
+    (w, cols) per input: a (w, w) operand would not fit a program's shared memory at w = 256."""
     take, layer = _reader(refs)
     x_ref, scale_ref, shift_ref, bo_ref = take(), layer(), layer(), layer()
     parts = [take() for _ in range(d.branches)]  # (H, ROWS, w) each
-    gate_refs = (layer(), layer()) if d.branches == 2 else None
-    proj_refs = tuple(layer() for _ in range(5))
-    out_refs = tuple(take() for _ in range(4))
+    wg_ref, bg_ref = (layer(), layer()) if d.branches == 2 else (None, None)
+    x1_ref = take()
+    dt, w = d.dtype, d.width
+    cols, every = pl.ds(pl.program_id(2) * d.cols, d.cols), pl.ds(0, w)
 
-    x, xn = _adaln(x_ref, scale_ref, shift_ref)
-    h = [
-        sum(_f32(part[i]) for i in range(d.heads)) + _f32(bo_ref[n, :])[None]
-        for n, part in enumerate(parts)
-    ]
-    h_p = h[1] if d.branches == 2 else None
-    _gate_and_project(x, xn, h[0], h_p, gate_refs, proj_refs, out_refs, d)
+    def branch(n, col):
+        return _columns(parts[n], d.heads, col) + _f32(bo_ref[n, col])[None]
+
+    x1 = _columns(x_ref, x_ref.shape[0], cols) + branch(0, cols)
+    if d.branches == 2:
+        # the gate's three row blocks of W_g take [h_vl; h_p; x^], one input live at a time
+        _, xn = _adaln(x_ref, scale_ref, shift_ref)
+        inputs = (lambda: branch(0, every), lambda: branch(1, every), lambda: xn)
+        if d.gate == "paper":  # per channel: W_g (3w, w)
+            z = _f32(bg_ref[cols])[None]
+            for i, y in enumerate(inputs):
+                z = z + _mm(y(), wg_ref[pl.ds(i * w, w), cols], dt)
+            g = 1.0 / (1.0 + jnp.exp(-z))
+        else:  # one gate per token, W_g (3w,) here, times linspace(0, 1, T) over the chunk
+            z = _f32(bg_ref[0])
+            for i, y in enumerate(inputs):
+                z = z + (y() * _f32(wg_ref[pl.ds(i * w, w)])[None]).sum(axis=1)
+            row = pl.program_id(1) * ROWS + jax.lax.broadcasted_iota(jnp.int32, (ROWS,), 0)
+            ramp = row.astype(jnp.float32) / max(d.t_len - 1, 1)
+            g = (ramp / (1.0 + jnp.exp(-z)))[:, None]
+        x1 = x1 + g * branch(1, cols)
+    x1_ref[...] = jnp.where(_valid_rows(d.t_len), x1, 0.0).astype(x1_ref.dtype)
+
+
+def qkv_kernel(*refs, d: Dims):
+    """Grid (batch, row block, 3 H): the self-attention's LayerNorm (affine) of the row block and
+    one head of its queries, keys or values (program j: q, k, v for j // H = 0, 1, 2), written
+    to its (ROWS, Dh) block of the (B, T, 3 H Dh) projections."""
+    take, layer = _reader(refs)
+    x1_ref, lns_ref, lnb_ref, w_ref, bq_ref, bv_ref = take(), *(layer() for _ in range(5))
+    out_ref = take()
+    dh, j = d.head_dim, pl.program_id(2)
+    xs = _norm(_f32(x1_ref[...])) * _f32(lns_ref[...])[None] + _f32(lnb_ref[...])[None]
+    y = _mm(xs, w_ref[:, pl.ds(j * dh, dh)], d.dtype)
+    part, head = j // d.heads, pl.ds((j % d.heads) * dh, dh)  # keys have no bias
+    bias = (part == 0).astype(jnp.float32) * _f32(bq_ref[head])
+    bias = bias + (part == 2).astype(jnp.float32) * _f32(bv_ref[head])
+    out_ref[...] = jnp.where(_valid_rows(d.t_len), y + bias[None], 0.0).astype(out_ref.dtype)
 
 
 def self_kernel(*refs, d: Dims):
     """Grid (batch, row block, split): every split program runs the self-attention and its
     residual, then 1 / split of the FFN's hidden units; it writes its partial sum of the block's
-    output (split 0 adds the residual stream), which the next block's first kernel adds up."""
+    output (split 0 adds the residual stream), which the next block's first kernels add up."""
     take, layer = _reader(refs)
-    x1_ref, q_ref, k_ref, v_ref = take(), take(), take(), take()
+    x1_ref, q_ref, kv_ref = take(), take(), take()  # q: this row block's; k, v: every row's
     wo_ref, bo_ref, w1_ref, b1_ref, w2_ref, b2_ref = (layer() for _ in range(6))
     out_ref = take()
-    dt, dh = d.dtype, d.head_dim
-    tp = k_ref.shape[0]
+    dt, dh, hd = d.dtype, d.head_dim, d.heads * d.head_dim
+    tp = kv_ref.shape[0]
 
     attn = _f32(bo_ref[...])[None]
     for h in range(d.heads):
-        col = pl.ds(h * dh, dh)
-        o = _attend(_f32(q_ref[:, col]) / math.sqrt(dh), k_ref, v_ref, col, tp, None, d.t_len, dt)
-        attn = attn + _mm(o, wo_ref[col, :], dt)
+        head = pl.ds(h * dh, dh)
+        keys = (pl.ds(hd + h * dh, dh), pl.ds(2 * hd + h * dh, dh))
+        o = _attend(
+            _f32(q_ref[:, head]) / math.sqrt(dh), kv_ref, kv_ref, keys, tp, None, d.t_len, dt
+        )
+        attn = attn + _mm(o, wo_ref[head, :], dt)
     # the residual stream's dtype, as XLA's blocks round it
     x2 = _f32((_f32(x1_ref[...]) + attn).astype(out_ref.dtype))
     xn = _norm(x2)

@@ -1,31 +1,21 @@
-"""The DiT blocks' inference path as two fused GPU kernels per block (Pallas, Triton backend).
+"""The DiT blocks' inference path as four fused GPU kernels per block (Pallas, Triton backend).
 
 At batch 1 the action expert is bound by kernel launches, not arithmetic: written out by XLA,
 each block is some 28 kernels (13 matrix products, the norms, softmaxes and element-wise fusions
 between them, and copies of the stacked layer weights), most of them running for 1-3 us.
-``action.kernel = "pallas"`` runs each block as two kernels instead:
-
-* ``cross``: AdaLN, both cross-attentions (flash-style over the precomputed memory keys and
-  values), their output projections, the gate and the fused residual x + h_vl + g * h_p, then
-  the self-attention's LayerNorm and its query, key and value projections;
-* ``self``: the self-attention over all the chunk's tokens, its output projection and residual,
-  the FFN's norm, both of its products and its residual.
-
-With ``action.kernel_cross_apart`` the first kernel is two: ``heads`` (a program per head runs
-that head of both cross-attentions and its share of their output projections) and ``gate``
-(the rest of ``cross``).
-
-Each kernel's grid is (batch, row blocks of ``ROWS`` action tokens, S split programs;
-``ActionConfig.kernel_split``). The split programs of a row block share the heaviest work: each
-projects 1 / S of the self-attention's heads (first kernel) and runs 1 / S of the FFN's hidden
-units (second kernel), repeating the rest; the second kernel leaves the block's output as S
-partial sums, which the next block's first kernel (or the expert, after the last block) adds
-up. A program holds its row block whole and multiplies it by whole weight slices
-(``hexjax.vla.dit_kernels``), so the DiT's width must be a power of two up to 256 (the gate's
-(w, w) weight is one product's operand). The layers
-are written out, each the same two kernels given the stacked weights, memories and AdaLN
-modulations whole and the layer's index (read at run time): no copies of layer slices, and two
-kernels to compile whatever the depth.
+``action.kernel = "pallas"`` runs each block as four kernels instead
+(``hexjax.vla.dit_kernels``): the cross-attentions, a program per head (flash-style over the
+precomputed memory keys and values, with that head's share of their output projections); the
+gate and the fused residual x + h_vl + g * h_p, a program per 64 columns; the self-attention's
+LayerNorm and projections, a program per head of its queries, keys and values; the
+self-attention, its output projection and residual, and the FFN, over ``kernel_split``
+programs that each run 1 / S of its hidden units and leave the block's output as S partial
+sums, which the next block's first kernels (or the expert, after the last block) add up. Each
+grid is (batch, row blocks of ``ROWS`` action tokens, those programs). The DiT's width must be a
+power of two up to 256 (a row block's activations and the gate's (w, 64) weight slices are
+whole operands). The layers are written out, each the same four kernels given the stacked
+weights, memories and AdaLN modulations whole and the layer's index (read at run time): no
+copies of layer slices, and a handful of kernels to compile whatever the depth.
 
 The action chunk is padded to a multiple of ``KEYS`` (and ``ROWS``) tokens: padded rows are kept
 at zero and masked out as keys; the memories are padded to a multiple of ``KEYS`` positions with
@@ -37,8 +27,11 @@ Measured (BENCHMARKS.md, thirty-fifth session, H200, ``small``, bf16), the first
 multiplied 64-wide column chunks one tile at a time: the kernels compiled and cut the call's
 kernels from 1,239 to 395-427, but were slow, 146 us of GPU time a block at best against about
 56 for XLA's, so the call took 6.5-9.7 ms against XLA's 3.0, each tile product waiting on its
-own loads. This version makes a few whole-width products instead and lets Triton pipeline its
-loops (``ActionConfig.kernel_stages``); it has not run on a GPU yet. "xla" stays the default.
+own loads. The second, whole-width products in two or three kernels a block, did not fit an
+H100: compiled for sm_90 on the CPU (``bench/kernel_resources.py``), its first kernel needed
+256 KB of shared memory (the limit is 227 KB) and spilled tens of KB of registers a thread.
+This version, four kernels a block, fits (same check); it has not run on a GPU yet. "xla" stays
+the default.
 
 Forward only (no gradient): ``loss`` keeps XLA's path whatever the switch. On any backend other
 than an NVIDIA GPU the kernels run in Pallas' interpreter (the CPU tests), the same numbers but
@@ -59,14 +52,15 @@ from jax.experimental.pallas import triton as plt
 from jaxtyping import Array, Bool, Float
 
 from hexjax.vla.dit_kernels import (
+    COLS,
     HIDDEN,
     KEYS,
     MASKED,
     ROWS,
     Dims,
-    cross_kernel,
     gate_kernel,
     heads_kernel,
+    qkv_kernel,
     self_kernel,
 )
 
@@ -174,16 +168,15 @@ def fused_block(
     dtype,
     warps: int = 4,
     split: int = 4,
-    cross_apart: bool = False,
     stages: int = 2,
 ) -> Float[Array, "S B Tp w"]:
     """Block ``layer`` of the stacked DiT ``blocks`` on the padded action tokens, given and
     returned as partial sums (the tokens are ``x.sum(0)``; P = 1 for the encoder's output, S =
     ``split_count`` from a block): the same as ``DiTBlock.__call__`` without dropout (see the
-    module docstring), in two kernels of ``warps`` warps per program, ``stages`` of Triton's
-    loop pipelining and up to ``split`` programs per row block, or in three with
-    ``cross_apart`` (the cross-attentions in a kernel of their own, a program per head). Every
-    layer's call is the same kernels, given the stacked arrays and the layer's index."""
+    module docstring), in four kernels (``hexjax.vla.dit_kernels``) of ``warps`` warps per
+    program and ``stages`` of Triton's loop pipelining, the last with up to ``split`` programs
+    per row block. Every layer's call is the same kernels, given the stacked arrays and the
+    layer's index."""
     _, b, tp, w = x.shape
     a = blocks.self_attn
     heads, dh = a.num_heads, a.head_dim
@@ -194,7 +187,7 @@ def fused_block(
         width=w, heads=heads, head_dim=dh, t_len=t_len, branches=branches, gate=gate,
         state_len=memory.state_len, vl_keys=memory.vl_k.shape[2],
         state_keys=0 if memory.state_k is None else memory.state_k.shape[2],
-        mlp_dim=mlp, dtype=dtype, split=split_count(heads, mlp, split),
+        mlp_dim=mlp, dtype=dtype, split=split_count(heads, mlp, split), cols=min(COLS, w),
     )  # fmt: skip
 
     def weights(*params):  # stacked parameters, whole: (arrays, specs)
@@ -204,11 +197,11 @@ def fused_block(
     def join(*groups):
         return [v for g in groups for v in g[0]], [v for g in groups for v in g[1]]
 
-    def call(kernel, name, grid, inputs, out_shape, out_specs):
+    def call(kernel, name, programs, inputs, out_shape, out_specs):
         return pl.pallas_call(
             functools.partial(kernel, d=d),
             out_shape=out_shape,
-            grid=grid,
+            grid=(b, tp // ROWS, programs),
             in_specs=inputs[1],
             out_specs=out_specs,
             compiler_params=plt.CompilerParams(num_warps=warps, num_stages=stages),
@@ -216,12 +209,12 @@ def fused_block(
             name=name,
         )(*inputs[0])
 
-    index = jnp.full((1,), layer, jnp.int32)
+    index = ([jnp.full((1,), layer, jnp.int32)], [_full((1,))])
     scale, shift = mods  # (L, B, w)
     partials = pl.BlockSpec((x.shape[0], None, ROWS, w), lambda b, i, s: (0, b, i, 0))
-    rows_in = (  # the layer index, the row block and its AdaLN modulation
-        [index, x, scale, shift],
-        [_full((1,)), partials, _per_batch((w,), n_layers), _per_batch((w,), n_layers)],
+    rows_in = join(  # the layer index, the row block and its AdaLN modulation
+        index,
+        ([x, scale, shift], [partials, _per_batch((w,), n_layers)] + [_per_batch((w,), n_layers)]),
     )
     memories = (
         [memory.vl_k, memory.vl_v, memory.vl_bias],
@@ -235,44 +228,40 @@ def fused_block(
             [memory.state_k, memory.state_v],
             [_per_batch((d.state_keys, hd), n_layers)] * 2,
         )
+    part = jax.ShapeDtypeStruct((heads, b, tp, w), x.dtype)
+    parts = call(
+        heads_kernel, "dit_heads", heads,
+        join(rows_in, weights(blocks.q_cross.kernel, blocks.q_cross.bias, blocks.o_cross),
+             memories, state),
+        [part] * branches,
+        [pl.BlockSpec((None, None, ROWS, w), lambda b, i, h: (h, b, i, 0))] * branches,
+    )  # fmt: skip
+    parts = (
+        list(parts),
+        [pl.BlockSpec((heads, None, ROWS, w), lambda b, i, c: (0, b, i, 0))] * branches,
+    )
+    x1 = call(
+        gate_kernel, "dit_gate", w // d.cols,
+        join(rows_in, weights(blocks.o_cross_bias), parts, gates),
+        jax.ShapeDtypeStruct((b, tp, w), x.dtype),
+        pl.BlockSpec((None, ROWS, d.cols), lambda b, i, c: (b, i, c)),
+    )  # fmt: skip
     projections = weights(
         blocks.norm_self.scale, blocks.norm_self.bias, a.qkv.kernel, a.q_bias, a.memory.v_bias
     )
-    grid = (b, tp // ROWS, d.split)
-    qkv_shapes = [jax.ShapeDtypeStruct((b, tp, n), x.dtype) for n in (w, hd, hd, hd)]
-    qkv_specs = [_rows(w), _rows(hd), _rows(hd), _rows(hd)]
-    q_cross = weights(blocks.q_cross.kernel, blocks.q_cross.bias, blocks.o_cross)
-    if cross_apart:
-        part = jax.ShapeDtypeStruct((heads, b, tp, w), x.dtype)
-        part_out = pl.BlockSpec((None, None, ROWS, w), lambda b, i, h: (h, b, i, 0))
-        parts = call(
-            heads_kernel, "dit_heads", (b, tp // ROWS, heads),
-            join(rows_in, q_cross, memories, state), [part] * branches, [part_out] * branches,
-        )  # fmt: skip
-        part_in = pl.BlockSpec((heads, None, ROWS, w), lambda b, i, s: (0, b, i, 0))
-        parts = (list(parts), [part_in] * branches)
-        x1, q, k, v = call(
-            gate_kernel, "dit_gate", grid,
-            join(rows_in, weights(blocks.o_cross_bias), parts, gates, projections),
-            qkv_shapes, qkv_specs,
-        )  # fmt: skip
-    else:
-        x1, q, k, v = call(
-            cross_kernel, "dit_cross", grid,
-            join(rows_in, q_cross, weights(blocks.o_cross_bias), memories, gates, state,
-                 projections),
-            qkv_shapes, qkv_specs,
-        )  # fmt: skip
+    qkv = call(
+        qkv_kernel, "dit_qkv", 3 * heads,
+        join(index, ([x1], [_rows(w)]), projections),
+        jax.ShapeDtypeStruct((b, tp, 3 * hd), x.dtype),
+        pl.BlockSpec((None, ROWS, dh), lambda b, i, j: (b, i, j)),
+    )  # fmt: skip
     ffn = weights(
         a.o.kernel, a.o.bias,
         blocks.ff.fc1.kernel, blocks.ff.fc1.bias, blocks.ff.fc2.kernel, blocks.ff.fc2.bias,
     )  # fmt: skip
-    activations = (
-        [index, x1, q, k, v],
-        [_full((1,)), _rows(w), _rows(hd), _per_batch((tp, hd)), _per_batch((tp, hd))],
-    )
+    activations = ([x1, qkv, qkv], [_rows(w), _rows(3 * hd), _per_batch((tp, 3 * hd))])
     return call(
-        self_kernel, "dit_self", grid, join(activations, ffn),
+        self_kernel, "dit_self", d.split, join(index, activations, ffn),
         jax.ShapeDtypeStruct((d.split, b, tp, w), x.dtype),
         pl.BlockSpec((None, None, ROWS, w), lambda b, i, s: (s, b, i, 0)),
     )  # fmt: skip

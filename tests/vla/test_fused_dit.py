@@ -36,16 +36,14 @@ def _velocity(policy, params, x, lam, ids, vl, mask, state):
 
 
 @pytest.mark.parametrize(
-    ("gate", "use_upp", "split", "apart"),
-    [("paper", True, 4, False), ("official", True, 4, True), ("paper", False, 1, True)],
+    ("gate", "use_upp", "split"), [("paper", True, 4), ("official", True, 2), ("paper", False, 1)]
 )
-def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, apart):
+def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, monkeypatch):
     """Every parameter is perturbed (biases, norms and gate included, which start at 0 or 1), the
     VL memory has masked positions and the UPP memory a length that pads to the key step, and
     the chunk (100 tokens) pads to 128 rows: the fused blocks must still give XLA's velocity,
-    with the block's work split over 2 programs per row block (tiny's most) or in one, and the
-    cross-attentions in the first kernel or in one of their own. The VL mask must reach the
-    kernels: with every position on, the velocity changes."""
+    with the FFN split over 2 programs per row block (tiny's most) or in one. The VL mask must
+    reach the kernels: with every position on, the velocity changes."""
     assert fused_dit.split_count(TINY.action.num_heads, TINY.action.mlp_dim, split) == min(split, 2)
     cfg = _config(gate, use_upp)
     policy = HexPolicy(cfg)
@@ -60,9 +58,9 @@ def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, apar
     state = rng.standard_normal((b, 7, cfg.upp.width), np.float32) if use_upp else None
 
     want = jit(functools.partial(_velocity, policy))(params, x, lam, ids, vl, mask, state)
-    fused_cfg = _config(
-        gate, use_upp, kernel="pallas", kernel_split=split, kernel_cross_apart=apart
-    )
+    # the gate kernel's columns per program: two programs for tiny's 64 columns
+    monkeypatch.setattr(fused_dit, "COLS", 32)
+    fused_cfg = _config(gate, use_upp, kernel="pallas", kernel_split=split)
     fused_policy = HexPolicy(fused_cfg)
     fused = jit(functools.partial(_velocity, fused_policy))
     got = fused(params, x, lam, ids, vl, mask, state)
@@ -78,13 +76,13 @@ def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, apar
         expert(x, lam, ids, None, mask, None, kv=kv, key=jax.random.key(0))
 
 
-@pytest.mark.parametrize(("gate", "apart"), [("paper", False), ("official", True)])
-def test_fused_blocks_lower_to_triton_for_an_h100(gate, apart):
-    """The whole bfloat16 sampler lowers for an H100 on this CPU (an abstract GPU target), two
-    Triton kernels per block (three with the cross-attentions apart), and so does a vmap of it
-    (a fourth grid axis, which Triton folds into its three): a primitive or shape that Pallas'
-    Triton backend cannot lower fails here rather than on the GPU machine."""
-    cfg = _config(gate, kernel="pallas", kernel_cross_apart=apart)
+@pytest.mark.parametrize("gate", ["paper", "official"])
+def test_fused_blocks_lower_to_triton_for_an_h100(gate):
+    """The whole bfloat16 sampler lowers for an H100 on this CPU (an abstract GPU target), four
+    Triton kernels per block, and so does a vmap of it (a fourth grid axis, which Triton folds
+    into its three): a primitive or shape that Pallas' Triton backend cannot lower fails here
+    rather than on the GPU machine."""
+    cfg = _config(gate, kernel="pallas")
     cfg = dataclasses.replace(cfg, compute_dtype="bfloat16")
     policy = HexPolicy(cfg)
     params = policy.abstract_params()
@@ -100,7 +98,7 @@ def test_fused_blocks_lower_to_triton_for_an_h100(gate, apart):
         jax.tree.map(lambda a: jax.ShapeDtypeStruct((2, *a.shape), a.dtype), t)
         for t in (obs, cache, key)
     ]
-    kernels = (3 if apart else 2) * cfg.action.num_blocks
+    kernels = 4 * cfg.action.num_blocks
     with jax.sharding.use_abstract_mesh(mesh):
         for fn, args in ((policy.sample_actions, (obs, cache, key)), (batched, two)):
             traced = jax.jit(fn).trace(params, *args)
