@@ -14,8 +14,8 @@ with the ``cuobjdump`` Triton ships. A kernel whose shared memory exceeds an sm_
 local-memory traffic on the kernel's critical path.
 
 Measured here (2026-12-25, ``small``): the second version of the kernels (two or three a
-block) needed 256 KB in their first kernel, the gate's (w, w) weight whole, and spilled 12-54 KB
-a thread; the present four a block fit (BENCHMARKS.md, thirty-sixth session).
+block) needed 256 KB in their first kernel, the gate's (w, w) weight whole, with stack frames
+of 5-14 KB a thread; the present four a block fit (BENCHMARKS.md, thirty-sixth session).
 """
 
 from __future__ import annotations

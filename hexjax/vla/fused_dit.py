@@ -24,14 +24,13 @@ position of a row is masked (never in a policy call: the image tokens are always
 XLA's attention averages over the valid length and this one over the padded one.
 
 Measured (BENCHMARKS.md, thirty-fifth session, H200, ``small``, bf16), the first version, which
-multiplied 64-wide column chunks one tile at a time: the kernels compiled and cut the call's
-kernels from 1,239 to 395-427, but were slow, 146 us of GPU time a block at best against about
-56 for XLA's, so the call took 6.5-9.7 ms against XLA's 3.0, each tile product waiting on its
-own loads. The second, whole-width products in two or three kernels a block, did not fit an
-H100: compiled for sm_90 on the CPU (``bench/kernel_resources.py``), its first kernel needed
-256 KB of shared memory (the limit is 227 KB) and spilled tens of KB of registers a thread.
-This version, four kernels a block, fits (same check); it has not run on a GPU yet. "xla" stays
-the default.
+multiplied 64-wide column chunks one tile at a time: the kernels compiled and cut the call's kernels
+from 1,239 to 395-427, but were slow, 146 us of GPU time a block at best against about 56 for XLA's,
+so the call took 6.5-9.7 ms against XLA's 3.0, each tile product waiting on its own loads. The
+second, whole-width products in two or three kernels a block, did not fit an H100: compiled for
+sm_90 on the CPU (``bench/kernel_resources.py``), its first kernel needed 256 KB of shared memory
+(the limit is 227 KB) and spilled registers into stack frames of 5-14 KB a thread. This version,
+four kernels a block, fits (same check); it has not run on a GPU yet. "xla" stays the default.
 
 Forward only (no gradient): ``loss`` keeps XLA's path whatever the switch. On any backend other
 than an NVIDIA GPU the kernels run in Pallas' interpreter (the CPU tests), the same numbers but
