@@ -28,3 +28,8 @@ def trace_summary():
 @pytest.fixture(scope="module")
 def t2w():
     return load_script("bench_time_to_walk")
+
+
+@pytest.fixture(scope="module")
+def kernel_resources():
+    return load_script("kernel_resources")
