@@ -45,9 +45,10 @@
 #            blocks as XLA's ops and as fused Pallas (Triton) kernels (`action.kernel`,
 #            hexjax/vla/fused_dit.py) in each of FUSED_VARIANTS (WARPS/SPLIT/STAGES), each
 #            row with its actions' largest difference from XLA's, three calls of each traced
-#            and summarised (kernels per call, GPU busy). 2026-12-25 (H200), the first version
-#            of the kernels: 6.46-9.65 ms against XLA's 3.03. Check on the CPU first that every
-#            variant fits an H100: bench/kernel_resources.py --fused ...
+#            and summarised (kernels per call, GPU busy). 2026-12-25 (H200): the first version
+#            of the kernels 6.46-9.65 ms against XLA's 3.03, the third 3.39-3.66 against 2.92.
+#            Check on the CPU first that every variant fits an H100:
+#            bench/kernel_resources.py --fused ...
 #   trace    a profiler trace of `small`'s sample_actions (bf16, TRACE_STEPS flow steps, the Euler
 #            loop and layer stacks as scans and written out), summarised by
 #            bench/trace_summary.py: kernels per call, GPU busy time, and the host's side (graph
@@ -204,7 +205,7 @@ if wanted fused; then
   # small, bf16, written out, as LoadedPolicy.act calls it: the DiT blocks as XLA's ops and as
   # fused Pallas kernels, in each of FUSED_VARIANTS (WARPS/SPLIT/STAGES, see bench_vla.py
   # --fused), three calls of each traced, then kernels and GPU busy time from the traces
-  read -r -a VARIANTS <<< "${FUSED_VARIANTS:-4/4/2 8/4/2 4/4/1 8/2/2}"
+  read -r -a VARIANTS <<< "${FUSED_VARIANTS:-4/4/2 8/4/2 8/8/2 4/8/2}"
   stage "${FUSED_S:-330}" python3 bench/bench_vla.py --config small --dtypes bfloat16 \
     --skip-training --iters 30 --flow-steps 4 --unroll True --carry act --kernel xla pallas \
     --fused "${VARIANTS[@]}" --trace /tmp/vla_fused --json "$OUT/bench_fused_small.json"

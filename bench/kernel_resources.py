@@ -68,7 +68,7 @@ for job in jobs:
 class Args:
     config: str = "small"
     # WARPS/SPLIT/STAGES each, as bench_vla.py --fused
-    fused: tuple[str, ...] = ("4/4/2", "8/4/2", "4/4/1", "8/2/2")
+    fused: tuple[str, ...] = ("4/4/2", "8/4/2", "8/8/2", "4/8/2")
     json: str | None = None  # write the rows here
     keep: str | None = None  # keep each kernel's Triton IR and cubin in this folder
 

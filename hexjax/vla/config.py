@@ -180,16 +180,16 @@ class ActionConfig:
     # a flow step, for logits twice as wide; for batch-1 latency, where launches dominate.
     joint_cross_attention: bool = False
     attention: AttentionImpl = "xla"  # attention kernel of the DiT blocks, as VLMConfig.attention
-    # Inference only, same numbers: "pallas" runs each DiT block of sample_actions as four fused
+    # Inference only, same numbers: "pallas" runs each DiT block of sample_actions as five fused
     # kernels (hexjax.vla.fused_dit; Triton on an NVIDIA GPU, Pallas' interpreter elsewhere), the
     # blocks written out; "xla" as XLA compiles them. Training always takes XLA's path. On an
-    # H200 the first version of "pallas" took small's call from 3.0 to 6.5-9.7 ms (its kernels
-    # waited on their loads); the present one is untimed.
+    # H200 the first versions of "pallas" took small's call from 2.9-3.0 to 6.5-9.7 ms and then
+    # 3.4 ms (BENCHMARKS.md); the present one is untimed.
     kernel: Literal["xla", "pallas"] = "xla"
     kernel_warps: int = 4  # "pallas" only: warps per program of the fused kernels
-    # "pallas" only: programs per row block of action tokens in the block's last kernel, at most
-    # (the largest count that divides the heads and the FFN's 64-wide chunks): each runs
-    # 1 / split of the FFN and repeats the self-attention
+    # "pallas" only: programs per row block of action tokens in the block's FFN kernel, at most
+    # (the largest count that divides the FFN's 64-wide chunks): each runs 1 / split of the
+    # FFN, and the next block's kernels add up the split partial sums
     kernel_split: int = 4
     # "pallas" only: Triton's software pipelining of the kernels' loops (the softmax's key
     # steps, the FFN's hidden steps): 1 runs each step's loads before its products, 2 or more

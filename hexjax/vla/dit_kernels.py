@@ -1,13 +1,15 @@
-"""The Pallas kernels of a fused DiT block (``hexjax.vla.fused_dit`` calls them), four a block:
+"""The Pallas kernels of a fused DiT block (``hexjax.vla.fused_dit`` calls them), five a block:
 
-1. ``heads_kernel``, a program per head: AdaLN, that head of both cross-attentions and its
-   share of their output projections;
+1. ``heads_kernel``, a program per branch and head: AdaLN, that head of the branch's
+   cross-attention and its share of the branch's output projection;
 2. ``gate_kernel``, a program per block of ``Dims.cols`` columns: the heads' shares added up,
    the gate and those columns of the fused residual x1 = x + h_vl + g * h_p;
 3. ``qkv_kernel``, a program per head of the queries, keys and values: the self-attention's
    LayerNorm and that head's projection;
-4. ``self_kernel``, ``Dims.split`` programs: the self-attention, its projection and residual,
-   and 1 / split of the FFN.
+4. ``attn_kernel``, a program per head: that head of the self-attention and its share of the
+   output projection;
+5. ``ffn_kernel``, ``Dims.split`` programs: the self-attention's residual and 1 / split of the
+   FFN.
 
 Every grid is (batch, row block of ``ROWS`` action tokens, the axis above). A program holds its
 row block whole, (ROWS, w), and multiplies it by whole weight slices: (ROWS, w) x (w, Dh) per
@@ -19,7 +21,10 @@ FFN run as loops over keys and hidden units, which Triton can pipeline
 shared memory and 255 registers a thread: the gate's (w, w) weight whole (128 KB at w = 256,
 twice that with Triton's buffering), or the cross-attentions, the gate and the projections in
 one program, spill or exceed it when Triton compiles them for sm_90 (``bench/kernel_resources.py``
-compiles each kernel on the CPU and reports both). Matrix inputs are cast to the compute dtype
+compiles each kernel on the CPU and reports both). And each product a program waits on costs
+about 1-2 us on an H200 (a one-product kernel runs in 3.5 us, one of some ten chained products in
+18-24 us; BENCHMARKS.md, thirty-sixth session): the kernels are cut where that keeps each
+program's chain short. Matrix inputs are cast to the compute dtype
 with float32 accumulation; norms and softmax run in float32, as in the XLA path.
 """
 
@@ -189,20 +194,24 @@ def _columns(ref, count: int, col) -> jax.Array:
 
 
 def heads_kernel(*refs, d: Dims):
-    """Grid (batch, row block, head): each program runs its head of both cross-attentions and
-    writes that head's share of each branch's output projection, (ROWS, w) per branch, for
-    ``gate_kernel`` to add up."""
+    """Grid (batch, row block, branch x head): program j runs head j % H of branch j // H's
+    cross-attention and writes that head's share of the branch's output projection, (ROWS, w),
+    for ``gate_kernel`` to add up."""
     take, layer = _reader(refs)
     x_ref, scale_ref, shift_ref = take(), layer(), layer()
     wq_ref, bq_ref, wo_ref = layer(), layer(), layer()
     memory = [layer(), layer(), take()] + ([layer(), layer()] if d.branches == 2 else [])
-    parts = [take() for _ in range(d.branches)]
+    part_ref = take()
 
-    _, xn = _adaln(x_ref, scale_ref, shift_ref)
-    h, valid = pl.program_id(2), _valid_rows(d.t_len)
+    j = pl.program_id(2)
+    h, valid = j % d.heads, _valid_rows(d.t_len)
     for n, mem in enumerate(_memories(d, *memory)):
-        y = _head_out(_cross_head(xn, wq_ref, bq_ref, mem, n, h, d), wo_ref, n, h, d)
-        parts[n][...] = jnp.where(valid, y, 0.0).astype(parts[n].dtype)
+
+        @pl.when(j // d.heads == n)
+        def _(n=n, mem=mem):  # the branches' memories differ in shape: one body each
+            _, xn = _adaln(x_ref, scale_ref, shift_ref)
+            y = _head_out(_cross_head(xn, wq_ref, bq_ref, mem, n, h, d), wo_ref, n, h, d)
+            part_ref[...] = jnp.where(valid, y, 0.0).astype(part_ref.dtype)
 
 
 def gate_kernel(*refs, d: Dims):
@@ -212,14 +221,15 @@ def gate_kernel(*refs, d: Dims):
     (w, cols) per input: a (w, w) operand would not fit a program's shared memory at w = 256."""
     take, layer = _reader(refs)
     x_ref, scale_ref, shift_ref, bo_ref = take(), layer(), layer(), layer()
-    parts = [take() for _ in range(d.branches)]  # (H, ROWS, w) each
+    parts = take()  # (n H, ROWS, w): each branch's heads' shares
     wg_ref, bg_ref = (layer(), layer()) if d.branches == 2 else (None, None)
     x1_ref = take()
     dt, w = d.dtype, d.width
     cols, every = pl.ds(pl.program_id(2) * d.cols, d.cols), pl.ds(0, w)
 
     def branch(n, col):
-        return _columns(parts[n], d.heads, col) + _f32(bo_ref[n, col])[None]
+        heads = sum(_f32(parts[n * d.heads + i, :, col]) for i in range(d.heads))
+        return heads + _f32(bo_ref[n, col])[None]
 
     x1 = _columns(x_ref, x_ref.shape[0], cols) + branch(0, cols)
     if d.branches == 2:
@@ -258,25 +268,35 @@ def qkv_kernel(*refs, d: Dims):
     out_ref[...] = jnp.where(_valid_rows(d.t_len), y + bias[None], 0.0).astype(out_ref.dtype)
 
 
-def self_kernel(*refs, d: Dims):
-    """Grid (batch, row block, split): every split program runs the self-attention and its
-    residual, then 1 / split of the FFN's hidden units; it writes its partial sum of the block's
-    output (split 0 adds the residual stream), which the next block's first kernels add up."""
+def attn_kernel(*refs, d: Dims):
+    """Grid (batch, row block, head): head h of the self-attention over every row's keys and
+    values, and its share of the output projection, (ROWS, w), for ``ffn_kernel`` to add up."""
     take, layer = _reader(refs)
-    x1_ref, q_ref, kv_ref = take(), take(), take()  # q: this row block's; k, v: every row's
-    wo_ref, bo_ref, w1_ref, b1_ref, w2_ref, b2_ref = (layer() for _ in range(6))
-    out_ref = take()
-    dt, dh, hd = d.dtype, d.head_dim, d.heads * d.head_dim
-    tp = kv_ref.shape[0]
+    q_ref, kv_ref = take(), take()  # q: this row block's; k, v: every row's
+    wo_ref = layer()
+    part_ref = take()
+    dh, hd = d.head_dim, d.heads * d.head_dim
+    h = pl.program_id(2)
+    head = pl.ds(h * dh, dh)
+    keys = (pl.ds(hd + h * dh, dh), pl.ds(2 * hd + h * dh, dh))
+    q = _f32(q_ref[:, head]) / math.sqrt(dh)
+    o = _attend(q, kv_ref, kv_ref, keys, kv_ref.shape[0], None, d.t_len, d.dtype)
+    y = _mm(o, wo_ref[head, :], d.dtype)
+    part_ref[...] = jnp.where(_valid_rows(d.t_len), y, 0.0).astype(part_ref.dtype)
 
-    attn = _f32(bo_ref[...])[None]
-    for h in range(d.heads):
-        head = pl.ds(h * dh, dh)
-        keys = (pl.ds(hd + h * dh, dh), pl.ds(2 * hd + h * dh, dh))
-        o = _attend(
-            _f32(q_ref[:, head]) / math.sqrt(dh), kv_ref, kv_ref, keys, tp, None, d.t_len, dt
-        )
-        attn = attn + _mm(o, wo_ref[head, :], dt)
+
+def ffn_kernel(*refs, d: Dims):
+    """Grid (batch, row block, split): the self-attention's residual (the heads' shares added
+    up), then 1 / split of the FFN's hidden units; each program writes its partial sum of the
+    block's output (split 0 adds the residual stream), which the next block's first kernels
+    add up."""
+    take, layer = _reader(refs)
+    x1_ref, parts = take(), take()  # parts: (H, ROWS, w)
+    bo_ref, w1_ref, b1_ref, w2_ref, b2_ref = (layer() for _ in range(5))
+    out_ref = take()
+    dt = d.dtype
+
+    attn = _f32(bo_ref[...])[None] + sum(_f32(parts[h]) for h in range(d.heads))
     # the residual stream's dtype, as XLA's blocks round it
     x2 = _f32((_f32(x1_ref[...]) + attn).astype(out_ref.dtype))
     xn = _norm(x2)

@@ -1,21 +1,22 @@
-"""The DiT blocks' inference path as four fused GPU kernels per block (Pallas, Triton backend).
+"""The DiT blocks' inference path as five fused GPU kernels per block (Pallas, Triton backend).
 
-At batch 1 the action expert is bound by kernel launches, not arithmetic: written out by XLA,
-each block is some 28 kernels (13 matrix products, the norms, softmaxes and element-wise fusions
-between them, and copies of the stacked layer weights), most of them running for 1-3 us.
-``action.kernel = "pallas"`` runs each block as four kernels instead
-(``hexjax.vla.dit_kernels``): the cross-attentions, a program per head (flash-style over the
-precomputed memory keys and values, with that head's share of their output projections); the
-gate and the fused residual x + h_vl + g * h_p, a program per 64 columns; the self-attention's
-LayerNorm and projections, a program per head of its queries, keys and values; the
-self-attention, its output projection and residual, and the FFN, over ``kernel_split``
-programs that each run 1 / S of its hidden units and leave the block's output as S partial
-sums, which the next block's first kernels (or the expert, after the last block) add up. Each
-grid is (batch, row blocks of ``ROWS`` action tokens, those programs). The DiT's width must be a
-power of two up to 256 (a row block's activations and the gate's (w, 64) weight slices are
-whole operands). The layers are written out, each the same four kernels given the stacked
-weights, memories and AdaLN modulations whole and the layer's index (read at run time): no
-copies of layer slices, and a handful of kernels to compile whatever the depth.
+At batch 1 the action expert is bound by kernel launches and latency, not arithmetic: written
+out by XLA, each block is some 28 kernels (13 matrix products, the norms, softmaxes and
+element-wise fusions between them, and copies of the stacked layer weights), most of them
+running for 1-3 us. ``action.kernel = "pallas"`` runs each block as five kernels instead
+(``hexjax.vla.dit_kernels``): the cross-attentions, a program per branch and head (flash-style
+over the precomputed memory keys and values, with that head's share of the branch's output
+projection); the gate and the fused residual x + h_vl + g * h_p, a program per 64 columns; the
+self-attention's LayerNorm and projections, a program per head of its queries, keys and values;
+the self-attention, a program per head with its share of the output projection; the residual
+and the FFN, over ``kernel_split`` programs that each run 1 / S of its hidden units and leave the
+block's output as S partial sums, which the next block's first kernels (or the expert, after
+the last block) add up. Each grid is (batch, row blocks of ``ROWS`` action tokens, those
+programs). The DiT's width must be a power of two up to 256 (a row block's activations and the
+gate's (w, 64) weight slices are whole operands). The layers are written out, each the same
+kernels given the stacked weights, memories and AdaLN modulations whole and the layer's index
+(read at run time): no copies of layer slices, and a handful of kernels to compile whatever the
+depth.
 
 The action chunk is padded to a multiple of ``KEYS`` (and ``ROWS``) tokens: padded rows are kept
 at zero and masked out as keys; the memories are padded to a multiple of ``KEYS`` positions with
@@ -23,19 +24,22 @@ masked keys. Same math as ``DiTBlock.__call__`` without dropout, except where ev
 position of a row is masked (never in a policy call: the image tokens are always valid), which
 XLA's attention averages over the valid length and this one over the padded one.
 
-Measured (BENCHMARKS.md, thirty-fifth session, H200, ``small``, bf16), the first version, which
-multiplied 64-wide column chunks one tile at a time: the kernels compiled and cut the call's kernels
-from 1,239 to 395-427, but were slow, 146 us of GPU time a block at best against about 56 for XLA's,
-so the call took 6.5-9.7 ms against XLA's 3.0, each tile product waiting on its own loads. The
-second, whole-width products in two or three kernels a block, did not fit an H100: compiled for
-sm_90 on the CPU (``bench/kernel_resources.py``), its first kernel needed 256 KB of shared memory
-(the limit is 227 KB) and spilled registers into stack frames of 5-14 KB a thread. This version,
-four kernels a block, fits (same check); it has not run on a GPU yet. "xla" stays the default.
+Measured (BENCHMARKS.md, H200, ``small``, bf16): the first version, which multiplied 64-wide
+column chunks one tile at a time, cut the call's kernels from 1,239 to 395-427 but took 146 us
+of GPU time a block against about 56 for XLA's, so the call took 6.5-9.7 ms against XLA's 3.0
+(thirty-fifth session). The second, whole-width products in two or three kernels a block, did
+not fit an H100: compiled for sm_90 on the CPU (``bench/kernel_resources.py``), its first kernel
+needed 256 KB of shared memory (the limit is 227 KB). The third, four kernels a block, fit and
+ran at parity with XLA's blocks, 60-71 us a block, 3.39 ms a call against XLA's 2.92 with 459
+kernels against 1,239 (thirty-sixth session); its heads and self-attention-and-FFN kernels,
+chains of about ten products, took 18-24 us each. This version splits those two (a program per
+branch and head; the self-attention apart from the FFN); it fits and has not run on a GPU yet.
+"xla" stays the default.
 
 Forward only (no gradient): ``loss`` keeps XLA's path whatever the switch. On any backend other
 than an NVIDIA GPU the kernels run in Pallas' interpreter (the CPU tests), the same numbers but
 slowly. JAX marks its Triton backend deprecated in favour of Mosaic GPU; the pinned jax (0.11.2)
-ships it, and ``tests/vla/test_fused_dit.py`` lowers both kernels for an H100 on the CPU, so a
+ships it, and ``tests/vla/test_fused_dit.py`` lowers the kernels for an H100 on the CPU, so a
 jax upgrade that drops it fails there first.
 """
 
@@ -57,10 +61,11 @@ from hexjax.vla.dit_kernels import (
     MASKED,
     ROWS,
     Dims,
+    attn_kernel,
+    ffn_kernel,
     gate_kernel,
     heads_kernel,
     qkv_kernel,
-    self_kernel,
 )
 
 
@@ -149,10 +154,10 @@ def _per_batch(shape, layers: int | None = None) -> pl.BlockSpec:
     return pl.BlockSpec((layers, None, *shape), lambda b, i, s: (0, b) + (0,) * len(shape))
 
 
-def split_count(heads: int, mlp_dim: int, most: int) -> int:
-    """Programs per row block: the largest count up to ``most`` that divides the heads and the
-    FFN's loop steps of ``HIDDEN`` units."""
-    return max(n for n in range(1, most + 1) if heads % n == 0 and (mlp_dim // HIDDEN) % n == 0)
+def split_count(mlp_dim: int, most: int) -> int:
+    """The FFN kernel's programs per row block: the largest count up to ``most`` that divides
+    the FFN's loop steps of ``HIDDEN`` units."""
+    return max(n for n in range(1, most + 1) if (mlp_dim // HIDDEN) % n == 0)
 
 
 def fused_block(
@@ -186,7 +191,7 @@ def fused_block(
         width=w, heads=heads, head_dim=dh, t_len=t_len, branches=branches, gate=gate,
         state_len=memory.state_len, vl_keys=memory.vl_k.shape[2],
         state_keys=0 if memory.state_k is None else memory.state_k.shape[2],
-        mlp_dim=mlp, dtype=dtype, split=split_count(heads, mlp, split), cols=min(COLS, w),
+        mlp_dim=mlp, dtype=dtype, split=split_count(mlp, split), cols=min(COLS, w),
     )  # fmt: skip
 
     def weights(*params):  # stacked parameters, whole: (arrays, specs)
@@ -227,17 +232,17 @@ def fused_block(
             [memory.state_k, memory.state_v],
             [_per_batch((d.state_keys, hd), n_layers)] * 2,
         )
-    part = jax.ShapeDtypeStruct((heads, b, tp, w), x.dtype)
+    shares = jax.ShapeDtypeStruct((branches * heads, b, tp, w), x.dtype)
+    share_out = pl.BlockSpec((None, None, ROWS, w), lambda b, i, j: (j, b, i, 0))
     parts = call(
-        heads_kernel, "dit_heads", heads,
+        heads_kernel, "dit_heads", branches * heads,
         join(rows_in, weights(blocks.q_cross.kernel, blocks.q_cross.bias, blocks.o_cross),
              memories, state),
-        [part] * branches,
-        [pl.BlockSpec((None, None, ROWS, w), lambda b, i, h: (h, b, i, 0))] * branches,
+        shares, share_out,
     )  # fmt: skip
     parts = (
-        list(parts),
-        [pl.BlockSpec((heads, None, ROWS, w), lambda b, i, c: (0, b, i, 0))] * branches,
+        [parts],
+        [pl.BlockSpec((branches * heads, None, ROWS, w), lambda b, i, c: (0, b, i, 0))],
     )
     x1 = call(
         gate_kernel, "dit_gate", w // d.cols,
@@ -254,13 +259,21 @@ def fused_block(
         jax.ShapeDtypeStruct((b, tp, 3 * hd), x.dtype),
         pl.BlockSpec((None, ROWS, dh), lambda b, i, j: (b, i, j)),
     )  # fmt: skip
-    ffn = weights(
-        a.o.kernel, a.o.bias,
-        blocks.ff.fc1.kernel, blocks.ff.fc1.bias, blocks.ff.fc2.kernel, blocks.ff.fc2.bias,
+    attn = call(
+        attn_kernel, "dit_attn", heads,
+        join(index, ([qkv, qkv], [_rows(3 * hd), _per_batch((tp, 3 * hd))]), weights(a.o.kernel)),
+        jax.ShapeDtypeStruct((heads, b, tp, w), x.dtype), share_out,
     )  # fmt: skip
-    activations = ([x1, qkv, qkv], [_rows(w), _rows(3 * hd), _per_batch((tp, 3 * hd))])
+    ffn = weights(
+        a.o.bias, blocks.ff.fc1.kernel, blocks.ff.fc1.bias, blocks.ff.fc2.kernel,
+        blocks.ff.fc2.bias,
+    )  # fmt: skip
+    activations = (
+        [x1, attn],
+        [_rows(w), pl.BlockSpec((heads, None, ROWS, w), lambda b, i, s: (0, b, i, 0))],
+    )
     return call(
-        self_kernel, "dit_self", d.split, join(index, activations, ffn),
+        ffn_kernel, "dit_ffn", d.split, join(index, activations, ffn),
         jax.ShapeDtypeStruct((d.split, b, tp, w), x.dtype),
         pl.BlockSpec((None, None, ROWS, w), lambda b, i, s: (s, b, i, 0)),
     )  # fmt: skip

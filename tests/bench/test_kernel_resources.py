@@ -12,7 +12,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:The Pallas Triton backend:Deprec
 def test_each_distinct_kernel_of_a_fused_sampler_is_taken_as_triton_ir(kernel_resources):
     modules = kernel_resources.triton_modules("tiny", warps=4, split=2, stages=2)
     kinds = sorted({name.rsplit("_", 1)[0] for name in modules})
-    assert kinds == ["dit_gate", "dit_heads", "dit_qkv", "dit_self"]
+    assert kinds == ["dit_attn", "dit_ffn", "dit_gate", "dit_heads", "dit_qkv"]
     for name, text in modules.items():
         assert f"tt.func public @{name.rsplit('_', 1)[0]}" in text
         assert "tt.dot" in text  # the kernel's products, as Triton compiles them

@@ -44,7 +44,7 @@ def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, monk
     the chunk (100 tokens) pads to 128 rows: the fused blocks must still give XLA's velocity,
     with the FFN split over 2 programs per row block (tiny's most) or in one. The VL mask must
     reach the kernels: with every position on, the velocity changes."""
-    assert fused_dit.split_count(TINY.action.num_heads, TINY.action.mlp_dim, split) == min(split, 2)
+    assert fused_dit.split_count(TINY.action.mlp_dim, split) == min(split, 2)
     cfg = _config(gate, use_upp)
     policy = HexPolicy(cfg)
     params = policy.init(jax.random.key(0))
@@ -98,7 +98,7 @@ def test_fused_blocks_lower_to_triton_for_an_h100(gate):
         jax.tree.map(lambda a: jax.ShapeDtypeStruct((2, *a.shape), a.dtype), t)
         for t in (obs, cache, key)
     ]
-    kernels = 4 * cfg.action.num_blocks
+    kernels = 5 * cfg.action.num_blocks
     with jax.sharding.use_abstract_mesh(mesh):
         for fn, args in ((policy.sample_actions, (obs, cache, key)), (batched, two)):
             traced = jax.jit(fn).trace(params, *args)
