@@ -34,6 +34,8 @@ import tyro
 sys.path.insert(0, os.path.dirname(__file__))
 from bench_vla import fused_variant  # noqa: E402
 
+from hexjax.errors import HexjaxError  # noqa: E402
+
 SHARED_LIMIT = 232_448  # bytes of shared memory an sm_90 program may take (227 KB)
 
 # Run in a subprocess: Triton's compiler carries its own MLIR, apart from jaxlib's.
@@ -66,7 +68,7 @@ for job in jobs:
 
 @dataclasses.dataclass
 class Args:
-    config: str = "small"
+    config: str = "small"  # a policy config the fused kernels can run: tiny or small
     # WARPS/SPLIT/STAGES each, as bench_vla.py --fused
     fused: tuple[str, ...] = ("4/4/2", "8/4/2", "8/8/2", "4/8/2")
     json: str | None = None  # write the rows here
@@ -132,7 +134,10 @@ def measure(args: Args) -> list[dict]:
         folder = Path(args.keep or tmp)
         for text in args.fused:
             warps, split, stages = fused_variant(text)
-            modules = triton_modules(args.config, warps, split, stages)
+            try:
+                modules = triton_modules(args.config, warps, split, stages)
+            except HexjaxError as e:  # e.g. a DiT the kernels cannot run, an unknown config
+                raise SystemExit(f"error: {e}") from None
             jobs = []
             for name, ir in modules.items():
                 path = folder / f"w{warps}s{split}p{stages}_{name}.ttir"
