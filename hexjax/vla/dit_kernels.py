@@ -12,20 +12,20 @@
    FFN.
 
 Every grid is (batch, row block of ``ROWS`` action tokens, the axis above). A program holds its
-row block whole, (ROWS, w), and multiplies it by whole weight slices: (ROWS, w) x (w, Dh) per
-head and projection, (ROWS, w) x (w, cols) per gate input, rather than sums of 64-wide tiles,
-each of which waits on its own loads (the first version: 146 us of GPU time a block on an H200,
-against about 56 for XLA's kernels; BENCHMARKS.md, thirty-fifth session). The softmax and the
-FFN run as loops over keys and hidden units, which Triton can pipeline
-(``ActionConfig.kernel_stages``). What a program may hold is bounded by an H100's 227 KB of
-shared memory and 255 registers a thread: the gate's (w, w) weight whole (128 KB at w = 256,
-twice that with Triton's buffering), or the cross-attentions, the gate and the projections in
-one program, spill or exceed it when Triton compiles them for sm_90 (``bench/kernel_resources.py``
-compiles each kernel on the CPU and reports both). And each product a program waits on costs
-about 1-2 us on an H200 (a one-product kernel runs in 3.5 us, one of some ten chained products in
-18-24 us; BENCHMARKS.md, thirty-sixth session): the kernels are cut where that keeps each
-program's chain short. Matrix inputs are cast to the compute dtype
-with float32 accumulation; norms and softmax run in float32, as in the XLA path.
+row block whole, (ROWS, w), and multiplies it by whole weight slices: (ROWS, w) x (w, Dh) per head
+and projection, (ROWS, w) x (w, cols) per gate input, rather than sums of 64-wide tiles, each of
+which waits on its own loads (the first version: 146 us of GPU time a block on an H200, against
+about 56 for XLA's kernels; BENCHMARKS.md, thirty-fifth session). The softmax and the FFN run as
+loops over keys and hidden units, which Triton can pipeline (``ActionConfig.kernel_stages``). What
+a program may hold is bounded by an H100's 227 KB of shared memory and 255 registers a thread: the
+gate's (w, w) weight whole (128 KB at w = 256, twice that with Triton's buffering), or the
+cross-attentions, the gate and the projections in one program, spill or exceed it when Triton
+compiles them for sm_90 (``bench/kernel_resources.py`` compiles each kernel on the CPU and reports
+both). And each product a program waits on costs about 1-2 us on an H200 (a one-product kernel
+runs in 3.5 us, one of some ten chained products in 18-24 us; BENCHMARKS.md, thirty-sixth
+session): the kernels are cut where that keeps each program's chain short. Matrix inputs are cast
+to the compute dtype with float32 accumulation; norms and softmax run in float32, as in the XLA
+path.
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ class Dims:
     state_keys: int
     mlp_dim: int
     dtype: object
-    split: int  # programs per row block of the last kernel (ActionConfig.kernel_split)
+    split: int  # programs per row block of the FFN kernel (ActionConfig.kernel_split)
     cols: int  # the gate kernel's columns per program
 
 
@@ -233,7 +233,8 @@ def gate_kernel(*refs, d: Dims):
 
     x1 = _columns(x_ref, x_ref.shape[0], cols) + branch(0, cols)
     if d.branches == 2:
-        # the gate's three row blocks of W_g take [h_vl; h_p; x^], one input live at a time
+        # the gate's three row blocks of W_g take [h_vl; h_p; x^], each branch's sum made as
+        # its product needs it
         _, xn = _adaln(x_ref, scale_ref, shift_ref)
         inputs = (lambda: branch(0, every), lambda: branch(1, every), lambda: xn)
         if d.gate == "paper":  # per channel: W_g (3w, w)
