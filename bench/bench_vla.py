@@ -437,7 +437,7 @@ class Args:
     # (``action.kernel``; off a GPU the kernels run in Pallas' interpreter)
     kernel: tuple[Literal["xla", "pallas"], ...] = ("xla",)
     # the fused kernels' variants, each WARPS/SPLIT/STAGES: warps per program
-    # (action.kernel_warps), programs per row block of the last kernel at most (kernel_split),
+    # (action.kernel_warps), programs per row block of the FFN kernel at most (kernel_split),
     # Triton's loop pipelining (kernel_stages); e.g. 4/4/2
     fused: tuple[str, ...] = ("4/4/2",)
     dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")

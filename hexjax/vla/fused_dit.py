@@ -177,8 +177,8 @@ def fused_block(
     """Block ``layer`` of the stacked DiT ``blocks`` on the padded action tokens, given and
     returned as partial sums (the tokens are ``x.sum(0)``; P = 1 for the encoder's output, S =
     ``split_count`` from a block): the same as ``DiTBlock.__call__`` without dropout (see the
-    module docstring), in four kernels (``hexjax.vla.dit_kernels``) of ``warps`` warps per
-    program and ``stages`` of Triton's loop pipelining, the last with up to ``split`` programs
+    module docstring), in five kernels (``hexjax.vla.dit_kernels``) of ``warps`` warps per
+    program and ``stages`` of Triton's loop pipelining, the FFN's with up to ``split`` programs
     per row block. Every layer's call is the same kernels, given the stacked arrays and the
     layer's index."""
     _, b, tp, w = x.shape
@@ -218,7 +218,7 @@ def fused_block(
     partials = pl.BlockSpec((x.shape[0], None, ROWS, w), lambda b, i, s: (0, b, i, 0))
     rows_in = join(  # the layer index, the row block and its AdaLN modulation
         index,
-        ([x, scale, shift], [partials, _per_batch((w,), n_layers)] + [_per_batch((w,), n_layers)]),
+        ([x, scale, shift], [partials] + [_per_batch((w,), n_layers)] * 2),
     )
     memories = (
         [memory.vl_k, memory.vl_v, memory.vl_bias],
