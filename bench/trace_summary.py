@@ -55,7 +55,7 @@ def trace_file(path: Path) -> Path:
 # slices, transposes, concatenations), reductions (norms, softmax), the rest (element-wise
 # fusions).
 KINDS = (
-    ("fused_dit", re.compile(r"dit_(cross|heads|gate|self)")),
+    ("fused_dit", re.compile(r"dit_(cross|heads|gate|self|qkv|attn|ffn)")),  # every version's
     ("gemm", re.compile(r"gemm|xmma|cutlass|nvjet|cublas|matmul|dot", re.I)),
     ("copy", re.compile(r"memcpy|memset|copy|slice|transpose|concatenate", re.I)),
     ("reduce", re.compile(r"reduce|softmax|norm", re.I)),

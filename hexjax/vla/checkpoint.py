@@ -306,7 +306,7 @@ def load_policy(
     ``num_steps`` overrides the config's Euler steps of the flow sampler; ``written_out``
     (``HexConfig.written_out``) its loops, e.g. True for a batch-1 control loop, where the
     written-out program is faster; ``dit_kernel`` the DiT blocks' (``ActionConfig.kernel``:
-    "pallas" runs each as two fused kernels); None keeps the run's.
+    "pallas" runs each as five fused kernels); None keeps the run's.
     """
     run = Path(path).absolute()
     sidecar = read_sidecar(run)

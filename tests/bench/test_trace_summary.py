@@ -47,6 +47,9 @@ def test_kernels_are_sorted_into_kinds_by_name(trace_summary):
         "dit_cross": "fused_dit",  # hexjax/vla/fused_dit.py's kernels, by their pallas_call names
         "dit_self": "fused_dit",
         "dit_heads": "fused_dit",
+        "dit_qkv": "fused_dit",
+        "dit_attn": "fused_dit",
+        "dit_ffn": "fused_dit",
     }
     assert {n: trace_summary.kind(n) for n in names} == names
 
