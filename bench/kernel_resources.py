@@ -5,7 +5,7 @@ registers and spills per kernel, for each ``--fused`` variant.
     python bench/kernel_resources.py --config small --fused 4/4/2 8/4/2 --json resources.json
 
 Each variant lowers ``sample_actions`` (bfloat16, written out, ``action.kernel = "pallas"``) for
-an H100, an abstract GPU target as in ``tests/vla/test_fused_dit.py``, and keeps the Triton IR
+an H100 (``hexjax.vla.fused_dit.h100_mesh``, an abstract GPU target), and keeps the Triton IR
 of each distinct kernel. A subprocess compiles each with the ``triton`` package for sm_90 at the
 variant's warps and stages (that package's compiler, not the one XLA bundles, so the numbers are
 close to the GPU machine's, not the same), and reads the cubin's registers and stack (spills)
@@ -84,6 +84,7 @@ def triton_modules(config: str, warps: int, split: int, stages: int) -> dict[str
     from jax._src.pallas.triton import pallas_call_registration as registration
 
     from hexjax.vla import HexPolicy, get_config
+    from hexjax.vla.fused_dit import h100_mesh
 
     cfg = get_config(config)
     action = dataclasses.replace(
@@ -98,10 +99,6 @@ def triton_modules(config: str, warps: int, split: int, stages: int) -> dict[str
         jax.eval_shape(lambda: policy.init_cache(1)),
         jax.eval_shape(lambda: jax.random.key(0)),
     )
-    h100 = jax.sharding.AbstractDevice(
-        device_kind="NVIDIA H100 80GB HBM3", num_cores=None, platform="cuda"
-    )
-    mesh = jax.sharding.AbstractMesh((1,), ("x",), abstract_device=h100)
     lower = registration.lowering.lower_jaxpr_to_triton_module
     seen: dict[str, str] = {}
 
@@ -116,7 +113,7 @@ def triton_modules(config: str, warps: int, split: int, stages: int) -> dict[str
 
     registration.lowering.lower_jaxpr_to_triton_module = keep
     try:
-        with jax.sharding.use_abstract_mesh(mesh):
+        with jax.sharding.use_abstract_mesh(h100_mesh()):
             jax.jit(policy.sample_actions).trace(*args).lower(lowering_platforms=("cuda",))
     finally:
         registration.lowering.lower_jaxpr_to_triton_module = lower

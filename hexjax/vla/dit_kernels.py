@@ -158,9 +158,16 @@ def _reader(refs):
     return (lambda: next(it)), (lambda: _Layer(next(it), index))
 
 
+def _total(ref, col=slice(None), first: int = 0, count: int | None = None) -> jax.Array:
+    """The float32 sum of a (N, ROWS, w) ref's entries ``first`` to ``first + count`` (all N by
+    default) along its leading axis, at columns ``col``: partial sums, or heads' shares."""
+    count = ref.shape[0] - first if count is None else count
+    return sum(_f32(ref[first + p, :, col]) for p in range(count))
+
+
 def _adaln(x_ref, scale_ref, shift_ref) -> tuple[jax.Array, jax.Array]:
     """The row block x (the sum of its partials, (P, ROWS, w) in x_ref) and x^ = AdaLN(x)."""
-    x = sum(_f32(x_ref[p]) for p in range(x_ref.shape[0]))
+    x = _total(x_ref)
     return x, _norm(x) * (1.0 + _f32(scale_ref[...])[None]) + _f32(shift_ref[...])[None]
 
 
@@ -185,12 +192,6 @@ def _memories(d: Dims, vk_ref, vv_ref, vb_ref, sk_ref=None, sv_ref=None) -> list
     if d.branches == 2:
         out.append((sk_ref, sv_ref, None, d.state_len, d.state_keys))
     return out
-
-
-def _columns(ref, count: int, col) -> jax.Array:
-    """The sum over the leading axis (``count`` entries) of a (N, ROWS, w) ref at columns
-    ``col``, float32."""
-    return sum(_f32(ref[p, :, col]) for p in range(count))
 
 
 def heads_kernel(*refs, d: Dims):
@@ -225,18 +226,17 @@ def gate_kernel(*refs, d: Dims):
     wg_ref, bg_ref = (layer(), layer()) if d.branches == 2 else (None, None)
     x1_ref = take()
     dt, w = d.dtype, d.width
-    cols, every = pl.ds(pl.program_id(2) * d.cols, d.cols), pl.ds(0, w)
+    cols = pl.ds(pl.program_id(2) * d.cols, d.cols)
 
-    def branch(n, col):
-        heads = sum(_f32(parts[n * d.heads + i, :, col]) for i in range(d.heads))
-        return heads + _f32(bo_ref[n, col])[None]
+    def branch(n, col=slice(None)):
+        return _total(parts, col, n * d.heads, d.heads) + _f32(bo_ref[n, col])[None]
 
-    x1 = _columns(x_ref, x_ref.shape[0], cols) + branch(0, cols)
+    x1 = _total(x_ref, cols) + branch(0, cols)
     if d.branches == 2:
         # the gate's three row blocks of W_g take [h_vl; h_p; x^], each branch's sum made as
         # its product needs it
         _, xn = _adaln(x_ref, scale_ref, shift_ref)
-        inputs = (lambda: branch(0, every), lambda: branch(1, every), lambda: xn)
+        inputs = (lambda: branch(0), lambda: branch(1), lambda: xn)
         if d.gate == "paper":  # per channel: W_g (3w, w)
             z = _f32(bg_ref[cols])[None]
             for i, y in enumerate(inputs):
@@ -297,7 +297,7 @@ def ffn_kernel(*refs, d: Dims):
     out_ref = take()
     dt = d.dtype
 
-    attn = _f32(bo_ref[...])[None] + sum(_f32(parts[h]) for h in range(d.heads))
+    attn = _f32(bo_ref[...])[None] + _total(parts)
     # the residual stream's dtype, as XLA's blocks round it
     x2 = _f32((_f32(x1_ref[...]) + attn).astype(out_ref.dtype))
     xn = _norm(x2)

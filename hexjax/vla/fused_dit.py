@@ -137,6 +137,17 @@ def _interpret() -> bool:
     return platform not in ("gpu", "cuda")
 
 
+def h100_mesh() -> jax.sharding.AbstractMesh:
+    """A one-device abstract mesh whose device is an H100: inside
+    ``jax.sharding.use_abstract_mesh(h100_mesh())``, ``jit(f).trace(...).lower(
+    lowering_platforms=("cuda",))`` lowers for that GPU on any machine, the fused kernels to
+    Triton (the tests and ``bench/kernel_resources.py`` do, on the CPU)."""
+    h100 = jax.sharding.AbstractDevice(
+        device_kind="NVIDIA H100 80GB HBM3", num_cores=None, platform="cuda"
+    )
+    return jax.sharding.AbstractMesh((1,), ("x",), abstract_device=h100)
+
+
 def _full(shape) -> pl.BlockSpec:
     """A whole array for every program."""
     return pl.BlockSpec(shape, lambda b, i, s: (0,) * len(shape))
@@ -144,6 +155,24 @@ def _full(shape) -> pl.BlockSpec:
 
 def _rows(width: int) -> pl.BlockSpec:
     return pl.BlockSpec((None, ROWS, width), lambda b, i, s: (b, i, 0))
+
+
+def _row_columns(width: int) -> pl.BlockSpec:
+    """Column block j (the program's third grid index) of ``width`` columns at this program's
+    row block: what a program writes of an array split by columns."""
+    return pl.BlockSpec((None, ROWS, width), lambda b, i, j: (b, i, j))
+
+
+def _stacked_rows(n: int, width: int) -> pl.BlockSpec:
+    """All n entries of an (n, B, T, width) array (partial sums, heads' shares) at this
+    program's row block."""
+    return pl.BlockSpec((n, None, ROWS, width), lambda b, i, s: (0, b, i, 0))
+
+
+def _one_row_entry(width: int) -> pl.BlockSpec:
+    """Entry j (the program's third grid index) of an (n, B, T, width) array at its row block:
+    what the program writes of the stacked partial sums or shares."""
+    return pl.BlockSpec((None, None, ROWS, width), lambda b, i, j: (j, b, i, 0))
 
 
 def _per_batch(shape, layers: int | None = None) -> pl.BlockSpec:
@@ -215,10 +244,9 @@ def fused_block(
 
     index = ([jnp.full((1,), layer, jnp.int32)], [_full((1,))])
     scale, shift = mods  # (L, B, w)
-    partials = pl.BlockSpec((x.shape[0], None, ROWS, w), lambda b, i, s: (0, b, i, 0))
     rows_in = join(  # the layer index, the row block and its AdaLN modulation
         index,
-        ([x, scale, shift], [partials] + [_per_batch((w,), n_layers)] * 2),
+        ([x, scale, shift], [_stacked_rows(x.shape[0], w)] + [_per_batch((w,), n_layers)] * 2),
     )
     memories = (
         [memory.vl_k, memory.vl_v, memory.vl_bias],
@@ -233,22 +261,18 @@ def fused_block(
             [_per_batch((d.state_keys, hd), n_layers)] * 2,
         )
     shares = jax.ShapeDtypeStruct((branches * heads, b, tp, w), x.dtype)
-    share_out = pl.BlockSpec((None, None, ROWS, w), lambda b, i, j: (j, b, i, 0))
     parts = call(
         heads_kernel, "dit_heads", branches * heads,
         join(rows_in, weights(blocks.q_cross.kernel, blocks.q_cross.bias, blocks.o_cross),
              memories, state),
-        shares, share_out,
+        shares, _one_row_entry(w),
     )  # fmt: skip
-    parts = (
-        [parts],
-        [pl.BlockSpec((branches * heads, None, ROWS, w), lambda b, i, c: (0, b, i, 0))],
-    )
+    parts = ([parts], [_stacked_rows(branches * heads, w)])
     x1 = call(
         gate_kernel, "dit_gate", w // d.cols,
         join(rows_in, weights(blocks.o_cross_bias), parts, gates),
         jax.ShapeDtypeStruct((b, tp, w), x.dtype),
-        pl.BlockSpec((None, ROWS, d.cols), lambda b, i, c: (b, i, c)),
+        _row_columns(d.cols),
     )  # fmt: skip
     projections = weights(
         blocks.norm_self.scale, blocks.norm_self.bias, a.qkv.kernel, a.q_bias, a.memory.v_bias
@@ -257,25 +281,21 @@ def fused_block(
         qkv_kernel, "dit_qkv", 3 * heads,
         join(index, ([x1], [_rows(w)]), projections),
         jax.ShapeDtypeStruct((b, tp, 3 * hd), x.dtype),
-        pl.BlockSpec((None, ROWS, dh), lambda b, i, j: (b, i, j)),
+        _row_columns(dh),
     )  # fmt: skip
     attn = call(
         attn_kernel, "dit_attn", heads,
         join(index, ([qkv, qkv], [_rows(3 * hd), _per_batch((tp, 3 * hd))]), weights(a.o.kernel)),
-        jax.ShapeDtypeStruct((heads, b, tp, w), x.dtype), share_out,
+        jax.ShapeDtypeStruct((heads, b, tp, w), x.dtype), _one_row_entry(w),
     )  # fmt: skip
     ffn = weights(
         a.o.bias, blocks.ff.fc1.kernel, blocks.ff.fc1.bias, blocks.ff.fc2.kernel,
         blocks.ff.fc2.bias,
     )  # fmt: skip
-    activations = (
-        [x1, attn],
-        [_rows(w), pl.BlockSpec((heads, None, ROWS, w), lambda b, i, s: (0, b, i, 0))],
-    )
+    activations = ([x1, attn], [_rows(w), _stacked_rows(heads, w)])
     return call(
         ffn_kernel, "dit_ffn", d.split, join(index, activations, ffn),
-        jax.ShapeDtypeStruct((d.split, b, tp, w), x.dtype),
-        pl.BlockSpec((None, None, ROWS, w), lambda b, i, s: (s, b, i, 0)),
+        jax.ShapeDtypeStruct((d.split, b, tp, w), x.dtype), _one_row_entry(w),
     )  # fmt: skip
 
 

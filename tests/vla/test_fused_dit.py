@@ -78,7 +78,7 @@ def test_fused_blocks_give_the_velocity_of_xla_blocks(gate, use_upp, split, monk
 
 @pytest.mark.parametrize("gate", ["paper", "official"])
 def test_fused_blocks_lower_to_triton_for_an_h100(gate):
-    """The whole bfloat16 sampler lowers for an H100 on this CPU (an abstract GPU target), four
+    """The whole bfloat16 sampler lowers for an H100 on this CPU (an abstract GPU target), five
     Triton kernels per block, and so does a vmap of it (a fourth grid axis, which Triton folds
     into its three): a primitive or shape that Pallas' Triton backend cannot lower fails here
     rather than on the GPU machine."""
@@ -89,17 +89,13 @@ def test_fused_blocks_lower_to_triton_for_an_h100(gate):
     obs = jax.eval_shape(lambda: cfg.fake_obs(1))
     cache = jax.eval_shape(lambda: policy.init_cache(1))
     key = jax.eval_shape(lambda: jax.random.key(0))
-    h100 = jax.sharding.AbstractDevice(
-        device_kind="NVIDIA H100 80GB HBM3", num_cores=None, platform="cuda"
-    )
-    mesh = jax.sharding.AbstractMesh((1,), ("x",), abstract_device=h100)
     batched = jax.vmap(policy.sample_actions, in_axes=(None, 0, 0, 0))
     two = [
         jax.tree.map(lambda a: jax.ShapeDtypeStruct((2, *a.shape), a.dtype), t)
         for t in (obs, cache, key)
     ]
     kernels = 5 * cfg.action.num_blocks
-    with jax.sharding.use_abstract_mesh(mesh):
+    with jax.sharding.use_abstract_mesh(fused_dit.h100_mesh()):
         for fn, args in ((policy.sample_actions, (obs, cache, key)), (batched, two)):
             traced = jax.jit(fn).trace(params, *args)
             text = traced.lower(lowering_platforms=("cuda",)).as_text()
